@@ -1,0 +1,138 @@
+"""`openemma-inspector`: the viser app over a nuScenes dataroot (the bundled demo by default).
+
+    openemma-inspector                                  # demo dataset, kinematic backbone, 127.0.0.1:8080
+    openemma-inspector --dataroot /data/nuscenes --version v1.0-mini
+"""
+from __future__ import annotations
+
+import dataclasses
+import ipaddress
+import sys
+import threading
+import time
+import warnings
+from pathlib import Path
+
+import tyro
+import viser
+
+from openemma.data import Dataset, DatasetError, open_dataset
+
+from .backbone_manager import BackboneManager
+from .frames import FrameCache
+from .runs import RunStore, cache_dir
+from .session import Session
+
+
+@dataclasses.dataclass
+class InspectorArgs:
+    """Open nuScenes keyframes in the browser, plan them with an MLLM backbone, inspect the reasoning."""
+    dataroot: Path | None = None
+    """nuScenes dataroot (the folder holding VERSION/, samples/, sweeps/, maps/); default: the demo dataset."""
+    version: str = "v1.0-mini"
+    host: str = "127.0.0.1"
+    """Interface to bind. Anything but loopback exposes the app (and your GPU) to the network."""
+    port: int = 8080
+    sweeps: int = 1
+    """LiDAR sweeps per keyframe (1 = the keyframe sweep; more adds earlier, motion-compensated sweeps)."""
+    backbone: str = "kinematic"
+    """Backbone to load at start (a key of the registry); a failed load falls back to kinematic."""
+    model: str | None = None
+    """Hub id or local directory for transformers backbones; served model name for API backbones."""
+    base_url: str | None = None
+    api_key_env: str | None = None
+    """Name of the environment variable holding the API key (the key itself is never shown)."""
+    max_new_tokens: int | None = None
+    cache_dir: Path | None = None
+    """Where runs and saved prompts go (default: $OPENEMMA_CACHE or ~/.cache/openemma)."""
+
+
+class InspectorApp:
+    """Shared by all browser sessions: dataset, frame cache, the loaded backbone and the runs."""
+
+    def __init__(self, server: viser.ViserServer, dataset: Dataset, args: InspectorArgs):
+        self.server, self.dataset, self.args = server, dataset, args
+        self.scenes = dataset.scenes()
+        if not self.scenes:
+            raise DatasetError(f"{dataset.dataroot} ({dataset.version}) holds no scenes")
+        self.frames = FrameCache(dataset, n_sweeps=args.sweeps)
+        self.cache_dir = Path(args.cache_dir) if args.cache_dir else cache_dir()
+        self.runs = RunStore(self.cache_dir / "inspector" / f"runs-{_dataset_id(dataset)}.jsonl")
+        self.backbones = BackboneManager()
+        if args.backbone != "kinematic" or args.model:
+            self._preload(args)
+        self.sessions: dict[int, Session] = {}
+        self._lock = threading.Lock()
+        server.on_client_connect(self._connect)
+        server.on_client_disconnect(self._disconnect)
+
+    def _preload(self, args: InspectorArgs) -> None:
+        options = {k: v for k, v in dict(model=args.model, base_url=args.base_url, api_key_env=args.api_key_env,
+                                         max_new_tokens=args.max_new_tokens).items() if v is not None}
+        try:
+            loaded = self.backbones.load(args.backbone, **options)
+            print(f"loaded backbone {loaded.label}", flush=True)
+        except Exception as exc:  # noqa: BLE001 - the app runs on with the kinematic baseline
+            print(f"openemma-inspector: could not load backbone {args.backbone!r}: {exc}\n"
+                  f"  continuing with the kinematic baseline; load another one in the Model tab.", file=sys.stderr)
+
+    def _connect(self, client: viser.ClientHandle) -> None:
+        session = Session(self, client)
+        with self._lock:
+            self.sessions[client.client_id] = session
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            session = self.sessions.pop(client.client_id, None)
+        if session is not None:
+            session.close()
+
+
+def _dataset_id(ds: Dataset) -> str:
+    """A short name for a dataroot+version so that runs of different datasets stay apart."""
+    import hashlib
+    return hashlib.sha1(f"{ds.dataroot}|{ds.version}".encode()).hexdigest()[:10]
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def open_data(args: InspectorArgs) -> Dataset:
+    if args.dataroot is None:
+        from openemma.data import demo_dataroot
+        return open_dataset(demo_dataroot(), "v1.0-mini")
+    return open_dataset(args.dataroot, args.version)
+
+
+def serve(args: InspectorArgs) -> tuple[viser.ViserServer, InspectorApp]:
+    """Start the server and app (used by main() and by tests)."""
+    if not _is_loopback(args.host):
+        warnings.warn(f"binding {args.host}: anyone who can reach this address can use the inspector "
+                      "and the loaded model", stacklevel=2)
+    dataset = open_data(args)
+    server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+    return server, InspectorApp(server, dataset, args)
+
+
+def main() -> None:
+    args = tyro.cli(InspectorArgs)
+    try:
+        server, _ = serve(args)
+    except DatasetError as exc:
+        sys.exit(f"openemma-inspector: {exc}")
+    print(f"OpenEMMA inspector running at http://{args.host}:{server.get_port()}  (Ctrl+C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        server.stop()
+
+
+if __name__ == "__main__":
+    main()

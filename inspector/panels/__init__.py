@@ -1,0 +1,1 @@
+"""GUI panels of the inspector; each builds its controls in the current viser GUI container."""

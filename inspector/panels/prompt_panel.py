@@ -1,0 +1,119 @@
+"""Edit every prompt of the set live, see the allowed placeholders, reset, save and load sets."""
+from __future__ import annotations
+
+import html
+from pathlib import Path
+from typing import Callable
+
+import viser
+
+from openemma.planner import METHODS
+from openemma.prompts import PLACEHOLDER_HELP, PLACEHOLDERS, PROMPT_KEYS, STAGE1_KEYS, PromptError, PromptSet
+
+TITLES = {"system": "System", "scene_description": "Stage 1 · scene description",
+          "critical_objects": "Stage 1 · critical objects", "driving_intent": "Stage 1 · driving intent",
+          "driving_intent_update": "Stage 1 · intent (with previous intent)", "trajectory": "Stage 2 · trajectory",
+          "zero_shot": "Zero-shot"}
+
+
+class PromptPanel:
+    """Keeps the last valid PromptSet in `prompts`; calls on_change() when it changes."""
+
+    def __init__(self, gui: viser.GuiApi, on_change: Callable[[], None], notify: Callable[[str, str, bool], None],
+                 save_dir: Path):
+        self.prompts = PromptSet.default()
+        self._on_change, self.notify, self.save_dir = on_change, notify, save_dir
+        self._suspend = False
+        self.method = gui.add_dropdown("Method", list(METHODS), initial_value="openemma")
+        self.method.on_update(lambda _: on_change())
+        self.mark = gui.add_html("")
+        self.editors: dict[str, viser.GuiTextHandle] = {}
+        self.errors: dict[str, viser.GuiHtmlHandle] = {}
+        for key in PROMPT_KEYS:
+            with gui.add_folder(TITLES[key], expand_by_default=False):
+                allowed = ", ".join(f"<code>{{{n}}}</code> {html.escape(PLACEHOLDER_HELP[n])}" for n in PLACEHOLDERS[key])
+                gui.add_html(f"<small>Placeholders: {allowed}</small>")
+                editor = gui.add_text(key, self.prompts.prompts[key], multiline=True)
+                editor.on_update(lambda _, key=key: self._edited(key))
+                self.editors[key] = editor
+                self.errors[key] = gui.add_html("")
+        with gui.add_folder("Prompt-set file", expand_by_default=False):
+            self.path = gui.add_text("Save as", str(save_dir / "my_prompts.yaml"))
+            self.save = gui.add_button("Save", icon=viser.Icon.DEVICE_FLOPPY)
+            self.upload = gui.add_upload_button("Load YAML file", icon=viser.Icon.UPLOAD, mime_type=".yaml,.yml")
+            self.reset = gui.add_button("Reset to default", icon=viser.Icon.RESTORE, color="gray")
+        self.save.on_click(lambda e: self._save(e.client))
+        self.upload.on_upload(lambda e: self._load(e.target.value.name, e.target.value.content))
+        self.reset.on_click(lambda _: self.set_prompts(PromptSet.default()))
+        self._update_mark()
+
+    def _edited(self, key: str) -> None:
+        if self._suspend:
+            return
+        try:
+            new = self.prompts.replace(**{key: self.editors[key].value})
+        except PromptError as exc:
+            self.errors[key].content = f"<small style='color:#c62828'>⚠ {html.escape(str(exc))}</small>"
+            return
+        self.errors[key].content = ""
+        self.prompts = new
+        self._update_mark()
+        self._on_change()
+
+    def set_prompts(self, prompts: PromptSet) -> None:
+        self._suspend = True
+        try:
+            for key, editor in self.editors.items():
+                editor.value = prompts.prompts[key]
+                self.errors[key].content = ""
+        finally:
+            self._suspend = False
+        self.prompts = prompts
+        self._update_mark()
+        self._on_change()
+
+    def _update_mark(self) -> None:
+        changed = self.prompts.changed_from_default()
+        if changed:
+            names = ", ".join(TITLES[k] for k in changed)
+            self.mark.content = (f"<div style='font-size:0.85em'><b style='color:#b35900'>● modified</b> "
+                                 f"({html.escape(names)}) · hash <code>{self.prompts.hash}</code></div>")
+        else:
+            self.mark.content = (f"<div style='font-size:0.85em'><span style='color:#1a7f37'>✓ default prompts</span>"
+                                 f" · hash <code>{self.prompts.hash}</code></div>")
+
+    def _save(self, client) -> None:
+        path = Path(self.path.value).expanduser()
+        try:
+            self.prompts.save(path)
+        except OSError as exc:
+            self.notify("Could not save prompts", f"{path}: {exc}", True)
+            return
+        self.notify("Prompts saved", f"{path} (hash {self.prompts.hash})", False)
+        if client is not None:
+            client.send_file_download(path.name, self.prompts.dumps().encode("utf-8"))
+
+    def _load(self, name: str, content: bytes) -> None:
+        try:
+            prompts = PromptSet.loads(content.decode("utf-8"), name)
+        except (PromptError, UnicodeDecodeError) as exc:
+            self.notify("Could not load prompts", str(exc), True)
+            return
+        self.set_prompts(prompts)
+        self.notify("Prompts loaded", f"{name} (hash {prompts.hash})", False)
+
+
+class Stage1Editor:
+    """Stage-1 texts the user may edit by hand before 'Run stage 2 only'."""
+
+    def __init__(self, gui: viser.GuiApi):
+        gui.add_markdown("<small>Filled from the shown run; edit, then press **Run stage 2 only**.</small>")
+        self.texts = {k: gui.add_text(TITLES[k].split("· ")[-1], "", multiline=True) for k in STAGE1_KEYS}
+
+    def fill(self, record: dict | None) -> None:
+        stages = (record or {}).get("stages") or {}
+        for key, text in self.texts.items():
+            text.value = (stages.get(key) or {}).get("output", "")
+
+    def values(self) -> dict[str, str]:
+        return {k: t.value for k, t in self.texts.items()}

@@ -1,0 +1,151 @@
+"""What the model thought and how well it did: stage outputs, parsed pairs, L2s, speed/curvature plot.
+
+Everything here is drawn from a results record (`openemma.records`), so a fresh run, a cached
+run and a run read from a results file look the same.
+"""
+from __future__ import annotations
+
+import html
+
+import numpy as np
+import viser
+import viser.uplot as uplot
+
+from openemma.planner import past_steps
+
+STAGE_TITLES = {"scene_description": "Scene description", "critical_objects": "Critical objects",
+                "driving_intent": "Driving intent", "trajectory": "Stage 2: speed and curvature"}
+STATUS_STYLE = {"complete": ("#1a7f37", "parsed: 10 of 10 pairs"), "partial": ("#b35900", "partial answer"),
+                "none": ("#c62828", "no answer found"), "invalid": ("#c62828", "invalid values")}
+DT_S = 0.5
+
+
+def _fmt(v) -> str:
+    return "–" if v is None else f"{v:.2f}"
+
+
+def metrics_html(runs: list[tuple[str, str, dict | None]]) -> str:
+    """A table of L2 (both conventions) and failure flags for one or two (name, colour, record)."""
+    rows = []
+    for name, colour, rec in runs:
+        if rec is None:
+            continue
+        status_colour, status_text = STATUS_STYLE.get(rec.get("status"), ("#555", rec.get("status", "?")))
+        for conv, key in (("ST-P3", "l2"), ("UniAD", "l2_uniad")):
+            l2 = rec.get(key) or {}
+            failed = l2.get("failed")
+            rows.append(
+                f"<tr><td style='color:{colour}'>■ {html.escape(name)}</td><td>{conv}</td>"
+                + "".join(f"<td>{_fmt(l2.get(h))}</td>" for h in ("1s", "2s", "3s", "avg"))
+                + f"<td>{'<b style=color:#c62828>FAILED</b>' if failed else 'ok' if failed is not None else '–'}</td>"
+                + (f"<td rowspan=2 style='color:{status_colour}'>{html.escape(status_text)}"
+                   f"{' · %d retries' % rec['retries'] if rec.get('retries') else ''}</td>" if conv == "ST-P3" else "")
+                + "</tr>")
+    if not rows:
+        return ""
+    head = ("<tr><th></th><th>conv.</th><th>L2 1 s</th><th>2 s</th><th>3 s</th><th>avg</th><th>&gt;10 m @1 s</th>"
+            "<th>parse</th></tr>")
+    return (f"<table style='font-size:0.8em;border-collapse:collapse;width:100%'>{head}{''.join(rows)}</table>")
+
+
+def pairs_markdown(rec: dict) -> str:
+    pairs = rec.get("pairs") or []
+    gt_v, gt_k = rec.get("gt_future_speed_mps") or [], rec.get("gt_future_curvature_per_m") or []
+    if not pairs:
+        return "_no pairs parsed_"
+    lines = ["| t (s) | speed (m/s) | curvature (1/m) | GT speed | GT curvature |", "|---|---|---|---|---|"]
+    for i, (v, k) in enumerate(pairs):
+        gv = f"{gt_v[i]:.2f}" if i < len(gt_v) else "–"
+        gk = f"{gt_k[i]:+.4f}" if i < len(gt_k) else "–"
+        lines.append(f"| {(i + 1) * DT_S:.1f} | {v:.2f} | {k:+.4f} | {gv} | {gk} |")
+    return "\n".join(lines)
+
+
+def plot_series(rec: dict | None, motion_past_v, motion_past_k, gt_v, gt_k, compare: dict | None):
+    """uPlot data over t = -5 .. 5 s: history, ground truth, prediction, comparison (NaN = no value)."""
+    t = np.arange(-10, 11) * DT_S
+    n_past = len(motion_past_v)
+
+    def place(values, start_index):
+        out = np.full(len(t), np.nan)
+        values = np.asarray(values, float)[: len(t) - start_index]
+        out[start_index:start_index + len(values)] = values
+        return out
+
+    hist_v, hist_k = place(motion_past_v, 10 - n_past + 1), place(motion_past_k, 10 - n_past + 1)
+    out = {"t": t, "hist_v": hist_v, "hist_k": hist_k, "gt_v": place(gt_v, 11), "gt_k": place(gt_k, 11)}
+    for name, r in (("pred", rec), ("cmp", compare)):
+        pairs = np.asarray((r or {}).get("pairs") or np.zeros((0, 2)), float).reshape(-1, 2)
+        out[f"{name}_v"], out[f"{name}_k"] = place(pairs[:, 0], 11), place(pairs[:, 1], 11)
+    return out
+
+
+class ResultsPanel:
+    def __init__(self, gui: viser.GuiApi):
+        self.gui = gui
+        self.header = gui.add_html("<i>No run yet.</i>")
+        self.metrics = gui.add_html("")
+        self.speed_plot = self._plot("Speed (m/s)")
+        self.curv_plot = self._plot("Curvature (1/m, left +)")
+        self.stage_md: dict[str, viser.GuiMarkdownHandle] = {}
+        for key, title in STAGE_TITLES.items():
+            with gui.add_folder(title, expand_by_default=key in ("driving_intent", "trajectory")):
+                self.stage_md[key] = gui.add_markdown("–")
+        with gui.add_folder("Parsed pairs", expand_by_default=False):
+            self.pairs = gui.add_markdown("–")
+
+    def _plot(self, title: str) -> viser.GuiUplotHandle:
+        t = np.arange(-10, 11) * DT_S
+        empty = np.full(len(t), np.nan)
+        series = (uplot.Series(label="t (s)"),
+                  uplot.Series(label="history", stroke="#8c8c8c", width=2),
+                  uplot.Series(label="ground truth", stroke="#28c85a", width=2),
+                  uplot.Series(label="prediction", stroke="#1e8cff", width=2),
+                  uplot.Series(label="comparison", stroke="#eb3cc8", width=2, dash=(6, 4)))
+        return self.gui.add_uplot((t, empty, empty, empty, empty), series, title=title, aspect=2.4,
+                                  scales={"x": uplot.Scale(time=False, auto=False, range=(-5.0, 5.0))},
+                                  axes=(uplot.Axis(label="t (s)"), uplot.Axis()))
+
+    def show(self, view, rec: dict | None, compare: dict | None, running: str | None = None) -> None:
+        m = view.motion
+        past_v, past_k = past_steps(m)
+        data = plot_series(rec, past_v, past_k, m.future_speed_mps, m.future_curvature_per_m, compare)
+        self.speed_plot.data = (data["t"], data["hist_v"], data["gt_v"], data["pred_v"], data["cmp_v"])
+        self.curv_plot.data = (data["t"], data["hist_k"], data["gt_k"], data["pred_k"], data["cmp_k"])
+        self.metrics.content = metrics_html([("prediction", "#1e8cff", rec), ("comparison", "#eb3cc8", compare)])
+        if running:
+            self.header.content = f"<b style='color:#1e8cff'>⏳ {html.escape(running)}</b>"
+        elif rec is None:
+            self.header.content = "<i>No run for this keyframe with the current backbone, prompts and method.</i>"
+        else:
+            self.header.content = self._header(rec)
+        stages = (rec or {}).get("stages") or {}
+        for key, md in self.stage_md.items():
+            st = stages.get(key)
+            if st is None:
+                md.content = "–" if rec is None or rec.get("method") != "zero-shot" or key == "trajectory" else \
+                    "_zero-shot: no stage 1_"
+                continue
+            note = " · _edited by hand_" if st.get("edited") else ""
+            warn = ""
+            if key == "trajectory" and st.get("status") not in (None, "complete"):
+                warn = f"\n\n> ⚠️ **{st.get('status')}**: {st.get('message', '')}"
+            md.content = f"**{st.get('seconds', 0.0):.2f} s**{note}{warn}\n\n{st.get('output') or '_(empty)_'}"
+        self.pairs.content = pairs_markdown(rec) if rec else "–"
+
+    @staticmethod
+    def _header(rec: dict) -> str:
+        colour, text = STATUS_STYLE.get(rec.get("status"), ("#555", rec.get("status", "?")))
+        msg = rec.get("message") or ""
+        intent = rec.get("intent")
+        prev = (rec.get("settings") or {}).get("previous_intent")
+        intent_html = ""
+        if intent:
+            arrow = f"{html.escape(prev)} → " if prev else ""
+            intent_html = f"<div style='font-size:0.85em'><b>Intent:</b> {arrow}{html.escape(intent[:300])}</div>"
+        return (f"<div style='font-size:0.9em'><b>{html.escape(rec['backbone'])}</b> · {html.escape(rec['method'])} · "
+                f"prompts {html.escape(rec['prompt_hash'][:8])} · {rec.get('seconds', 0.0):.1f} s · "
+                f"<span style='color:{colour}'><b>{html.escape(text)}</b></span>"
+                + (f"<div style='color:{colour};font-size:0.85em'>{html.escape(msg)}</div>"
+                   if rec.get("status") != "complete" else "")
+                + f"</div>{intent_html}")

@@ -1,0 +1,113 @@
+"""Scene picker, keyframe slider, previous/next and play/pause."""
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+import viser
+
+from openemma.data import SceneInfo
+
+PLAY_RATES_HZ = {"2 Hz (real time)": 2.0, "4 Hz": 4.0, "8 Hz": 8.0, "1 Hz": 1.0}
+
+
+class TimelinePanel:
+    """Calls `on_change(scene_name, index)` whenever the shown keyframe should change."""
+
+    def __init__(self, gui: viser.GuiApi, scenes: list[SceneInfo], on_change: Callable[[str, int], None],
+                 on_play_step: Callable[[], None] | None = None):
+        self.scenes = {s.name: s for s in scenes}
+        self._on_change = on_change
+        self._on_play_step = on_play_step
+        self._playing = threading.Event()
+        self._suspend = False
+        first = scenes[0]
+        self.scene = gui.add_dropdown("Scene", [s.name for s in scenes], initial_value=first.name)
+        self.description = gui.add_markdown(self._describe(first))
+        self.slider = gui.add_slider("Keyframe", 0, max(first.n_keyframes - 1, 1), 1, 0)
+        self.steps = gui.add_button_group("Step", ["◀ Prev", "Next ▶"])
+        self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
+        self.rate = gui.add_dropdown("Play rate", list(PLAY_RATES_HZ), initial_value="2 Hz (real time)")
+        self.scene.on_update(lambda _: self._scene_changed())
+        self.slider.on_update(lambda _: self._emit())
+        self.steps.on_click(lambda e: self.step(-1 if e.target.value.startswith("◀") else 1))
+        self.play.on_click(lambda _: self.toggle_play())
+
+    @staticmethod
+    def _describe(s: SceneInfo) -> str:
+        return f"**{s.name}** · {s.n_keyframes} keyframes  \n{s.description}"
+
+    @property
+    def scene_name(self) -> str:
+        return self.scene.value
+
+    @property
+    def index(self) -> int:
+        return int(self.slider.value)
+
+    def set_position(self, scene_name: str, index: int) -> None:
+        """Jump to a keyframe from code (e.g. a results file row); emits one change."""
+        self._suspend = True
+        try:
+            if scene_name != self.scene.value:
+                self.scene.value = scene_name
+                self._configure_slider(self.scenes[scene_name])
+            self.slider.value = index
+        finally:
+            self._suspend = False
+        self._emit()
+
+    def _configure_slider(self, s: SceneInfo) -> None:
+        self.description.content = self._describe(s)
+        self.slider.max = max(s.n_keyframes - 1, 1)
+        self.slider.disabled = s.n_keyframes <= 1
+
+    def _scene_changed(self) -> None:
+        if self._suspend:
+            return
+        self._suspend = True
+        try:
+            self._configure_slider(self.scenes[self.scene.value])
+            self.slider.value = 0
+        finally:
+            self._suspend = False
+        self._emit()
+
+    def _emit(self) -> None:
+        if not self._suspend:
+            self._on_change(self.scene_name, min(self.index, self.scenes[self.scene_name].n_keyframes - 1))
+
+    def step(self, delta: int) -> bool:
+        """Move by `delta` keyframes; False at either end of the scene."""
+        n = self.scenes[self.scene_name].n_keyframes
+        new = self.index + delta
+        if not 0 <= new < n:
+            return False
+        self.slider.value = new  # triggers on_update -> _emit
+        return True
+
+    def toggle_play(self) -> None:
+        if self._playing.is_set():
+            self._playing.clear()
+            return
+        self._playing.set()
+        self.play.label, self.play.icon = "Pause", viser.Icon.PLAYER_PAUSE
+        threading.Thread(target=self._play_loop, daemon=True, name="play").start()
+
+    def _play_loop(self) -> None:
+        try:
+            while self._playing.is_set():
+                t0 = time.perf_counter()
+                if self._on_play_step is not None:
+                    self._on_play_step()
+                if not self.step(1):
+                    break
+                period = 1.0 / PLAY_RATES_HZ[self.rate.value]
+                time.sleep(max(0.0, period - (time.perf_counter() - t0)))
+        finally:
+            self._playing.clear()
+            self.play.label, self.play.icon = "Play", viser.Icon.PLAYER_PLAY
+
+    def stop(self) -> None:
+        self._playing.clear()

@@ -1,0 +1,289 @@
+"""One browser tab's inspector: its own panels, 3D scene, keyframe and runs.
+
+Each client gets a Session, so a run or a keyframe switch in one browser never changes what
+another shows. Keyframe requests are coalesced: dragging the slider queues only the latest
+target, and one drawing thread per session renders it. A run happens in its own thread, for
+the keyframe it started on; the session keeps responding meanwhile.
+"""
+from __future__ import annotations
+
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+
+from openemma.backbones import Cancelled
+from openemma.planner import Planner
+from openemma.records import plan_record
+
+from .frames import FrameView
+from .layers import LayerSettings, SceneLayers
+from .panels.backbone_panel import BackbonePanel
+from .panels.image_panel import ImagePanel
+from .panels.layers_panel import LayersPanel
+from .panels.prompt_panel import PromptPanel, Stage1Editor
+from .panels.results_panel import ResultsPanel
+from .panels.runs_panel import RunsPanel
+from .panels.timeline import TimelinePanel
+from .runs import Run, run_key
+
+VIEWS = {
+    "Chase": dict(position=(-13.0, -0.01, 7.0), look_at=(14.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
+    "Bird's-eye": dict(position=(18.0, 0.0, 75.0), look_at=(18.0, 0.0, 0.0), up=(1.0, 0.0, 0.0)),
+    "Front": dict(position=(1.7, 0.0, 1.6), look_at=(20.0, 0.0, 1.0), up=(0.0, 0.0, 1.0)),
+}
+
+
+@dataclass
+class RunJob:
+    sample_token: str
+    cancel: threading.Event
+    label: str
+
+
+class Session:
+    def __init__(self, app, client: viser.ClientHandle):
+        self.app, self.client = app, client
+        self.settings = LayerSettings()
+        self.view: FrameView | None = None
+        self.shown: Run | None = None  # the run drawn in blue
+        self.compare: Run | None = None  # the run drawn in magenta
+        self._compare_key: tuple | None = None  # (backbone, prompt hash, method, settings) to follow
+        self.job: RunJob | None = None
+        self._target: tuple[str, int] | None = None
+        self._wake = threading.Event()
+        self._closed = False
+        gui = client.gui
+        gui.configure_theme(control_layout="fixed", control_width="large", show_share_button=False,
+                            brand_color=(30, 140, 255))
+        gui.set_panel_label("OpenEMMA Inspector")
+        self.layers = SceneLayers(client.scene)
+
+        camera = gui.add_panel()
+        with camera.add_tab("Front camera", icon=viser.Icon.CAMERA):
+            self.image_panel = ImagePanel(gui, self.redraw)
+        camera.dock_left()
+        camera.set_width(700)
+        reasoning = gui.add_panel()
+        with reasoning.add_tab("Reasoning and results", icon=viser.Icon.BULB):
+            self.results = ResultsPanel(gui)
+        reasoning.dock_below(camera)
+
+        self.run_button = gui.add_button("Run", icon=viser.Icon.PLAYER_PLAY, hint="plan this keyframe")
+        self.stage2_button = gui.add_button("Run stage 2 only", icon=viser.Icon.PLAYER_TRACK_NEXT, color="cyan",
+                                            hint="reuse the stage-1 texts of the Prompts tab, edited or not")
+        self.cancel_button = gui.add_button("Cancel", icon=viser.Icon.PLAYER_STOP, color="red", disabled=True)
+        self.progress = gui.add_progress_bar(0.0, visible=False)
+        self.run_status = gui.add_markdown("")
+        self.run_button.on_click(lambda _: self.start_run(stage2_only=False))
+        self.stage2_button.on_click(lambda _: self.start_run(stage2_only=True))
+        self.cancel_button.on_click(lambda _: self.cancel_run())
+
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Scene", icon=viser.Icon.ROAD):
+            self.timeline = TimelinePanel(gui, app.scenes, self.request_keyframe)
+            with gui.add_folder("Layers"):
+                self.layers_panel = LayersPanel(gui, self.settings, self.redraw, self.set_view)
+        with tabs.add_tab("Model", icon=viser.Icon.CPU):
+            self.backbone_panel = BackbonePanel(gui, app.backbones, self.notify)
+        with tabs.add_tab("Prompts", icon=viser.Icon.PENCIL):
+            self.prompt_panel = PromptPanel(gui, self.settings_changed, self.notify, app.cache_dir / "prompts")
+            with gui.add_folder("Stage-1 text for 'Run stage 2 only'", expand_by_default=False):
+                self.stage1_editor = Stage1Editor(gui)
+        with tabs.add_tab("Runs", icon=viser.Icon.HISTORY):
+            self.runs_panel = RunsPanel(gui, self.pick_run, self.pick_compare)
+        app.backbones.on_change(self._backbone_changed)
+
+        self.set_view("Chase")
+        threading.Thread(target=self._draw_loop, daemon=True, name=f"draw-{client.client_id}").start()
+        self.request_keyframe(self.timeline.scene_name, 0)
+
+    # --- camera ------------------------------------------------------------------------------------
+    def set_view(self, name: str) -> None:
+        v = VIEWS[name]
+        cam = self.client.camera
+        with self.client.atomic():
+            cam.up_direction = v["up"]
+            cam.position = v["position"]
+            cam.look_at = v["look_at"]
+
+    # --- keyframes -----------------------------------------------------------------------------------
+    def request_keyframe(self, scene_name: str, index: int) -> None:
+        self._target = (scene_name, index)
+        self._wake.set()
+
+    def _draw_loop(self) -> None:
+        while not self._closed:
+            self._wake.wait()
+            self._wake.clear()
+            target = self._target
+            if target is None or self._closed:
+                continue
+            try:
+                self.show_keyframe(*target)
+            except Exception as exc:  # noqa: BLE001 - one bad frame must not end the session
+                traceback.print_exc()
+                self.notify("Could not show keyframe", f"{type(exc).__name__}: {exc}", True)
+
+    def show_keyframe(self, scene_name: str, index: int) -> None:
+        tokens = self.app.dataset.sample_tokens(scene_name)
+        index = int(np.clip(index, 0, len(tokens) - 1))
+        view = self.app.frames.get(tokens[index])
+        self.app.frames.prefetch(tokens[index + 1:index + 3])
+        self.view = view
+        self.shown = self._current_run()
+        self.compare = self._compare_for(view.frame.sample_token)
+        self.redraw(scene=True)
+
+    # --- identity of a run ----------------------------------------------------------------------------
+    def run_settings(self) -> dict:
+        """Switches that change a run's result beyond backbone, prompts and method (none yet)."""
+        return {}
+
+    def _current_run(self) -> Run | None:
+        if self.view is None:
+            return None
+        return self.app.runs.lookup(self.view.frame.sample_token, self.app.backbones.current.label,
+                                    self.prompt_panel.prompts.hash, self.prompt_panel.method.value,
+                                    self.run_settings())
+
+    def _compare_for(self, token: str) -> Run | None:
+        if self._compare_key is None:
+            return None
+        return self.app.runs.lookup(token, *self._compare_key)
+
+    def settings_changed(self) -> None:
+        """Prompts or method changed: show the cached run of the new identity, if any."""
+        if self.view is not None:
+            self.shown = self._current_run()
+            self.redraw()
+
+    def _backbone_changed(self) -> None:
+        if self._closed:
+            return
+        self.backbone_panel.refresh()
+        self.settings_changed()
+
+    def pick_run(self, run: Run | None) -> None:
+        self.shown = run if run is not None else self._current_run()
+        self.redraw()
+
+    def pick_compare(self, run: Run | None) -> None:
+        self.compare = run
+        self._compare_key = run_key(run.record)[1:] if run is not None else None
+        self.redraw()
+
+    # --- drawing -----------------------------------------------------------------------------------------
+    def redraw(self, scene: bool = False) -> None:
+        """Draw the shown keyframe, its runs and the panels that depend on them."""
+        view = self.view
+        if view is None:
+            return
+        rec = self.shown.record if self.shown else None
+        cmp = self.compare.record if self.compare and self.compare is not self.shown else None
+        pred_xy = np.asarray(rec["trajectory_xy"], float).reshape(-1, 2) if rec else None
+        cmp_xy = np.asarray(cmp["trajectory_xy"], float).reshape(-1, 2) if cmp else None
+        running = None
+        if self.job is not None:
+            running = self.job.label if self.job.sample_token == view.frame.sample_token else None
+        with self.client.atomic():
+            self.layers.show_frame(view, self.settings)
+            self.layers.show_runs(pred_xy, cmp_xy, self.settings)
+            self.image_panel.render(view, pred_xy, cmp_xy)
+            self.results.show(view, rec, cmp, running)
+            self.runs_panel.set_history(self.app.runs.history(view.frame.sample_token), self.shown, self.compare)
+            self.stage1_editor.fill(rec)
+
+    # --- runs ----------------------------------------------------------------------------------------------
+    def start_run(self, stage2_only: bool) -> None:
+        if self.job is not None:
+            self.notify("A run is in progress", "Wait for it or press Cancel.", True)
+            return
+        view = self.view
+        if view is None:
+            return
+        method = self.prompt_panel.method.value
+        if stage2_only and method != "openemma":
+            self.notify("Nothing to reuse", "Method 'zero-shot' has no stage 1; pick 'openemma'.", True)
+            return
+        stage1 = self.stage1_editor.values() if stage2_only else None
+        if stage2_only and not any(t.strip() for t in stage1.values()):
+            self.notify("No stage-1 text", "Run the whole pipeline once, or type the stage-1 texts.", True)
+            return
+        job = RunJob(view.frame.sample_token, threading.Event(),
+                     f"running {self.app.backbones.current.label} on keyframe {view.frame.index_in_scene}")
+        self.job = job
+        self.run_button.disabled = self.stage2_button.disabled = True
+        self.cancel_button.disabled = False
+        self.progress.visible, self.progress.value = True, 0.0
+        prompts = self.prompt_panel.prompts
+        threading.Thread(target=self._run, args=(job, view, prompts, method, stage1), daemon=True,
+                         name=f"run-{self.client.client_id}").start()
+        self.redraw()
+
+    def _run(self, job: RunJob, view: FrameView, prompts, method: str, stage1) -> None:
+        total = 4 if method == "openemma" and stage1 is None else 1
+        done = []
+
+        def on_stage(name, out) -> None:
+            done.append(name)
+            self.progress.value = 100.0 * min(len(done), total) / total
+            self.run_status.content = f"<small>{name}: {out.seconds:.2f} s</small>"
+
+        try:
+            self.run_status.content = "<small>waiting for the backbone…</small>"
+            while not self.app.backbones.lock.acquire(timeout=0.2):
+                if job.cancel.is_set():
+                    raise Cancelled("cancelled before the backbone was free")
+            try:
+                backbone = self.app.backbones.current.backbone
+                self.run_status.content = f"<small>running {backbone.name}…</small>"
+                planner = Planner(backbone, prompts, method)
+                result = planner.plan(view.frame, view.motion, stage1=stage1, cancel=job.cancel, on_stage=on_stage)
+            finally:
+                self.app.backbones.lock.release()
+            record = plan_record(view.frame.sample_token, view.frame.scene_name, view.motion, result,
+                                 self.run_settings())
+            run = self.app.runs.add(record)
+            self.run_status.content = f"<small>done: {result.status} in {result.seconds:.1f} s</small>"
+            if self.view is not None and self.view.frame.sample_token == job.sample_token:
+                self.shown = run
+            else:
+                self.notify("Run finished", f"keyframe {view.frame.index_in_scene} of {view.frame.scene_name}: "
+                            f"{result.status}; it shows when you go back there.", False)
+        except Cancelled:
+            self.run_status.content = "<small>cancelled</small>"
+            self.notify("Run cancelled", "Nothing was stored.", False)
+        except Exception as exc:  # noqa: BLE001 - a failed run is reported, the session goes on
+            traceback.print_exc()
+            self.run_status.content = f"<small style='color:#c62828'>failed: {type(exc).__name__}</small>"
+            self.notify("Run failed", f"{type(exc).__name__}: {exc}", True)
+        finally:
+            self.job = None
+            if not self._closed:
+                self.run_button.disabled = self.stage2_button.disabled = False
+                self.cancel_button.disabled = True
+                self.progress.visible = False
+                self.redraw()
+
+    def cancel_run(self) -> None:
+        if self.job is not None:
+            self.job.cancel.set()
+
+    # --- misc ------------------------------------------------------------------------------------------
+    def notify(self, title: str, body: str, error: bool = False) -> None:
+        try:
+            self.client.add_notification(title, body, color="red" if error else "blue", with_close_button=True,
+                                         auto_close_seconds=None if error else 5.0)
+        except Exception:  # noqa: BLE001 - the client may have disconnected
+            pass
+
+    def close(self) -> None:
+        self._closed = True
+        self.cancel_run()
+        self.timeline.stop()
+        self.app.backbones.remove_listener(self._backbone_changed)
+        self._wake.set()

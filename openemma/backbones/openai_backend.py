@@ -1,0 +1,155 @@
+"""GPT-4o, or any OpenAI-compatible chat server (vLLM, SGLang, Ollama) by base URL.
+
+The API key is read from the environment variable named by `api_key_env` each time a batch is
+sent and lives only in that batch's client: it is never kept on the backbone, logged, shown in
+errors or written to results. Images go as base64 JPEG data URLs. Requests run concurrently, at
+most `max_concurrency` in flight per backbone across all threads and batches (so an evaluation
+with N workers never has more than N requests at the server); 429 and 5xx answers and timeouts are retried
+with exponential backoff (honouring Retry-After), other failures raise a BackboneError at once.
+"""
+from __future__ import annotations
+
+import base64
+import io
+import os
+import threading
+import time
+from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
+from typing import Sequence
+
+import openai
+
+from .base import Backbone, BackboneError, Cancelled, Generation, GenerationRequest, check_cancel, to_pil
+
+OPENAI_URL = "https://api.openai.com/v1"
+NO_KEY = "EMPTY"  # what local servers started without --api-key accept
+
+
+def image_data_url(image, quality: int = 90) -> str:
+    buf = io.BytesIO()
+    to_pil(image).save(buf, format="JPEG", quality=quality)
+    return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+class OpenAICompatibleBackbone(Backbone):
+    def __init__(self, model: str = "gpt-4o", base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY",
+                 name: str | None = None, timeout_s: float = 120.0, max_retries: int = 4, backoff_s: float = 1.0,
+                 max_backoff_s: float = 30.0, max_concurrency: int = 8, max_new_tokens: int = 1024,
+                 jpeg_quality: int = 90):
+        self.model = model
+        self.name = name or model
+        self.base_url = base_url
+        self.url = (base_url or OPENAI_URL).rstrip("/")
+        self.api_key_env = api_key_env
+        self.timeout_s = float(timeout_s)
+        self.max_retries = int(max_retries)
+        self.backoff_s = float(backoff_s)
+        self.max_backoff_s = float(max_backoff_s)
+        self.max_concurrency = max(1, int(max_concurrency))
+        self._slots = threading.BoundedSemaphore(self.max_concurrency)  # requests in flight, all threads
+        self.max_new_tokens = int(max_new_tokens)
+        self.jpeg_quality = int(jpeg_quality)
+        self._api_key()  # fail at load, not at the first frame
+
+    def _api_key(self) -> str:
+        key = os.environ.get(self.api_key_env, "")
+        if key:
+            return key
+        if self.base_url is None:
+            raise BackboneError(f"no API key: set the environment variable {self.api_key_env} "
+                                f"(or name another one with api_key_env=...)")
+        return NO_KEY
+
+    def _messages(self, request: GenerationRequest, urls: dict[int, str]) -> list[dict]:
+        """Chat messages; `urls` caches each image's data URL by id, as a batch often shares one image."""
+        content = [{"type": "text", "text": request.user}]
+        for im in request.images:
+            if id(im) not in urls:
+                urls[id(im)] = image_data_url(im, self.jpeg_quality)
+            content.append({"type": "image_url", "image_url": {"url": urls[id(im)]}})
+        messages = [{"role": "system", "content": request.system}] if request.system else []
+        return messages + [{"role": "user", "content": content}]
+
+    def _delay(self, attempt: int, exc: Exception) -> float:
+        delay = self.backoff_s * 2 ** attempt
+        response = getattr(exc, "response", None)
+        try:
+            delay = max(delay, float(response.headers.get("retry-after")))
+        except (AttributeError, TypeError, ValueError):
+            pass
+        return min(delay, self.max_backoff_s)
+
+    def _fail(self, exc: Exception, key: str) -> BackboneError:
+        status = getattr(exc, "status_code", None)
+        detail = str(getattr(exc, "message", exc))[:300]
+        if isinstance(exc, (openai.AuthenticationError, openai.PermissionDeniedError)):
+            text = (f"the server at {self.url} refused the API key from ${self.api_key_env} (HTTP {status}): "
+                    f"check that variable")
+        elif isinstance(exc, openai.NotFoundError):
+            text = f"model {self.model!r} not found at {self.url} (HTTP 404): check the model name the server serves"
+        elif isinstance(exc, openai.APITimeoutError):
+            text = f"{self.url} did not answer within {self.timeout_s:g} s ({self.max_retries + 1} tries)"
+        elif isinstance(exc, openai.APIConnectionError):
+            cause = exc.__cause__ or exc
+            text = (f"could not connect to {self.url}: {type(cause).__name__}: {str(cause)[:200]}. "
+                    f"Is the server (vLLM, SGLang, Ollama) running at that base_url?")
+        elif isinstance(exc, openai.APIStatusError):
+            text = f"the server at {self.url} answered HTTP {status} ({self.max_retries + 1} tries at most): {detail}"
+        else:
+            text = f"request to {self.url} failed: {type(exc).__name__}: {detail}"
+        if key and key != NO_KEY:
+            text = text.replace(key, "***")
+        return BackboneError(f"{self.name}: {text}")
+
+    def _one(self, client: openai.OpenAI, key: str, messages: list[dict], request: GenerationRequest,
+             cancel: threading.Event | None) -> Generation:
+        t0 = time.perf_counter()
+        for attempt in range(self.max_retries + 1):
+            while not self._slots.acquire(timeout=0.1):
+                check_cancel(cancel)
+            try:
+                check_cancel(cancel)
+                resp = client.chat.completions.create(
+                    model=self.model, messages=messages, temperature=float(request.temperature),
+                    max_tokens=int(request.max_new_tokens or self.max_new_tokens))
+                break
+            except (openai.RateLimitError, openai.InternalServerError, openai.APITimeoutError) as exc:
+                if attempt == self.max_retries:
+                    raise self._fail(exc, key) from None
+                if (cancel or threading.Event()).wait(self._delay(attempt, exc)):
+                    raise Cancelled("cancelled") from None
+            except openai.OpenAIError as exc:
+                raise self._fail(exc, key) from None
+            finally:
+                self._slots.release()
+        if not resp.choices:
+            raise BackboneError(f"{self.name}: {self.url} returned no choices")
+        choice, usage = resp.choices[0], resp.usage
+        return Generation(choice.message.content or "", time.perf_counter() - t0,
+                          usage.prompt_tokens if usage else None, usage.completion_tokens if usage else None,
+                          choice.finish_reason)
+
+    def generate(self, requests: Sequence[GenerationRequest],
+                 cancel: threading.Event | None = None) -> list[Generation]:
+        if not requests:
+            return []
+        key = self._api_key()
+        urls: dict[int, str] = {}
+        messages = [self._messages(r, urls) for r in requests]
+        with openai.OpenAI(api_key=key, base_url=self.url, timeout=self.timeout_s, max_retries=0) as client:
+            pool = ThreadPoolExecutor(max_workers=min(self.max_concurrency, len(requests)))
+            try:
+                futures = [pool.submit(self._one, client, key, m, r, cancel) for m, r in zip(messages, requests)]
+                while True:  # poll, so that a cancel ends the call while requests are still in flight
+                    done, pending = wait(futures, timeout=0.1, return_when=FIRST_EXCEPTION)
+                    for f in done:
+                        if f.exception() is not None:
+                            raise f.exception()
+                    if not pending:
+                        return [f.result() for f in futures]
+                    check_cancel(cancel)
+            finally:
+                pool.shutdown(wait=False, cancel_futures=True)
+
+    def __repr__(self) -> str:
+        return f"<OpenAICompatibleBackbone {self.name!r} model={self.model!r} at {self.url}, key from ${self.api_key_env}>"

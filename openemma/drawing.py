@@ -1,0 +1,197 @@
+"""Drawing driving data onto the front camera image: trajectory corridors and boxes.
+
+Shared by the inspector's image panel and the recorder. Everything is drawn from ego-frame
+geometry through `T_cam_ego` and `K`, so a downscaled image only needs a scaled `K`
+(`scale_intrinsics`). Geometry behind the camera is clipped at a near plane, never wrapped.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import cv2
+import numpy as np
+from nuscenes.utils.color_map import get_colormap
+
+from .geometry import box_corners, transform_points
+
+RGB = tuple[int, int, int]
+PAST_RGB: RGB = (190, 190, 190)
+GT_RGB: RGB = (40, 200, 90)
+PRED_RGB: RGB = (30, 140, 255)
+COMPARE_RGB: RGB = (235, 60, 200)
+DETECTION_RGB: RGB = (255, 230, 0)
+EGO_WIDTH_M = 1.73  # nuScenes' Renault Zoe
+NEAR_M = 0.5
+# Box edges as corner index pairs, in the devkit's Box.corners() order.
+BOX_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4],
+                      [0, 4], [1, 5], [2, 6], [3, 7]])
+
+
+@lru_cache(maxsize=None)
+def category_rgb(category: str) -> RGB:
+    """The devkit's colour for a nuScenes category (falls back on the parent class, then grey)."""
+    cmap = get_colormap()
+    while category and category not in cmap:
+        category = category.rpartition(".")[0]
+    return tuple(int(c) for c in cmap.get(category, (200, 200, 200)))
+
+
+def scale_intrinsics(K: np.ndarray, sx: float, sy: float | None = None) -> np.ndarray:
+    """Intrinsics of the same camera with its image resized by (sx, sy)."""
+    S = np.diag([sx, sx if sy is None else sy, 1.0])
+    return S @ np.asarray(K, float)
+
+
+def path_with_origin(xy: np.ndarray) -> np.ndarray:
+    """A future path (t = 0.5 s ...) with the ego origin prepended, so corridors start at the car."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    return np.vstack([[0.0, 0.0], xy]) if len(xy) else xy
+
+
+def corridor_edges(path_xy: np.ndarray, width_m: float = EGO_WIDTH_M) -> tuple[np.ndarray, np.ndarray]:
+    """Left and right (N, 2) edges of a corridor `width_m` wide along an (N >= 2, 2) path."""
+    path = np.asarray(path_xy, float).reshape(-1, 2)
+    d = np.gradient(path, axis=0)
+    n = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+    return path + n * width_m / 2, path - n * width_m / 2
+
+
+def corridor_polygons_ego(path_xy: np.ndarray, width_m: float = EGO_WIDTH_M) -> np.ndarray:
+    """(S, 4, 3) ground quads of a corridor `width_m` wide along an ego-frame path (z = 0)."""
+    if len(path_xy) < 2:
+        return np.zeros((0, 4, 3))
+    left, right = corridor_edges(path_xy, width_m)
+    quads = np.stack([left[:-1], left[1:], right[1:], right[:-1]], axis=1)
+    return np.concatenate([quads, np.zeros(quads.shape[:2] + (1,))], axis=2)
+
+
+def _clip_polygon_near(poly_cam: np.ndarray, near: float = NEAR_M) -> np.ndarray:
+    """Sutherland-Hodgman clip of one camera-frame polygon against the plane z = near."""
+    out = []
+    n = len(poly_cam)
+    for i in range(n):
+        a, b = poly_cam[i], poly_cam[(i + 1) % n]
+        a_in, b_in = a[2] >= near, b[2] >= near
+        if a_in:
+            out.append(a)
+        if a_in != b_in:
+            t = (near - a[2]) / (b[2] - a[2])
+            out.append(a + t * (b - a))
+    return np.array(out).reshape(-1, 3)
+
+
+def _clip_segments_near(a: np.ndarray, b: np.ndarray, near: float = NEAR_M):
+    """Clip (N, 3) camera-frame segments a->b to z >= near; returns the kept, clipped ends."""
+    keep = (a[:, 2] >= near) | (b[:, 2] >= near)
+    a, b = a[keep].copy(), b[keep].copy()
+    for p, q in ((a, b), (b, a)):
+        behind = p[:, 2] < near
+        t = (near - p[behind, 2]) / (q[behind, 2] - p[behind, 2])
+        p[behind] = p[behind] + t[:, None] * (q[behind] - p[behind])
+    return a, b
+
+
+def _to_px(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+    uvw = points_cam @ K.T
+    return uvw[:, :2] / uvw[:, 2:3]
+
+
+def _pixel_int(uv: np.ndarray) -> np.ndarray:
+    """Pixel coordinates for OpenCV drawing, limited so far-away points do not overflow int32."""
+    return np.clip(np.round(uv), -1e5, 1e5).astype(np.int32)
+
+
+def draw_corridor(image: np.ndarray, future_xy_ego: np.ndarray, T_cam_ego: np.ndarray, K: np.ndarray,
+                  rgb: RGB, width_m: float = EGO_WIDTH_M, alpha: float = 0.35, label: str | None = None,
+                  dot_every: int = 1, thickness: int = 2) -> np.ndarray:
+    """Draw a path as a translucent ground corridor with its centre line and a dot per step (in place).
+
+    `future_xy_ego` are the positions at t = 0.5, 1.0, ... s; the corridor starts at the ego origin.
+    """
+    path = path_with_origin(future_xy_ego)
+    if len(path) < 2:
+        return image
+    K = np.asarray(K, float)
+    overlay = image.copy()
+    for quad in corridor_polygons_ego(path, width_m):
+        poly = _clip_polygon_near(transform_points(T_cam_ego, quad))
+        if len(poly) >= 3:
+            cv2.fillPoly(overlay, [_pixel_int(_to_px(poly, K))], rgb, lineType=cv2.LINE_AA)
+    cv2.addWeighted(overlay, alpha, image, 1 - alpha, 0, dst=image)
+    centre = transform_points(T_cam_ego, np.column_stack([path, np.zeros(len(path))]))
+    a, b = _clip_segments_near(centre[:-1], centre[1:])
+    for p, q in zip(_pixel_int(_to_px(a, K)), _pixel_int(_to_px(b, K))):
+        cv2.line(image, tuple(p), tuple(q), rgb, thickness, cv2.LINE_AA)
+    steps = centre[1:]
+    visible = steps[:, 2] >= NEAR_M
+    for i, uv in enumerate(_pixel_int(_to_px(steps[visible], K)) if visible.any() else []):
+        if i % dot_every == 0:
+            cv2.circle(image, tuple(uv), thickness + 2, rgb, -1, cv2.LINE_AA)
+    if label and visible.any():
+        last = _pixel_int(_to_px(steps[visible][-1:], K))[0]
+        put_label(image, label, (int(last[0]) + 8, int(last[1])), rgb)
+    return image
+
+
+def put_label(image: np.ndarray, text: str, org: tuple[int, int], rgb: RGB, scale: float = 0.55) -> None:
+    """Text with a dark outline, readable on sky and road alike."""
+    cv2.putText(image, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 4, cv2.LINE_AA)
+    cv2.putText(image, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, rgb, 1, cv2.LINE_AA)
+
+
+def draw_boxes_3d(image: np.ndarray, boxes, T_cam_ego: np.ndarray, K: np.ndarray, rgb: RGB | None = None,
+                  thickness: int = 2, max_distance_m: float = 80.0, labels: bool = False) -> np.ndarray:
+    """Draw ego-frame Box3D wireframes (category colours unless `rgb`), clipped at the near plane."""
+    K = np.asarray(K, float)
+    for box in boxes:
+        if np.hypot(box.center[0], box.center[1]) > max_distance_m:
+            continue
+        corners_cam = transform_points(T_cam_ego, box.corners())
+        if (corners_cam[:, 2] < NEAR_M).all():
+            continue
+        a, b = _clip_segments_near(corners_cam[BOX_EDGES[:, 0]], corners_cam[BOX_EDGES[:, 1]])
+        color = rgb or category_rgb(box.category)
+        for p, q in zip(_pixel_int(_to_px(a, K)), _pixel_int(_to_px(b, K))):
+            cv2.line(image, tuple(p), tuple(q), color, thickness, cv2.LINE_AA)
+        if labels:
+            front = corners_cam[corners_cam[:, 2] >= NEAR_M]
+            top = _pixel_int(_to_px(front, K)).min(axis=0)
+            put_label(image, box.category.split(".")[-1], (int(top[0]), int(top[1]) - 4), color, 0.45)
+    return image
+
+
+def draw_boxes_2d(image: np.ndarray, boxes_xyxy: np.ndarray, rgbs: list[RGB], labels: list[str] | None = None,
+                  thickness: int = 2) -> np.ndarray:
+    """Draw image-space boxes (x_min, y_min, x_max, y_max in pixels of `image`), one colour each."""
+    for i, (x0, y0, x1, y1) in enumerate(np.asarray(boxes_xyxy, float).reshape(-1, 4)):
+        rgb = rgbs[i]
+        cv2.rectangle(image, (int(x0), int(y0)), (int(x1), int(y1)), rgb, thickness, cv2.LINE_AA)
+        if labels is not None:
+            put_label(image, labels[i], (int(x0), max(12, int(y0) - 4)), rgb, 0.45)
+    return image
+
+
+def draw_front_overlays(image: np.ndarray, K: np.ndarray, T_cam_ego: np.ndarray, *,
+                        gt_future_xy=None, pred_xy=None, compare_xy=None, samples_xy=(),
+                        gt_boxes=(), detections=(), detections_xyxy=None, detection_labels=None) -> np.ndarray:
+    """The paper-figure view: GT and predicted corridors, optional comparison, boxes (in place).
+
+    `samples_xy` are extra predictions (e.g. self-consistency samples) drawn faintly; boxes are
+    ego-frame Box3D; `detections_xyxy` are 2D detector boxes in pixels of `image`.
+    """
+    if len(gt_boxes):
+        draw_boxes_3d(image, gt_boxes, T_cam_ego, K, thickness=1)
+    if len(detections):
+        draw_boxes_3d(image, detections, T_cam_ego, K, rgb=DETECTION_RGB, thickness=2)
+    if detections_xyxy is not None and len(detections_xyxy):
+        draw_boxes_2d(image, detections_xyxy, [DETECTION_RGB] * len(detections_xyxy), detection_labels)
+    if gt_future_xy is not None:
+        draw_corridor(image, gt_future_xy, T_cam_ego, K, GT_RGB, label="GT")
+    for xy in samples_xy:
+        draw_corridor(image, xy, T_cam_ego, K, PRED_RGB, alpha=0.0, thickness=1, dot_every=100)
+    if compare_xy is not None:
+        draw_corridor(image, compare_xy, T_cam_ego, K, COMPARE_RGB, label="B")
+    if pred_xy is not None:
+        draw_corridor(image, pred_xy, T_cam_ego, K, PRED_RGB, label="pred")
+    return image

@@ -1,0 +1,139 @@
+"""`openemma-eval`: Table 1 for any backbone over a nuScenes split, and `openemma-eval compare A B`.
+
+    openemma-eval --out runs/kinematic                                     # the demo dataset
+    openemma-eval --dataroot /data/nuscenes --version v1.0-trainval --split val \\
+        --backbone openai-compatible --model Qwen/Qwen2-VL-7B-Instruct \\
+        --base-url http://127.0.0.1:8000/v1 --concurrency 16 --out runs/qwen2vl
+    openemma-eval compare runs/kinematic runs/qwen2vl
+"""
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import tyro
+
+from .backbones import BackboneError, load_backbone
+from .compare import compare, load_results
+from .data import DatasetError, open_dataset
+from .evaluate import (RESULTS, ResultsFile, eligible_samples, identity, run_samples, select_scenes,
+                       summary_markdown, write_summary)
+from .planner import Planner
+from .prompts import PromptError, PromptSet
+from .records import plan_record
+
+
+@dataclasses.dataclass
+class EvalArgs:
+    """Plan every eligible keyframe of a split and write results.jsonl, summary.json and summary.md."""
+    out: Path = Path("runs/eval")
+    """Output folder; running again into it resumes (samples already there are skipped)."""
+    dataroot: Path | None = None
+    """nuScenes dataroot; default: the bundled synthetic demo dataset."""
+    version: str = "v1.0-mini"
+    split: str | None = None
+    """An official devkit split: mini_val, mini_train, val (150 scenes), train, test, ..."""
+    scenes: tuple[str, ...] = ()
+    """Explicit scene names (instead of --split); neither: every scene of the dataroot."""
+    backbone: str = "kinematic"
+    model: str | None = None
+    base_url: str | None = None
+    api_key_env: str | None = None
+    max_new_tokens: int | None = None
+    method: str = "openemma"
+    """openemma (chain of thought, then speed/curvature) or zero-shot."""
+    prompts: Path | None = None
+    """A prompt-set YAML file; default: the built-in set."""
+    concurrency: int = 1
+    """Samples planned at once (API backends: requests in flight are capped at this number too)."""
+    retries: int = 2
+    min_past: int = 10
+    min_future: int = 10
+    limit: int | None = None
+    """Plan at most this many eligible samples (for a quick look)."""
+    progress: bool = True
+
+
+def _backbone_options(args: EvalArgs) -> dict:
+    opts = dict(model=args.model, base_url=args.base_url, api_key_env=args.api_key_env,
+                max_new_tokens=args.max_new_tokens)
+    if args.concurrency > 1 and args.backbone in ("gpt-4o", "openai-compatible"):
+        opts["max_concurrency"] = args.concurrency
+    return {k: v for k, v in opts.items() if v is not None}
+
+
+def run(args: EvalArgs) -> int:
+    if args.dataroot is None:
+        from .data import demo_dataroot
+        ds = open_dataset(demo_dataroot(), "v1.0-mini")
+    else:
+        ds = open_dataset(args.dataroot, args.version)
+    prompts = PromptSet.load(args.prompts) if args.prompts else PromptSet.default()
+    scenes = select_scenes(ds, args.split, args.scenes)
+    elig = eligible_samples(ds, scenes, args.min_past, args.min_future)
+    samples = elig.samples[: args.limit] if args.limit else elig.samples
+    backbone = load_backbone(args.backbone, **_backbone_options(args))
+    try:
+        planner = Planner(backbone, prompts, args.method, retries=args.retries)
+        settings: dict = {}
+        results = ResultsFile(args.out / RESULTS)
+        ident = identity({"backbone": backbone.name, "method": args.method, "prompt_hash": prompts.hash,
+                          "settings": settings})
+        print(f"{len(scenes)} scenes, {elig.n_keyframes} keyframes, {len(elig.samples)} eligible "
+              f"(>= {args.min_past} past and >= {args.min_future} future keyframes), planning {len(samples)} "
+              f"with {backbone.name} / {args.method} / prompts {prompts.hash}", flush=True)
+
+        def plan_one(scene: str, token: str) -> dict:
+            frame, motion = ds.frame(token), ds.ego_motion(token)
+            return plan_record(token, scene, motion, planner.plan(frame, motion), settings)
+
+        totals = run_samples(samples, plan_one, results, ident, args.concurrency, args.progress)
+        results.close()
+    finally:
+        backbone.close()
+    rows = write_summary(args.out, results.records)
+    print(summary_markdown(rows))
+    stage = ", ".join(f"{k} {v:.1f} s" for k, v in totals.stage_seconds.items()) or "–"
+    print(f"planned {totals.n_planned}, already done {totals.n_skipped_done}, errors {totals.n_errors}, "
+          f"in {totals.wall_seconds:.1f} s; time per stage (summed): {stage}; "
+          f"{totals.completion_tokens} tokens generated ({totals.tokens_per_s:.1f} tokens/s)")
+    for line in totals.errors[:5]:
+        print(f"  error: {line}", file=sys.stderr)
+    print(f"wrote {args.out / RESULTS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}")
+    return 1 if totals.n_errors else 0
+
+
+@dataclasses.dataclass
+class CompareArgs:
+    """Pair two evaluations by sample and report which samples got better or worse."""
+    a: tyro.conf.Positional[Path]
+    b: tyro.conf.Positional[Path]
+    select_a: str | None = None
+    """When A's file holds several experiments: a substring of the one to use."""
+    select_b: str | None = None
+    convention: str = "stp3"
+    top: int = 10
+
+
+def compare_main(args: CompareArgs) -> int:
+    a, name_a = load_results(args.a, args.select_a)
+    b, name_b = load_results(args.b, args.select_b)
+    print(compare(a, b, name_a, name_b, args.convention).markdown(args.top))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        if argv[:1] == ["compare"]:
+            code = compare_main(tyro.cli(CompareArgs, args=argv[1:], prog="openemma-eval compare"))
+        else:
+            code = run(tyro.cli(EvalArgs, args=argv, prog="openemma-eval"))
+    except (DatasetError, BackboneError, PromptError, FileNotFoundError, ValueError) as exc:
+        sys.exit(f"openemma-eval: {exc}")
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()

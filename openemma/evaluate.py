@@ -1,0 +1,255 @@
+"""Batch evaluation: the planner over a split, one results line per sample, Table 1 from the lines.
+
+`results.jsonl` is append-only: each line is written whole and flushed, so a kill loses at most
+the samples in flight; a line cut by a kill is dropped when the file is reopened. Running again
+skips every sample already in the file for the same run identity (backbone, method, prompt
+hash, settings), so one output folder can hold several backbones or settings side by side.
+The summary is always recomputed from the file, never from memory.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+import time
+from collections import defaultdict
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Mapping
+
+from nuscenes.utils.splits import create_splits_scenes
+
+from .data import Dataset, DatasetError
+from .metrics import CONVENTIONS, summarize
+from .records import dumps, json_safe, read_jsonl
+
+RESULTS = "results.jsonl"
+SUMMARY_JSON = "summary.json"
+SUMMARY_MD = "summary.md"
+IDENTITY = ("backbone", "method", "prompt_hash", "settings")
+
+
+def identity(record: Mapping) -> tuple:
+    """What makes two results lines the same experiment (one Table 1 row)."""
+    return (record["backbone"], record["method"], record["prompt_hash"],
+            json.dumps(record.get("settings") or {}, sort_keys=True))
+
+
+# --- which samples --------------------------------------------------------------------------------------
+def select_scenes(ds: Dataset, split: str | None = None, scenes: Iterable[str] | None = None) -> list[str]:
+    """Scene names of an official devkit split, an explicit list, or (neither) every scene of the dataroot."""
+    present = [s.name for s in ds.scenes()]
+    if scenes:
+        scenes = list(scenes)
+        missing = [s for s in scenes if s not in present]
+        if missing:
+            raise DatasetError(f"scenes not in {ds.version}: {missing}")
+        return scenes
+    if split is None:
+        return present
+    splits = create_splits_scenes()
+    if split not in splits:
+        raise DatasetError(f"unknown split {split!r}; the devkit's splits are {sorted(splits)}")
+    chosen = [s for s in present if s in set(splits[split])]
+    if not chosen:
+        raise DatasetError(f"no scene of split {split!r} ({len(splits[split])} scenes) is in {ds.dataroot} "
+                           f"({ds.version}); it holds {present[:5]}...")
+    return chosen
+
+
+@dataclass
+class Eligibility:
+    samples: list[tuple[str, str]]  # (scene_name, sample_token) in scene and time order
+    n_keyframes: int
+    n_too_short: int  # keyframes without enough past or future
+
+
+def eligible_samples(ds: Dataset, scene_names: list[str], min_past: int = 10, min_future: int = 10) -> Eligibility:
+    """Keyframes with `min_past` keyframes of history and `min_future` of ground truth (the paper's windows)."""
+    samples, total = [], 0
+    for scene in scene_names:
+        tokens = ds.sample_tokens(scene)
+        total += len(tokens)
+        samples += [(scene, t) for i, t in enumerate(tokens) if i >= min_past and len(tokens) - 1 - i >= min_future]
+    return Eligibility(samples, total, total - len(samples))
+
+
+# --- the results file ---------------------------------------------------------------------------------------
+class ResultsFile:
+    """Append-only, resumable results.jsonl; thread-safe `write`."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._drop_partial_tail()
+        self.records, self.n_bad_lines = read_jsonl(self.path) if self.path.exists() else ([], 0)
+        self._done = {(identity(r), r["sample_token"]) for r in self.records}
+        self._lock = threading.Lock()
+        self._fh = open(self.path, "a", encoding="utf-8")
+
+    def _drop_partial_tail(self) -> None:
+        """A kill during a write leaves a line without its newline: cut it so appends stay whole lines."""
+        if not self.path.exists() or self.path.stat().st_size == 0:
+            return
+        with open(self.path, "rb+") as fh:
+            data = fh.read()
+            if data.endswith(b"\n"):
+                return
+            fh.truncate(data.rfind(b"\n") + 1)
+
+    def done(self, ident: tuple, sample_token: str) -> bool:
+        return (ident, sample_token) in self._done
+
+    def write(self, record: dict) -> None:
+        line = dumps(record) + "\n"
+        with self._lock:
+            self._fh.write(line)
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self.records.append(json.loads(line))
+            self._done.add((identity(record), record["sample_token"]))
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+# --- Table 1 ---------------------------------------------------------------------------------------------------
+def summary_rows(records: list[dict]) -> list[dict]:
+    """One row per (experiment, convention) with the Table 1 columns and every count."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        groups[identity(r)].append(r)
+    rows = []
+    for (backbone, method, prompt_hash, settings), recs in sorted(groups.items()):
+        for conv in CONVENTIONS:
+            s = summarize(recs, conv)
+            unparsable = sum(1 for r in recs if r.get("status") in ("none", "invalid"))
+            rows.append({"method": method, "backbone": backbone, "prompt_hash": prompt_hash,
+                         "settings": json.loads(settings), "convention": conv,
+                         "l2_1s": s.l2_1s, "l2_2s": s.l2_2s, "l2_3s": s.l2_3s, "l2_avg": s.l2_avg,
+                         "failure_rate": s.failure_rate, "n_samples": s.n_samples, "n_scored": s.n_scored,
+                         "n_failed": s.n_failed, "n_unparsed": s.n_unparsed, "n_unparsable_status": unparsable})
+    return rows
+
+
+def _cell(v: float, pct: bool = False) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "–"
+    return f"{100 * v:.1f}%" if pct else f"{v:.2f}"
+
+
+def summary_markdown(rows: list[dict]) -> str:
+    """Table 1's layout, one table per metric convention."""
+    out = []
+    for conv, title in (("stp3", "ST-P3 convention (the paper's: mean L2 up to t)"),
+                        ("uniad", "UniAD convention (L2 at t)")):
+        out += [f"### {title}", "",
+                "| Method | Backbone | Prompts | Settings | L2 1 s (m) | L2 2 s (m) | L2 3 s (m) | L2 avg (m) "
+                "| Failure rate | Samples | Failed | Unparsed |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            if r["convention"] != conv:
+                continue
+            settings = ", ".join(f"{k}={v}" for k, v in r["settings"].items()) or "–"
+            out.append(f"| {r['method']} | {r['backbone']} | {r['prompt_hash'][:8]} | {settings} | {_cell(r['l2_1s'])} "
+                       f"| {_cell(r['l2_2s'])} | {_cell(r['l2_3s'])} | {_cell(r['l2_avg'])} "
+                       f"| {_cell(r['failure_rate'], True)} | {r['n_samples']} | {r['n_failed']} | {r['n_unparsed']} |")
+        out.append("")
+    out.append("L2 is averaged over samples that were parsed, reach 3 s and did not fail; a sample fails when its "
+               "L2 at 1 s exceeds 10 m; failure rate = failed / scored; unparsed samples (no or invalid answer, "
+               "or shorter than 3 s) are counted on their own and enter no average.")
+    return "\n".join(out) + "\n"
+
+
+def write_summary(out_dir: Path, records: list[dict]) -> list[dict]:
+    rows = summary_rows(records)
+    (out_dir / SUMMARY_JSON).write_text(json.dumps(json_safe(rows), indent=1, allow_nan=False) + "\n")
+    (out_dir / SUMMARY_MD).write_text(summary_markdown(rows))
+    return rows
+
+
+# --- running ------------------------------------------------------------------------------------------------
+@dataclass
+class RunTotals:
+    """Counts and timings of one `run_samples` call (printed at the end of an evaluation)."""
+    n_eligible: int = 0
+    n_skipped_done: int = 0
+    n_planned: int = 0
+    n_errors: int = 0
+    stage_seconds: dict = field(default_factory=lambda: defaultdict(float))
+    completion_tokens: int = 0
+    generate_seconds: float = 0.0
+    wall_seconds: float = 0.0
+    errors: list[str] = field(default_factory=list)
+
+    @property
+    def tokens_per_s(self) -> float:
+        return self.completion_tokens / self.generate_seconds if self.generate_seconds > 0 else math.nan
+
+
+def _account(totals: RunTotals, record: dict, lock: threading.Lock) -> None:
+    with lock:
+        totals.n_planned += 1
+        for name, st in (record.get("stages") or {}).items():
+            totals.stage_seconds[name] += st.get("seconds") or 0.0
+            if st.get("completion_tokens"):
+                totals.completion_tokens += int(st["completion_tokens"])
+                totals.generate_seconds += st.get("seconds") or 0.0
+
+
+def run_samples(samples: list[tuple[str, str]], plan_one: Callable[[str, str], dict], results: ResultsFile,
+                ident: tuple, concurrency: int = 1, progress: bool = True, max_consecutive_errors: int = 10,
+                on_record: Callable[[dict], None] | None = None) -> RunTotals:
+    """Plan every sample not yet in `results` with `concurrency` workers; write each record as it comes.
+
+    `plan_one(scene_name, sample_token)` returns a results record. An exception in one sample is
+    counted and reported (the sample is retried by the next run); after `max_consecutive_errors`
+    in a row the run stops, since the backbone is then most likely unreachable.
+    """
+    from tqdm.auto import tqdm
+
+    totals = RunTotals(n_eligible=len(samples))
+    todo = [(scene, tok) for scene, tok in samples if not results.done(ident, tok)]
+    totals.n_skipped_done = len(samples) - len(todo)
+    lock, stop = threading.Lock(), threading.Event()
+    consecutive = [0]
+    bar = tqdm(total=len(todo), disable=not progress, unit="sample", dynamic_ncols=True, desc="planning")
+    t0 = time.perf_counter()
+
+    def work(item: tuple[str, str]) -> None:
+        if stop.is_set():
+            return
+        scene, token = item
+        try:
+            record = plan_one(scene, token)
+        except Exception as exc:  # noqa: BLE001 - counted, reported, retried by the next run
+            with lock:
+                totals.n_errors += 1
+                consecutive[0] += 1
+                totals.errors.append(f"{token}: {type(exc).__name__}: {exc}")
+                if consecutive[0] >= max_consecutive_errors:
+                    stop.set()
+            bar.update(1)
+            return
+        results.write(record)
+        _account(totals, record, lock)
+        with lock:
+            consecutive[0] = 0
+        if on_record is not None:
+            on_record(record)
+        bar.update(1)
+        bar.set_postfix(planned=totals.n_planned, errors=totals.n_errors, refresh=False)
+
+    try:
+        if concurrency <= 1:
+            for item in todo:
+                work(item)
+        else:
+            with ThreadPoolExecutor(max_workers=concurrency, thread_name_prefix="eval") as pool:
+                list(pool.map(work, todo))
+    finally:
+        bar.close()
+        totals.wall_seconds = time.perf_counter() - t0
+    return totals

@@ -1,0 +1,87 @@
+"""A real HTTP server on 127.0.0.1 speaking the OpenAI chat-completions protocol, for tests.
+
+It records every request (lower-cased headers and JSON body), can play scripted failures first (status,
+body, headers), answers the rest with `reply(body) -> text`, and counts concurrent requests.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import pytest
+
+
+class ChatServer:
+    def __init__(self):
+        self.requests: list[dict] = []
+        self.script: list[tuple[int, dict, dict]] = []  # played first, one per request
+        self.reply = lambda body: "Final answer: " + ", ".join("[5.0, 0.01]" for _ in range(10))
+        self.delay_s = 0.0
+        self.in_flight = self.max_in_flight = 0
+        self._lock = threading.Lock()
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args):  # keep pytest output clean
+                pass
+
+            def do_POST(self):
+                body = json.loads(self.rfile.read(int(self.headers.get("content-length", 0))) or b"{}")
+                with server._lock:
+                    server.requests.append({"path": self.path, "body": body,
+                                            "headers": {k.lower(): v for k, v in self.headers.items()}})
+                    server.in_flight += 1
+                    server.max_in_flight = max(server.max_in_flight, server.in_flight)
+                    scripted = server.script.pop(0) if server.script else None
+                try:
+                    time.sleep(server.delay_s)
+                    if scripted:
+                        status, payload, headers = scripted
+                    else:
+                        text = server.reply(body)
+                        status, headers = 200, {}
+                        payload = {"id": "chatcmpl-test", "object": "chat.completion", "created": int(time.time()),
+                                   "model": body.get("model"),
+                                   "choices": [{"index": 0, "finish_reason": "stop",
+                                                "message": {"role": "assistant", "content": text}}],
+                                   "usage": {"prompt_tokens": 11, "completion_tokens": len(text.split()),
+                                             "total_tokens": 11 + len(text.split())}}
+                    data = json.dumps(payload).encode()
+                    self.send_response(status)
+                    self.send_header("content-type", "application/json")
+                    self.send_header("content-length", str(len(data)))
+                    for k, v in headers.items():
+                        self.send_header(k, v)
+                    self.end_headers()
+                    self.wfile.write(data)
+                except (BrokenPipeError, ConnectionResetError):  # the client gave up (timeout tests)
+                    pass
+                finally:
+                    with server._lock:
+                        server.in_flight -= 1
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.httpd.daemon_threads = True
+        self.thread = threading.Thread(target=self.httpd.serve_forever, args=(0.05,), daemon=True)
+        self.thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+
+    def close(self):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+def error(status: int, message: str, headers: dict | None = None) -> tuple[int, dict, dict]:
+    return status, {"error": {"message": message, "type": "test", "code": status}}, headers or {}
+
+
+@pytest.fixture
+def chat_server():
+    server = ChatServer()
+    yield server
+    server.close()

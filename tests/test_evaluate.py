@@ -1,0 +1,173 @@
+"""openemma-eval: every sample accounted for, Table 1 recomputed independently, resumable, concurrent."""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from openemma.compare import compare, load_results
+from openemma.eval_cli import EvalArgs, run
+from openemma.evaluate import RESULTS, ResultsFile, eligible_samples, select_scenes
+from openemma.data import DatasetError, open_dataset
+
+from .browser import wait_until
+from .chat_server import chat_server  # noqa: F401  (fixture)
+from .dataroots import write_motion_dataroot
+from .plan_frames import road_image
+
+# 26 keyframes: braking then a left turn, so that constant-speed continuation is wrong at places
+SPEEDS = np.array([10.0] * 8 + [9.0, 8.0, 7.0, 6.0, 5.0, 5.0, 5.0, 5.5, 6.0, 6.5, 7.0, 7.0, 7.0, 7.0, 7.0, 7.0, 7.0])
+CURVS = np.array([0.0] * 12 + [0.02, 0.04, 0.05, 0.05, 0.04, 0.02] + [0.0] * 7)
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    r = tmp_path_factory.mktemp("evalroot")
+    write_motion_dataroot(r, SPEEDS, CURVS)
+    cam = r / "samples" / "CAM_FRONT"
+    cam.mkdir(parents=True)
+    for i in range(len(SPEEDS) + 1):  # API backbones send the image
+        Image.fromarray(road_image(i, (320, 180))).save(cam / f"{i:03d}.jpg")
+    return r
+
+
+def independent_l2(pred, gt):
+    """Table 1's numbers computed here from scratch (ST-P3: mean of per-step errors up to t)."""
+    pred, gt = np.asarray(pred, float), np.asarray(gt, float)
+    if len(pred) < 6 or len(gt) < 6:
+        return None
+    e = np.sqrt(((pred[:6] - gt[:6]) ** 2).sum(axis=1))
+    l1, l2, l3 = e[:2].mean(), e[:4].mean(), e[:6].mean()
+    return l1, l2, l3, (l1 + l2 + l3) / 3
+
+
+def test_kinematic_table_recomputed_from_results(root, tmp_path):
+    out = tmp_path / "kin"
+    assert run(EvalArgs(out=out, dataroot=root, progress=False)) == 0
+    lines = [json.loads(l) for l in (out / RESULTS).read_text().splitlines()]
+    n_keyframes = len(SPEEDS) + 1
+    assert len(lines) == n_keyframes - 20  # 10 past and 10 future keyframes needed
+    assert len({l["sample_token"] for l in lines}) == len(lines)
+    for l in lines:  # every DESIGN.md field is there
+        for key in ("sample_token", "scene_name", "backbone", "method", "prompt_hash", "status", "pairs",
+                    "trajectory_xy", "gt_future_xy", "l2", "stages"):
+            assert key in l
+    scores = [independent_l2(l["trajectory_xy"], l["gt_future_xy"]) for l in lines]
+    kept = [s for s in scores if s is not None and s[0] <= 10.0]
+    expect = np.mean(kept, axis=0)
+    (row,) = [r for r in json.loads((out / "summary.json").read_text()) if r["convention"] == "stp3"]
+    assert (row["l2_1s"], row["l2_2s"], row["l2_3s"], row["l2_avg"]) == pytest.approx(tuple(expect), rel=1e-9)
+    assert row["n_samples"] == len(lines) and row["n_unparsed"] == 0
+    assert row["l2_3s"] > 0.3  # braking and turning: continuing the history is visibly wrong
+    md = (out / "summary.md").read_text()
+    assert f"| openemma | kinematic | {row['prompt_hash'][:8]} |" in md
+
+
+def test_rerun_skips_done_samples_and_a_cut_line_is_dropped(root, tmp_path):
+    out = tmp_path / "resume"
+    run(EvalArgs(out=out, dataroot=root, progress=False, limit=3))
+    path = out / RESULTS
+    first = path.read_text().splitlines()
+    assert len(first) == 3
+    with open(path, "a") as fh:  # what a kill in the middle of a write leaves
+        fh.write(first[0][: len(first[0]) // 2])
+    run(EvalArgs(out=out, dataroot=root, progress=False))
+    lines = path.read_text().splitlines()
+    tokens = [json.loads(l)["sample_token"] for l in lines]  # every line parses
+    assert len(tokens) == len(set(tokens)) == len(SPEEDS) + 1 - 20
+    assert lines[:3] == first
+
+
+def test_zero_shot_is_another_row_in_the_same_folder(root, tmp_path):
+    out = tmp_path / "two"
+    run(EvalArgs(out=out, dataroot=root, progress=False))
+    run(EvalArgs(out=out, dataroot=root, progress=False, method="zero-shot"))
+    rows = json.loads((out / "summary.json").read_text())
+    assert sorted({(r["method"], r["convention"]) for r in rows}) == [
+        ("openemma", "stp3"), ("openemma", "uniad"), ("zero-shot", "stp3"), ("zero-shot", "uniad")]
+    with pytest.raises(ValueError, match="several experiments match"):
+        load_results(out)
+    a, _ = load_results(out, "openemma")
+    b, _ = load_results(out, "zero-shot")
+    c = compare(a, b)
+    assert len(c.rows) == len(a) and c.counts["same"] == len(a)  # the kinematic baseline ignores stage 1
+    assert "paired samples: 6" in c.markdown()
+
+
+def test_splits_and_eligibility(root):
+    ds = open_dataset(root)
+    assert select_scenes(ds) == ["scene-test"]
+    with pytest.raises(DatasetError, match="unknown split 'nope'"):
+        select_scenes(ds, "nope")
+    with pytest.raises(DatasetError, match="no scene of split 'mini_val'"):
+        select_scenes(ds, "mini_val")
+    e = eligible_samples(ds, ["scene-test"], 10, 10)
+    assert e.n_keyframes == len(SPEEDS) + 1 and len(e.samples) == e.n_keyframes - 20
+    assert len(eligible_samples(ds, ["scene-test"], 0, 6).samples) == e.n_keyframes - 6
+
+
+def test_results_file_is_whole_lines_under_threads(tmp_path):
+    rf = ResultsFile(tmp_path / RESULTS)
+    import threading
+    rec = {"sample_token": "x", "scene_name": "s", "backbone": "b", "method": "m", "prompt_hash": "h", "settings": {},
+           "payload": "y" * 10000}
+    threads = [threading.Thread(target=lambda i=i: rf.write({**rec, "sample_token": str(i)})) for i in range(20)]
+    [t.start() for t in threads]
+    [t.join() for t in threads]
+    rf.close()
+    lines = (tmp_path / RESULTS).read_text().splitlines()
+    assert sorted(json.loads(l)["sample_token"] for l in lines) == sorted(str(i) for i in range(20))
+
+
+def _api_args(root, out, server, **kw):
+    return EvalArgs(out=out, dataroot=root, progress=False, backbone="openai-compatible", model="test-model",
+                    base_url=server.url, **kw)
+
+
+def test_concurrency_caps_requests_in_flight_and_plans_every_sample_once(root, tmp_path, chat_server):
+    chat_server.delay_s = 0.05
+    n = 3
+    assert run(_api_args(root, tmp_path / "api", chat_server, concurrency=n, min_past=0, min_future=0)) == 0
+    lines = [json.loads(l) for l in (tmp_path / "api" / RESULTS).read_text().splitlines()]
+    assert len(lines) == len(SPEEDS) + 1
+    assert len({l["sample_token"] for l in lines}) == len(lines)
+    assert 1 < chat_server.max_in_flight <= n
+    assert len(chat_server.requests) == 4 * len(lines)  # 3 stage-1 questions + stage 2, no retries
+    assert all(l["status"] == "complete" for l in lines)
+
+
+def test_killed_run_resumes_with_every_sample_exactly_once(root, tmp_path, chat_server):
+    chat_server.delay_s = 0.2
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "openemma.eval_cli", "--out", str(out), "--dataroot", str(root), "--no-progress",
+           "--backbone", "openai-compatible", "--model", "test-model", "--base-url", chat_server.url, "--concurrency", "2",
+           "--min-past", "0", "--min-future", "0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    results = out / RESULTS
+    try:
+        wait_until(lambda: results.exists() and len(results.read_text().splitlines()) >= 3, timeout_s=120,
+                   what="a few results lines")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    n_before = len(results.read_text().splitlines())
+    assert n_before < len(SPEEDS) + 1  # really killed mid-run
+    chat_server.delay_s = 0.0
+    assert run(_api_args(root, out, chat_server, concurrency=2, min_past=0, min_future=0)) == 0
+    tokens = [json.loads(l)["sample_token"] for l in results.read_text().splitlines()]
+    assert len(tokens) == len(set(tokens)) == len(SPEEDS) + 1
+
+
+def test_unreachable_server_stops_with_errors_and_writes_nothing(root, tmp_path):
+    from .browser import free_port
+    args = EvalArgs(out=tmp_path / "down", dataroot=root, progress=False, backbone="openai-compatible", model="m",
+                    base_url=f"http://127.0.0.1:{free_port()}/v1", min_past=0, min_future=0)
+    assert run(args) == 1
+    assert (tmp_path / "down" / RESULTS).read_text() == ""

@@ -1,0 +1,191 @@
+"""parse_speed_curvature: every answer shape models write, the history echo, limits, and any string at all."""
+import json
+import math
+import time
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from openemma.parsing import (MAX_ABS_CURVATURE_PER_M, SPEED_RANGE_MPS, STATUSES, ParseResult,
+                              parse_speed_curvature)
+
+PAIRS = [(5.0 + 0.25 * i, round(0.002 * i - 0.006, 4)) for i in range(10)]
+MINUS = "\u2212"
+
+
+def _flat(pairs):
+    return [v for p in pairs for v in p]
+
+
+def _fmt(s, k):
+    return f"[{s}, {k}]"
+
+
+FORMATS = {
+    "final answer, nested list": "Reasoning first.\nFinal answer: [" + ", ".join(_fmt(s, k) for s, k in PAIRS) + "]",
+    "tuples after Answer:": "Answer: " + ", ".join(f"({s}, {k})" for s, k in PAIRS),
+    "markdown bold marker and code fence": "**Final Answer:**\n```\n" + "\n".join(_fmt(s, k) for s, k in PAIRS) + "\n```",
+    "markdown bullets": "Prediction:\n" + "\n".join(f"- ({s}, {k})" for s, k in PAIRS),
+    "numbered list with units": "\n".join(f"{i + 1}. ({s} m/s, {k} 1/m)" for i, (s, k) in enumerate(PAIRS)),
+    "latex left/right": r"\[ \left[ " + r", \; ".join(rf"\left( {s}, {k} \right)" for s, k in PAIRS) + r" \right] \]",
+    "latex inline": r"The plan is \(" + ", ".join(rf"\left[{s}, {k}\right]" for s, k in PAIRS) + r"\).",
+    "json list of lists": json.dumps([list(p) for p in PAIRS]),
+    "json objects": json.dumps([{"speed": s, "curvature": k} for s, k in PAIRS]),
+    "keyed prose": "; ".join(f"speed = {s} m/s, curvature = {k}" for s, k in PAIRS),
+    "parallel lists": ("speeds (m/s): [" + ", ".join(str(s) for s, _ in PAIRS) + "]\n"
+                       "curvatures (1/m): [" + ", ".join(str(k) for _, k in PAIRS) + "]"),
+    "unicode minus": "Final answer: " + ", ".join(_fmt(s, str(k).replace("-", MINUS)) for s, k in PAIRS),
+    "exponents": "Final answer: " + ", ".join(f"[{s:.3e}, {k:.3e}]" for s, k in PAIRS),
+    "latex times ten": "Final answer: " + ", ".join(f"[{s}, {k * 1000:g} \\times 10^{{-3}}]" for s, k in PAIRS),
+    "space separated numpy style": "Final answer: [" + " ".join(f"[{s} {k}]" for s, k in PAIRS) + "]",
+}
+
+
+@pytest.mark.parametrize("name", FORMATS)
+def test_every_answer_shape_gives_the_ten_pairs(name):
+    r = parse_speed_curvature(FORMATS[name])
+    assert r.status == "complete", (name, r.message)
+    assert _flat(r.pairs) == pytest.approx(_flat(PAIRS), abs=1e-9)
+
+
+def test_the_answer_after_the_final_marker_wins_over_pairs_in_the_reasoning():
+    text = ("If I kept [9.0, 0.1] for a while I would hit the car, so no.\n"
+            "Final answer: " + ", ".join(_fmt(s, k) for s, k in PAIRS))
+    assert parse_speed_curvature(text).pairs == PAIRS
+    # a marker with nothing after it falls back to the text
+    assert parse_speed_curvature(", ".join(_fmt(s, k) for s, k in PAIRS) + "\nFinal answer: see above").status == "complete"
+
+
+def test_without_marker_the_last_complete_block_is_the_answer():
+    decoy = "Option A: " + ", ".join(_fmt(1.0, 0.0) for _ in range(10))
+    text = decoy + "\nI pick option B: " + ", ".join(_fmt(s, k) for s, k in PAIRS)
+    assert parse_speed_curvature(text).pairs == PAIRS
+
+
+def test_span_points_at_the_answer_in_the_original_text():
+    text = FORMATS["unicode minus"]
+    r = parse_speed_curvature(text)
+    start, end = r.span
+    assert text[start] == "[" and text[end - 1] == "]" and str(PAIRS[-1][0]) in text[start:end]
+
+
+HISTORY = [(4.0, 0.0), (4.2, 0.001), (4.4, 0.002), (4.6, 0.002), (4.8, 0.002)]
+
+
+def test_pairs_repeating_the_history_are_not_the_answer():
+    hist_text = ", ".join(_fmt(s, k) for s, k in HISTORY)
+    answer = ", ".join(_fmt(s, k) for s, k in PAIRS)
+    # the model restates its input, then answers (the original code took the restated history)
+    r = parse_speed_curvature(f"You drove {hist_text}. So next: {answer}", history=HISTORY)
+    assert r.status == "complete" and r.pairs == PAIRS and "history" in r.message
+    # glued into one list
+    r = parse_speed_curvature(f"[{hist_text}, {answer}]", history=HISTORY)
+    assert r.pairs == PAIRS
+    # rounded when restated
+    rounded = ", ".join(f"[{s:.1f}, {k:.3f}]" for s, k in HISTORY)
+    assert parse_speed_curvature(f"History {rounded}; plan {answer}", history=HISTORY).pairs == PAIRS
+    # nothing but the history: no answer
+    r = parse_speed_curvature(f"The car drove {hist_text}.", history=HISTORY)
+    assert r.status == "none" and "repeat the given history" in r.message
+    # without the history argument the same text is a partial answer
+    assert parse_speed_curvature(f"The car drove {hist_text}.").status == "partial"
+
+
+def test_constant_motion_equal_to_the_history_is_still_an_answer():
+    const = [(6.0, 0.0)] * 10
+    text = ", ".join(_fmt(s, k) for s, k in const)
+    assert parse_speed_curvature("Final answer: " + text, history=const).status == "complete"
+    assert parse_speed_curvature(f"History {text}. Final answer: {text}", history=const).status == "complete"
+    assert parse_speed_curvature(f"History {text}. I keep it: {text}", history=const).status == "complete"
+    # a constant answer longer than a constant history is not cut by the echo rule
+    assert parse_speed_curvature("Final answer: " + text, history=[(6.0, 0.0)] * 5).status == "complete"
+
+
+@pytest.mark.parametrize("bad, why", [
+    ("[70.0, 0.01]", "speed 70"), ("[-1.0, 0.01]", "speed -1"), ("[5.0, 0.9]", "curvature 0.9"),
+    ("[nan, 0.0]", "not finite"), ("[5.0, inf]", "not finite"), ("[1e999, 0.0]", "not finite"),
+    ("[5.0, -∞]", "not finite"),
+])
+def test_absurd_or_non_finite_values_are_invalid_not_passed_on(bad, why):
+    text = "Final answer: " + ", ".join([_fmt(s, k) for s, k in PAIRS[:4]] + [bad] + [_fmt(s, k) for s, k in PAIRS[5:]])
+    r = parse_speed_curvature(text)
+    assert r.status == "invalid" and r.pairs == [] and why in r.message and "pair 5" in r.message
+
+
+def test_partial_none_and_extra_pairs():
+    r = parse_speed_curvature("Final answer: [[5.0, 0.0], [5.1, 0.0], [5.2, 0.0]]")
+    assert r.status == "partial" and len(r.pairs) == 3 and "3 of 10" in r.message
+    assert parse_speed_curvature("I would slow down a little and keep the lane.").status == "none"
+    assert parse_speed_curvature("").status == "none"
+    r = parse_speed_curvature("Final answer: " + ", ".join(_fmt(5.0, 0.0) for _ in range(12)))
+    assert r.status == "complete" and len(r.pairs) == 10 and "first 10 of 12" in r.message
+    assert parse_speed_curvature("[[1, 0]]", n_future=1).status == "complete"
+
+
+def test_non_text_input_gives_a_status():
+    assert parse_speed_curvature(None).status == "none"
+    assert parse_speed_curvature(b"Final answer: [[5.0, 0.0]]").status == "partial"
+    assert parse_speed_curvature(12345).status == "invalid"
+    assert parse_speed_curvature("[1, 0]", history=[("x", None)]).status == "invalid"
+
+
+def test_long_adversarial_text_is_fast():
+    texts = ["[" + "1" * 50_000, "[1" + " " * 50_000 + "x", "speed: [" + "1, " * 20_000 + "x",
+             "final answer " * 5_000 + "[1, 2" * 5_000, "(" * 30_000 + "1, 2", "speed = 1 " + " " * 50_000 + ",x"]
+    for text in texts:
+        t0 = time.perf_counter()
+        r = parse_speed_curvature(text)
+        assert r.status in STATUSES
+        assert time.perf_counter() - t0 < 2.0, text[:30]
+
+
+def _check_invariants(r: ParseResult):
+    assert isinstance(r, ParseResult) and r.status in STATUSES and isinstance(r.message, str) and r.message
+    if r.status == "complete":
+        assert len(r.pairs) == 10
+    elif r.status == "partial":
+        assert 1 <= len(r.pairs) < 10
+    else:
+        assert r.pairs == []
+    for s, k in r.pairs:
+        assert math.isfinite(s) and math.isfinite(k)
+        assert SPEED_RANGE_MPS[0] <= s <= SPEED_RANGE_MPS[1] and abs(k) <= MAX_ABS_CURVATURE_PER_M
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.text())
+def test_any_string_gives_a_result_and_never_raises(text):
+    _check_invariants(parse_speed_curvature(text))
+
+
+_answerish = st.text(alphabet="0123456789.,;-+eE[](){} \n:=\\$finalswerFINALSWERspeedcurvatu∞−", max_size=300)
+
+
+@settings(max_examples=400, deadline=None)
+@given(_answerish, st.lists(st.tuples(st.floats(-100, 100), st.floats(-1, 1)), max_size=12))
+def test_answer_like_strings_with_any_history_keep_the_invariants(text, history):
+    _check_invariants(parse_speed_curvature(text, history=history))
+
+
+_prose = st.text(alphabet="abcdefghijklmnopqrstuvwxyz .!?\n", max_size=80)
+_pair = st.tuples(st.floats(0, 60, allow_nan=False).map(lambda v: round(v, 3)),
+                  st.floats(-0.5, 0.5, allow_nan=False).map(lambda v: round(v, 5)))
+_STYLES = [
+    lambda ps: "[" + ", ".join(f"[{s}, {k}]" for s, k in ps) + "]",
+    lambda ps: ", ".join(f"({s}, {k})" for s, k in ps),
+    lambda ps: "\n".join(f"- [{s:.3f}, {k:.5f}]" for s, k in ps),
+    lambda ps: json.dumps([{"speed": s, "curvature": k} for s, k in ps]),
+    lambda ps: r"\left[ " + ", ".join(rf"\left({s}, {str(k).replace('-', MINUS)}\right)" for s, k in ps) + r" \right]",
+    lambda ps: ", ".join(f"[{s:e}, {k:e}]" for s, k in ps),
+]
+
+
+@settings(max_examples=300, deadline=None)
+@given(_prose, _prose, st.lists(_pair, min_size=10, max_size=10), st.sampled_from(range(len(_STYLES))),
+       st.booleans())
+def test_any_valid_answer_in_any_style_inside_prose_round_trips(before, after, pairs, style, marker):
+    text = before + ("\nFinal answer: " if marker else "\n") + _STYLES[style](pairs) + "\n" + after
+    r = parse_speed_curvature(text)
+    assert r.status == "complete", (text, r.message)
+    assert _flat(r.pairs) == pytest.approx(_flat(pairs), abs=1e-6)

@@ -1,0 +1,229 @@
+"""The planner end to end: kinematic default, the four tiny real models, an OpenAI-compatible server,
+batching of stage 1, retries, stage 2 alone, zero-shot, cancel."""
+import json
+import re
+import threading
+
+import numpy as np
+import pytest
+
+from openemma.backbones import Cancelled, load_backbone
+from openemma.backbones.kinematic import KinematicBackbone
+from openemma.data import Box3D, open_dataset
+from openemma.kinematics import integrate
+from openemma.parsing import STATUSES
+from openemma.planner import Planner, StageOutput
+from openemma.prompts import STAGE1_KEYS, PromptSet
+
+from .chat_server import chat_server  # noqa: F401  (fixture)
+from .dataroots import write_motion_dataroot
+from .plan_frames import CURVS, SPEEDS, write_planning_dataroot
+from .tiny_vlms import build_tiny_vlm, tiny_vlm, tiny_vlm_root  # noqa: F401  (fixtures)
+
+KEY_ENV = "OPENEMMA_TEST_API_KEY"
+ANSWER = "Final answer: [" + ", ".join(f"[{6 + 0.2 * i:.1f}, 0.01]" for i in range(10)) + "]"
+
+
+@pytest.fixture(scope="module")
+def ds(tmp_path_factory):
+    return open_dataset(write_planning_dataroot(tmp_path_factory.mktemp("planning")))
+
+
+def _at(ds, i):
+    token = ds.sample_tokens("scene-test")[i]
+    return ds.frame(token), ds.ego_motion(token)
+
+
+class RecordingKinematic(KinematicBackbone):
+    """The real kinematic backbone, remembering what each generate call was asked."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls = []
+
+    def generate(self, requests, cancel=None):
+        self.calls.append([r.context["stage"] for r in requests])
+        return super().generate(requests, cancel)
+
+
+def test_kinematic_plan_continues_the_last_step(ds):
+    frame, motion = _at(ds, 12)
+    r = Planner(load_backbone()).plan(frame, motion)
+    assert r.status == "complete" and r.retries == 0 and r.backbone == "kinematic" and r.method == "openemma"
+    assert list(r.stages) == [*STAGE1_KEYS, "trajectory"]
+    v, k = SPEEDS[11], CURVS[11]
+    assert r.pairs == [(pytest.approx(v), pytest.approx(k))] * 10
+    np.testing.assert_allclose(r.trajectory_xy, integrate([v] * 10, [k] * 10, 0.5), atol=1e-3)
+    history = "[" + ", ".join(f"[{s:.2f}, {c:.4f}]" for s, c in zip(SPEEDS[2:12], CURVS[2:12])) + "]"
+    assert history in r.stages["trajectory"].prompt and history in r.stages["driving_intent"].prompt
+    assert r.stages["trajectory"].system == PromptSet.default().prompts["system"]
+    assert r.intent == r.stages["driving_intent"].output and f"{v:.2f} m/s" in r.intent
+    assert r.prompt_hash == PromptSet.default().hash
+    assert json.loads(json.dumps(r.to_dict()))["stages"]["trajectory"]["status"] == "complete"
+
+
+def test_kinematic_never_decodes_the_image(tmp_path):
+    write_motion_dataroot(tmp_path, SPEEDS[:6], CURVS[:6])  # no image files at all
+    ds = open_dataset(tmp_path)
+    frame, motion = _at(ds, 3)
+    r = Planner(load_backbone()).plan(frame, motion)
+    assert r.status == "complete" and "image_rgb" not in vars(frame)
+    first = Planner(load_backbone()).plan(*_at(ds, 0))
+    assert "not available (this is the first keyframe" in first.stages["trajectory"].prompt
+    assert first.pairs == [(0.0, 0.0)] * 10 and np.allclose(first.trajectory_xy, 0)
+
+
+def test_stage1_is_one_batched_generate(ds):
+    frame, motion = _at(ds, 12)
+    for options, calls in [({}, [list(STAGE1_KEYS), ["trajectory"]]),
+                           ({"batch_stage1": False}, [[s] for s in STAGE1_KEYS] + [["trajectory"]]),
+                           ({"method": "zero-shot"}, [["trajectory"]])]:
+        bb = RecordingKinematic()
+        Planner(bb, **options).plan(frame, motion)
+        assert bb.calls == calls, options
+
+
+def test_each_tiny_model_through_the_whole_planner(ds, tiny_vlm):
+    frame, motion = _at(ds, 12)
+    bb = load_backbone("transformers", model=str(tiny_vlm), max_new_tokens=8, generate_kwargs={"min_new_tokens": 8})
+    stages_seen = []
+    r = Planner(bb, retries=1).plan(frame, motion, prev_intent="Keep the lane at 7 m/s.",
+                                    on_stage=lambda name, out: stages_seen.append(name))
+    assert stages_seen == [*STAGE1_KEYS, "trajectory"] and r.backbone == str(tiny_vlm)
+    for name, out in r.stages.items():
+        assert out.prompt_tokens > 50 and out.completion_tokens == 8 and out.seconds > 0, name
+    assert "Half a second ago your intent was: Keep the lane at 7 m/s." in r.stages["driving_intent"].prompt
+    for key in STAGE1_KEYS:  # stage 2 saw what stage 1 said
+        assert r.stages[key].output.strip() in r.stages["trajectory"].prompt
+    assert r.status in STATUSES and len(r.trajectory_xy) == len(r.pairs)
+    if r.status != "complete":  # random weights: the answer does not parse, so it was retried once
+        assert r.retries == 1 and [a.status for a in r.attempts][0] != "complete"
+    assert r.intent == r.stages["driving_intent"].output.strip()
+    sequential = Planner(bb, retries=0, batch_stage1=False).run_stage1(frame, motion, "Keep the lane at 7 m/s.")
+    assert {k: s.output for k, s in sequential.items()} == {k: r.stages[k].output for k in STAGE1_KEYS}
+    bb.close()
+
+
+def test_the_real_nuscenes_keyframe(real_sample_root, tiny_vlm_root):
+    ds = open_dataset(real_sample_root)
+    frame, motion = _at_real(ds)
+    bb = load_backbone("transformers", model=str(build_tiny_vlm("qwen2_vl", tiny_vlm_root)), max_new_tokens=4)
+    r = Planner(bb, retries=0).plan(frame, motion)
+    assert frame.image_rgb.shape == (900, 1600, 3) and r.stages["scene_description"].prompt_tokens > 50
+    assert "first keyframe of the scene" in r.stages["trajectory"].prompt
+    k = Planner(load_backbone()).plan(frame, motion)
+    assert k.status == "complete" and k.pairs == [(0.0, 0.0)] * 10
+
+
+def _at_real(ds):
+    (scene,) = ds.scenes()
+    token = ds.sample_tokens(scene.name)[0]
+    return ds.frame(token), ds.ego_motion(token)
+
+
+def _api(server, monkeypatch):
+    monkeypatch.setenv(KEY_ENV, "sk-test-planner")
+    return load_backbone("openai-compatible", model="m", base_url=server.url, api_key_env=KEY_ENV, backoff_s=0.01)
+
+
+def _stage_of(body):
+    text = body["messages"][-1]["content"][0]["text"]
+    return "trajectory" if "Final answer:" in text else "stage1"
+
+
+def test_retries_only_until_the_answer_parses(ds, chat_server, monkeypatch):
+    frame, motion = _at(ds, 12)
+    replies = iter(["I am not sure what to do.", ANSWER])
+    chat_server.reply = lambda body: "A scene." if _stage_of(body) == "stage1" else next(replies)
+    r = Planner(_api(chat_server, monkeypatch), retries=3).plan(frame, motion)
+    assert r.status == "complete" and r.retries == 1 and [a.status for a in r.attempts] == ["none", "complete"]
+    temps = [q["body"]["temperature"] for q in chat_server.requests if _stage_of(q["body"]) == "trajectory"]
+    assert temps == [0.0, 0.7]  # a retry samples; greedy would repeat the same unparsable answer
+    assert len(chat_server.requests) == 3 + 2 and r.stages["trajectory"] is r.attempts[1]
+    assert r.pairs[0] == (6.0, 0.01) and len(r.trajectory_xy) == 10
+
+
+def test_the_best_try_is_kept_when_none_parses(ds, chat_server, monkeypatch):
+    frame, motion = _at(ds, 12)
+    replies = iter(["no idea", "Final answer: [[5.0, 0.0], [5.0, 0.0], [5.0, 0.0]]", "Final answer: [[99, 0.0]]"])
+    chat_server.reply = lambda body: "A scene." if _stage_of(body) == "stage1" else next(replies)
+    r = Planner(_api(chat_server, monkeypatch), retries=2).plan(frame, motion)
+    assert r.retries == 2 and [a.status for a in r.attempts] == ["none", "partial", "invalid"]
+    assert r.status == "partial" and r.trajectory_xy.shape == (3, 2) and r.stages["trajectory"] is r.attempts[1]
+    chat_server.reply = lambda body: "nothing useful"
+    r = Planner(_api(chat_server, monkeypatch), retries=0, method="zero-shot").plan(frame, motion)
+    assert r.status == "none" and r.trajectory_xy.shape == (0, 2) and r.pairs == [] and r.retries == 0
+
+
+def test_a_restated_history_is_not_taken_as_the_plan(ds, chat_server, monkeypatch):
+    frame, motion = _at(ds, 12)
+
+    def echo_then_answer(body):
+        history = re.search(r"apart: (\[\[.*?\]\])\n", body["messages"][-1]["content"][0]["text"]).group(1)
+        return f"You drove {history}. {ANSWER.replace('Final answer: ', 'So I plan ')}"
+    chat_server.reply = echo_then_answer
+    r = Planner(_api(chat_server, monkeypatch), method="zero-shot").plan(frame, motion)
+    assert r.status == "complete" and r.pairs[0] == (6.0, 0.01) and "history" in r.message
+
+
+def test_stage2_only_with_edited_stage1_texts(ds):
+    frame, motion = _at(ds, 12)
+    bb = RecordingKinematic()
+    edited = {"scene_description": "EDITED: a red light ahead.", "critical_objects": "EDITED: a bus on the left.",
+              "driving_intent": "EDITED: stop at the line."}
+    r = Planner(bb).plan(frame, motion, stage1=edited)
+    assert bb.calls == [["trajectory"]] and r.intent == "EDITED: stop at the line."
+    assert all(r.stages[k].edited and r.stages[k].output == edited[k] for k in STAGE1_KEYS)
+    assert all(text in r.stages["trajectory"].prompt for text in edited.values())
+    with pytest.raises(ValueError, match=r"stage1 texts lack \['driving_intent'\]"):
+        Planner(bb).plan(frame, motion, stage1={k: edited[k] for k in STAGE1_KEYS[:2]})
+    with pytest.raises(ValueError, match="'zero-shot' has no stage 1"):
+        Planner(bb, method="zero-shot").plan(frame, motion, stage1=edited)
+
+
+def test_zero_shot_sends_one_prompt_without_stage1(ds):
+    frame, motion = _at(ds, 12)
+    r = Planner(load_backbone(), method="zero-shot").plan(frame, motion)
+    assert list(r.stages) == ["trajectory"] and r.intent is None and r.method == "zero-shot"
+    assert r.stages["trajectory"].prompt.startswith("Plan the next 5 s of the car")
+    assert "First reason in a few sentences from the image" in r.stages["trajectory"].prompt
+    assert "Scene:" not in r.stages["trajectory"].prompt
+
+
+def test_cancel_before_and_between_stages(ds):
+    frame, motion = _at(ds, 12)
+    bb = RecordingKinematic()
+    cancel = threading.Event()
+    cancel.set()
+    with pytest.raises(Cancelled):
+        Planner(bb).plan(frame, motion, cancel=cancel)
+    assert bb.calls == []
+    cancel.clear()
+
+    def stop_after_stage1(name, out: StageOutput):
+        cancel.set()  # what the inspector's Cancel button does while stage 1 is shown
+    with pytest.raises(Cancelled):
+        Planner(bb).plan(frame, motion, cancel=cancel, on_stage=stop_after_stage1)
+    assert bb.calls == [list(STAGE1_KEYS)]
+
+
+def test_custom_prompts_with_detections_and_their_hash(ds):
+    frame, motion = _at(ds, 12)
+    prompts = PromptSet.default().replace(name="with-boxes", critical_objects="Objects found:\n{detections}")
+    boxes = [Box3D(np.array([20.0, -3.5, 0.5]), np.array([1.9, 4.5, 1.6]), 0.0, "vehicle.car"),
+             Box3D(np.array([8.0, 2.0, 0.5]), np.array([0.6, 0.6, 1.7]), 0.0, "human.pedestrian.adult")]
+    r = Planner(load_backbone(), prompts).plan(frame, motion, detections=boxes)
+    assert r.stages["critical_objects"].prompt == ("Objects found:\n- human.pedestrian.adult: 8.0 m ahead, 2.0 m to the "
+                                                   "left\n- vehicle.car: 20.0 m ahead, 3.5 m to the right")
+    assert r.prompt_hash == prompts.hash != PromptSet.default().hash
+    assert "Objects found:\nnone detected" == Planner(load_backbone(), prompts).plan(
+        frame, motion, detections=[]).stages["critical_objects"].prompt
+
+
+def test_bad_planner_options():
+    with pytest.raises(ValueError, match=r"unknown method 'few-shot'; choose one of \('openemma', 'zero-shot'\)"):
+        Planner(load_backbone(), method="few-shot")
+    with pytest.raises(ValueError, match="retries must be >= 0"):
+        Planner(load_backbone(), retries=-1)
+    with pytest.raises(ValueError, match="unknown integration"):
+        Planner(load_backbone(), integration="euler")
