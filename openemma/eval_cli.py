@@ -14,12 +14,12 @@ from pathlib import Path
 
 import tyro
 
-from .backbones import BackboneError, load_backbone
+from .backbones import BACKBONES, BackboneError, load_backbone
 from .compare import compare, load_results
 from .data import DatasetError, open_dataset
 from .evaluate import (RESULTS, ResultsFile, eligible_samples, identity, run_samples, select_scenes,
                        summary_markdown, write_summary)
-from .planner import Planner
+from .planner import PlanItem, Planner
 from .prompts import PromptError, PromptSet
 from .records import plan_record
 
@@ -46,7 +46,9 @@ class EvalArgs:
     prompts: Path | None = None
     """A prompt-set YAML file; default: the built-in set."""
     concurrency: int = 1
-    """Samples planned at once (API backends: requests in flight are capped at this number too)."""
+    """API backends: requests in flight (and samples planned at once). Local models run one batch at a time."""
+    batch_size: int | None = None
+    """Samples batched into one generate per stage (local models; default 8 for transformers, else 1)."""
     retries: int = 2
     min_past: int = 10
     min_future: int = 10
@@ -58,7 +60,7 @@ class EvalArgs:
 def _backbone_options(args: EvalArgs) -> dict:
     opts = dict(model=args.model, base_url=args.base_url, api_key_env=args.api_key_env,
                 max_new_tokens=args.max_new_tokens)
-    if args.concurrency > 1 and args.backbone in ("gpt-4o", "openai-compatible"):
+    if BACKBONES[args.backbone].backend == "openai-compatible":  # --concurrency N = N requests in flight
         opts["max_concurrency"] = args.concurrency
     return {k: v for k, v in opts.items() if v is not None}
 
@@ -84,11 +86,16 @@ def run(args: EvalArgs) -> int:
               f"(>= {args.min_past} past and >= {args.min_future} future keyframes), planning {len(samples)} "
               f"with {backbone.name} / {args.method} / prompts {prompts.hash}", flush=True)
 
-        def plan_one(scene: str, token: str) -> dict:
-            frame, motion = ds.frame(token), ds.ego_motion(token)
-            return plan_record(token, scene, motion, planner.plan(frame, motion), settings)
+        def plan_group(group: list[tuple[str, str]]) -> list[dict]:
+            items = [PlanItem(ds.frame(token), ds.ego_motion(token)) for _, token in group]
+            plans = planner.plan_batch(items)
+            return [plan_record(token, scene, item.motion, plan, settings)
+                    for (scene, token), item, plan in zip(group, items, plans)]
 
-        totals = run_samples(samples, plan_one, results, ident, args.concurrency, args.progress)
+        local = BACKBONES[args.backbone].backend == "transformers"
+        group = args.batch_size or (8 if local else 1)
+        workers = 1 if local else args.concurrency  # one model, one batch at a time
+        totals = run_samples(samples, plan_group, results, ident, workers, group, args.progress)
         results.close()
     finally:
         backbone.close()

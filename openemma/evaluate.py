@@ -199,56 +199,59 @@ def _account(totals: RunTotals, record: dict, lock: threading.Lock) -> None:
                 totals.generate_seconds += st.get("seconds") or 0.0
 
 
-def run_samples(samples: list[tuple[str, str]], plan_one: Callable[[str, str], dict], results: ResultsFile,
-                ident: tuple, concurrency: int = 1, progress: bool = True, max_consecutive_errors: int = 10,
-                on_record: Callable[[dict], None] | None = None) -> RunTotals:
-    """Plan every sample not yet in `results` with `concurrency` workers; write each record as it comes.
+def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple[str, str]]], list[dict]],
+                results: ResultsFile, ident: tuple, concurrency: int = 1, group_size: int = 1, progress: bool = True,
+                max_consecutive_errors: int = 10, on_record: Callable[[dict], None] | None = None) -> RunTotals:
+    """Plan every sample not yet in `results`; write each record as soon as its group is done.
 
-    `plan_one(scene_name, sample_token)` returns a results record. An exception in one sample is
-    counted and reported (the sample is retried by the next run); after `max_consecutive_errors`
-    in a row the run stops, since the backbone is then most likely unreachable.
+    `plan_group([(scene_name, sample_token), ...])` returns one results record per sample, in order:
+    groups of `group_size` samples let a local model batch across samples, `concurrency` workers
+    keep an API server busy. An exception in a group is counted and reported for each of its
+    samples (they are retried by the next run); after `max_consecutive_errors` in a row the run
+    stops, since the backbone is then most likely unreachable.
     """
     from tqdm.auto import tqdm
 
     totals = RunTotals(n_eligible=len(samples))
     todo = [(scene, tok) for scene, tok in samples if not results.done(ident, tok)]
     totals.n_skipped_done = len(samples) - len(todo)
+    groups = [todo[i:i + max(1, group_size)] for i in range(0, len(todo), max(1, group_size))]
     lock, stop = threading.Lock(), threading.Event()
     consecutive = [0]
     bar = tqdm(total=len(todo), disable=not progress, unit="sample", dynamic_ncols=True, desc="planning")
     t0 = time.perf_counter()
 
-    def work(item: tuple[str, str]) -> None:
+    def work(group: list[tuple[str, str]]) -> None:
         if stop.is_set():
             return
-        scene, token = item
         try:
-            record = plan_one(scene, token)
+            records = plan_group(group)
         except Exception as exc:  # noqa: BLE001 - counted, reported, retried by the next run
             with lock:
-                totals.n_errors += 1
-                consecutive[0] += 1
-                totals.errors.append(f"{token}: {type(exc).__name__}: {exc}")
+                totals.n_errors += len(group)
+                consecutive[0] += len(group)
+                totals.errors += [f"{tok}: {type(exc).__name__}: {exc}" for _, tok in group]
                 if consecutive[0] >= max_consecutive_errors:
                     stop.set()
-            bar.update(1)
+            bar.update(len(group))
             return
-        results.write(record)
-        _account(totals, record, lock)
+        for record in records:
+            results.write(record)
+            _account(totals, record, lock)
+            if on_record is not None:
+                on_record(record)
         with lock:
             consecutive[0] = 0
-        if on_record is not None:
-            on_record(record)
-        bar.update(1)
+        bar.update(len(group))
         bar.set_postfix(planned=totals.n_planned, errors=totals.n_errors, refresh=False)
 
     try:
         if concurrency <= 1:
-            for item in todo:
-                work(item)
+            for group in groups:
+                work(group)
         else:
             with ThreadPoolExecutor(max_workers=concurrency, thread_name_prefix="eval") as pool:
-                list(pool.map(work, todo))
+                list(pool.map(work, groups))
     finally:
         bar.close()
         totals.wall_seconds = time.perf_counter() - t0

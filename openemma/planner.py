@@ -104,6 +104,16 @@ def detections_text(detections) -> str:
     return "\n".join(lines)
 
 
+@dataclass
+class PlanItem:
+    """One keyframe to plan: its Frame, EgoMotion and the optional inputs of `Planner.plan`."""
+    frame: object
+    motion: object
+    prev_intent: str | None = None
+    detections: object = None
+    stage1: Mapping[str, str] | None = None
+
+
 class Planner:
     """Plans one keyframe with a backbone and a prompt set; see `plan`."""
 
@@ -156,18 +166,23 @@ class Planner:
                            gen.completion_tokens, gen.finish_reason)
 
     # --- stages -----------------------------------------------------------------------------------
+    def _stage1_requests(self, item: "PlanItem", values: dict) -> list[GenerationRequest]:
+        keys = {"scene_description": "scene_description", "critical_objects": "critical_objects",
+                "driving_intent": "driving_intent_update" if item.prev_intent else "driving_intent"}
+        return [self._request(keys[s], s, item.frame, item.motion, values) for s in STAGE1_KEYS]
+
     def run_stage1(self, frame, motion, prev_intent: str | None = None, detections=None,
                    cancel: threading.Event | None = None) -> dict[str, StageOutput]:
         """The three chain-of-thought questions, as one batch (or one by one with batch_stage1=False)."""
-        values = self._values(motion, prev_intent, detections)
-        keys = {"scene_description": "scene_description", "critical_objects": "critical_objects",
-                "driving_intent": "driving_intent_update" if prev_intent else "driving_intent"}
-        requests = [self._request(keys[s], s, frame, motion, values) for s in STAGE1_KEYS]
-        if self.batch_stage1:
-            gens = self._generate(requests, cancel)
-        else:
-            gens = [g for r in requests for g in self._generate([r], cancel)]
+        item = PlanItem(frame, motion, prev_intent, detections)
+        requests = self._stage1_requests(item, self._values(motion, prev_intent, detections))
+        gens = self._generate_stage1(requests, cancel)
         return {s: self._stage(r, g) for s, r, g in zip(STAGE1_KEYS, requests, gens)}
+
+    def _generate_stage1(self, requests: list[GenerationRequest], cancel) -> list:
+        if self.batch_stage1:
+            return self._generate(requests, cancel)
+        return [g for r in requests for g in self._generate([r], cancel)]
 
     def plan(self, frame, motion, prev_intent: str | None = None, detections=None,
              stage1: Mapping[str, str] | None = None, cancel: threading.Event | None = None,
@@ -180,48 +195,68 @@ class Planner:
         cancel: set it from another thread to stop; `Cancelled` is raised. on_stage(name, output)
         is called as each stage finishes.
         """
+        return self.plan_batch([PlanItem(frame, motion, prev_intent, detections, stage1)], cancel, on_stage)[0]
+
+    def plan_batch(self, items: Sequence["PlanItem"], cancel: threading.Event | None = None,
+                   on_stage: Callable[[str, StageOutput], None] | None = None) -> list[PlanResult]:
+        """Plan several keyframes with one `generate` per stage (the batching across samples of an
+        evaluation): every stage-1 question of every item, then every stage-2 request, then the
+        retries of the items whose answer did not parse. Results come back in item order."""
         t0 = time.perf_counter()
-        stages: dict[str, StageOutput] = {}
-        values = self._values(motion, prev_intent, detections)
+        values = [self._values(it.motion, it.prev_intent, it.detections) for it in items]
+        stages: list[dict[str, StageOutput]] = [{} for _ in items]
         if self.method == "openemma":
-            if stage1 is not None:
-                missing = [k for k in STAGE1_KEYS if k not in stage1]
+            batch: list[tuple[int, GenerationRequest]] = []
+            for i, it in enumerate(items):
+                if it.stage1 is None:
+                    batch += [(i, r) for r in self._stage1_requests(it, values[i])]
+                    continue
+                missing = [k for k in STAGE1_KEYS if k not in it.stage1]
                 if missing:
                     raise ValueError(f"stage1 texts lack {missing}; give all of {list(STAGE1_KEYS)}")
-                stages = {k: StageOutput("", str(stage1[k]), 0.0, edited=True) for k in STAGE1_KEYS}
-            else:
-                stages = self.run_stage1(frame, motion, prev_intent, detections, cancel)
-            if on_stage:
-                for name, out in stages.items():
-                    on_stage(name, out)
-            values.update({k: stages[k].output.strip() or "(no answer)" for k in STAGE1_KEYS})
-            key, intent = "trajectory", stages["driving_intent"].output.strip()
+                stages[i] = {k: StageOutput("", str(it.stage1[k]), 0.0, edited=True) for k in STAGE1_KEYS}
+            gens = self._generate_stage1([r for _, r in batch], cancel) if batch else []
+            for (i, r), g in zip(batch, gens):
+                stages[i][r.context["stage"]] = self._stage(r, g)
+            for i in range(len(items)):
+                if on_stage:
+                    for name, out in stages[i].items():
+                        on_stage(name, out)
+                values[i].update({k: stages[i][k].output.strip() or "(no answer)" for k in STAGE1_KEYS})
+            key = "trajectory"
+            intents = [st["driving_intent"].output.strip() for st in stages]
         else:
-            if stage1 is not None:
+            if any(it.stage1 is not None for it in items):
                 raise ValueError("method 'zero-shot' has no stage 1; drop stage1= or use method='openemma'")
-            key, intent = "zero_shot", None
+            key, intents = "zero_shot", [None] * len(items)
 
-        history = history_pairs(motion)
-        attempts: list[tuple[StageOutput, ParseResult]] = []
+        histories = [history_pairs(it.motion) for it in items]
+        attempts: list[list[tuple[StageOutput, ParseResult]]] = [[] for _ in items]
+        pending = list(range(len(items)))
         for attempt in range(self.retries + 1):
-            request = self._request(key, TRAJECTORY, frame, motion, values,
-                                    temperature=0.0 if attempt == 0 else self.retry_temperature)
-            (gen,) = self._generate([request], cancel)
-            parsed = parse_speed_curvature(gen.text, history=history, n_future=self.n_future)
-            out = self._stage(request, gen)
-            out.status, out.message = parsed.status, parsed.message
-            attempts.append((out, parsed))
-            if parsed.status == "complete":
+            temperature = 0.0 if attempt == 0 else self.retry_temperature
+            requests = [self._request(key, TRAJECTORY, items[i].frame, items[i].motion, values[i], temperature)
+                        for i in pending]
+            for i, request, gen in zip(pending, requests, self._generate(requests, cancel)):
+                parsed = parse_speed_curvature(gen.text, history=histories[i], n_future=self.n_future)
+                out = self._stage(request, gen)
+                out.status, out.message = parsed.status, parsed.message
+                attempts[i].append((out, parsed))
+            pending = [i for i in pending if attempts[i][-1][1].status != "complete"]
+            if not pending:
                 break
-        best_out, best = max(attempts, key=lambda a: (_RANK[a[1].status], len(a[1].pairs)))
-        stages[TRAJECTORY] = best_out
-        if on_stage:
-            on_stage(TRAJECTORY, best_out)
-        if best.pairs:
-            speeds, curvs = zip(*best.pairs)
-            trajectory = integrate(speeds, curvs, self.dt_s, method=self.integration)
-        else:
-            trajectory = np.zeros((0, 2))
-        return PlanResult(self.method, self.backbone.name, self.prompts.hash, stages, list(best.pairs), best.status,
-                          best.message, trajectory, intent, len(attempts) - 1, [a for a, _ in attempts],
-                          time.perf_counter() - t0)
+        results = []
+        for i in range(len(items)):
+            best_out, best = max(attempts[i], key=lambda a: (_RANK[a[1].status], len(a[1].pairs)))
+            stages[i][TRAJECTORY] = best_out
+            if on_stage:
+                on_stage(TRAJECTORY, best_out)
+            if best.pairs:
+                speeds, curvs = zip(*best.pairs)
+                trajectory = integrate(speeds, curvs, self.dt_s, method=self.integration)
+            else:
+                trajectory = np.zeros((0, 2))
+            results.append(PlanResult(self.method, self.backbone.name, self.prompts.hash, stages[i], list(best.pairs),
+                                      best.status, best.message, trajectory, intents[i], len(attempts[i]) - 1,
+                                      [a for a, _ in attempts[i]], time.perf_counter() - t0))
+        return results

@@ -35,6 +35,7 @@ class ChatServer:
                     server.in_flight += 1
                     server.max_in_flight = max(server.max_in_flight, server.in_flight)
                     scripted = server.script.pop(0) if server.script else None
+                counted = True
                 try:
                     time.sleep(server.delay_s)
                     if scripted:
@@ -49,6 +50,9 @@ class ChatServer:
                                    "usage": {"prompt_tokens": 11, "completion_tokens": len(text.split()),
                                              "total_tokens": 11 + len(text.split())}}
                     data = json.dumps(payload).encode()
+                    with server._lock:  # done before the answer leaves, so the count never overlaps the next request
+                        server.in_flight -= 1
+                        counted = False
                     self.send_response(status)
                     self.send_header("content-type", "application/json")
                     self.send_header("content-length", str(len(data)))
@@ -59,8 +63,9 @@ class ChatServer:
                 except (BrokenPipeError, ConnectionResetError):  # the client gave up (timeout tests)
                     pass
                 finally:
-                    with server._lock:
-                        server.in_flight -= 1
+                    if counted:
+                        with server._lock:
+                            server.in_flight -= 1
 
         self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
         self.httpd.daemon_threads = True

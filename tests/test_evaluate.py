@@ -20,6 +20,7 @@ from .browser import wait_until
 from .chat_server import chat_server  # noqa: F401  (fixture)
 from .dataroots import write_motion_dataroot
 from .plan_frames import road_image
+from .tiny_vlms import build_tiny_vlm, tiny_vlm_root  # noqa: F401  (fixture)
 
 # 26 keyframes: braking then a left turn, so that constant-speed continuation is wrong at places
 SPEEDS = np.array([10.0] * 8 + [9.0, 8.0, 7.0, 6.0, 5.0, 5.0, 5.0, 5.5, 6.0, 6.5, 7.0, 7.0, 7.0, 7.0, 7.0, 7.0, 7.0])
@@ -171,3 +172,17 @@ def test_unreachable_server_stops_with_errors_and_writes_nothing(root, tmp_path)
                     base_url=f"http://127.0.0.1:{free_port()}/v1", min_past=0, min_future=0)
     assert run(args) == 1
     assert (tmp_path / "down" / RESULTS).read_text() == ""
+
+
+def test_tiny_transformers_model_batches_across_samples(root, tmp_path, tiny_vlm_root):
+    out = tmp_path / "tiny"
+    args = EvalArgs(out=out, dataroot=root, progress=False, backbone="transformers",
+                    model=str(build_tiny_vlm("qwen2_vl", tiny_vlm_root)), max_new_tokens=8, batch_size=3, limit=3, retries=0)
+    assert run(args) == 0
+    lines = [json.loads(l) for l in (out / RESULTS).read_text().splitlines()]
+    assert len(lines) == 3
+    for l in lines:
+        assert set(l["stages"]) == {"scene_description", "critical_objects", "driving_intent", "trajectory"}
+        assert l["stages"]["trajectory"]["prompt_tokens"] > 0
+    rows = json.loads((out / "summary.json").read_text())
+    assert rows[0]["n_samples"] == 3

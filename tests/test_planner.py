@@ -12,7 +12,7 @@ from openemma.backbones.kinematic import KinematicBackbone
 from openemma.data import Box3D, open_dataset
 from openemma.kinematics import integrate
 from openemma.parsing import STATUSES
-from openemma.planner import Planner, StageOutput
+from openemma.planner import PlanItem, Planner, StageOutput
 from openemma.prompts import STAGE1_KEYS, PromptSet
 
 from .chat_server import chat_server  # noqa: F401  (fixture)
@@ -227,3 +227,26 @@ def test_bad_planner_options():
         Planner(load_backbone(), retries=-1)
     with pytest.raises(ValueError, match="unknown integration"):
         Planner(load_backbone(), integration="euler")
+
+
+def test_plan_batch_sends_one_generate_per_stage_across_samples(tmp_path):
+    class Recording(KinematicBackbone):
+        def __init__(self):
+            super().__init__()
+            self.batches = []
+
+        def generate(self, requests, cancel=None):
+            self.batches.append([r.context["stage"] for r in requests])
+            return super().generate(requests, cancel)
+
+    ds = open_dataset(write_planning_dataroot(tmp_path))
+    tokens = ds.sample_tokens("scene-test")[10:13]
+    bb = Recording()
+    items = [PlanItem(ds.frame(t), ds.ego_motion(t)) for t in tokens]
+    batched = Planner(bb).plan_batch(items)
+    assert [len(b) for b in bb.batches] == [9, 3]  # 3 questions x 3 samples, then 3 stage-2 requests
+    assert sorted(bb.batches[0]) == sorted(["scene_description", "critical_objects", "driving_intent"] * 3)
+    single = [Planner(KinematicBackbone()).plan(it.frame, it.motion) for it in items]
+    for a, b in zip(batched, single):
+        assert a.pairs == b.pairs and a.status == b.status
+        np.testing.assert_allclose(a.trajectory_xy, b.trajectory_xy)
