@@ -25,6 +25,10 @@ from .parsing import ParseResult, parse_speed_curvature
 from .prompts import STAGE1_KEYS, PromptSet
 
 METHODS = ("openemma", "zero-shot")
+MAX_IMAGES = 10  # 5 s of keyframes
+MULTI_IMAGE_LONG_SIDE_PX = 640  # ten 640x360 frames fit the context of a 7B model with room to spare
+MULTI_IMAGE_NOTE = ("The {n} images are the front camera at the last {n} keyframes, {dt_s} s apart, oldest first; "
+                    "the last image is now.")
 TRAJECTORY = "trajectory"
 _RANK = {"complete": 3, "partial": 2, "invalid": 1, "none": 0}
 MAX_DETECTIONS_LISTED = 20
@@ -58,14 +62,23 @@ class PlanResult:
     retries: int  # stage-2 tries beyond the first
     attempts: list[StageOutput] = field(default_factory=list)  # every stage-2 try, in order
     seconds: float = 0.0
+    samples: list[list[tuple[float, float]]] = field(default_factory=list)  # self-consistency: complete answers
+    samples_xy: list[np.ndarray] = field(default_factory=list)  # their trajectories
+    spread: dict = field(default_factory=dict)  # per-step std of speed_mps, curvature_per_m and position (xy_m)
+    notes: list[str] = field(default_factory=list)  # what was sent differently from what was asked
+    stage1_chains: list[dict[str, StageOutput]] = field(default_factory=list)  # sampled stage-1 chains after the first
+    n_images: int = 1  # images sent with each request
 
-    def to_dict(self) -> dict:
-        """Plain JSON types, for results files."""
-        return {"method": self.method, "backbone": self.backbone, "prompt_hash": self.prompt_hash,
-                "stages": {k: asdict(v) for k, v in self.stages.items()},
-                "pairs": [list(p) for p in self.pairs], "status": self.status, "message": self.message,
-                "trajectory_xy": np.asarray(self.trajectory_xy).tolist(), "intent": self.intent,
-                "retries": self.retries, "attempts": [asdict(a) for a in self.attempts], "seconds": self.seconds}
+
+
+def _cap_long_side(image, long_side_px: int):
+    """The image shrunk so that its longer side is at most `long_side_px` (never enlarged)."""
+    import cv2
+    arr = np.asarray(image)
+    scale = long_side_px / max(arr.shape[:2])
+    if scale >= 1.0:
+        return arr
+    return cv2.resize(arr, (round(arr.shape[1] * scale), round(arr.shape[0] * scale)), interpolation=cv2.INTER_AREA)
 
 
 def past_steps(motion) -> tuple[list[float], list[float]]:
@@ -87,20 +100,39 @@ def history_text(pairs: Sequence[tuple[float, float]]) -> str:
     return "[" + ", ".join(f"[{v:.2f}, {k:.4f}]" for v, k in pairs) + "]"
 
 
-def detections_text(detections) -> str:
-    """Boxes (objects with .center in the ego frame, .category) as lines, nearest first; text passes through."""
+def _short_category(category: str) -> str:
+    name = category.split(".")[-1]
+    return "pedestrian" if category.startswith("human.pedestrian") and name == "adult" else name
+
+
+def detections_text(detections, ego_speed_mps: float | None = None) -> str:
+    """The {detections} text: ego-frame boxes (nearest first) with distance, bearing, offsets and,
+    when a box has a velocity, its speed relative to the ego car. None (no source) gives "" so that
+    a prompt reads the same as one without the placeholder; text passes through."""
     if detections is None:
-        return "not available"
+        return ""
     if isinstance(detections, str):
         return detections
     boxes = sorted(detections, key=lambda b: float(np.hypot(b.center[0], b.center[1])))
     if not boxes:
-        return "none detected"
-    lines = []
+        return "Objects detected around the car: none."
+    lines = ["Objects detected around the car (nearest first):"]
+    ego_v = np.array([ego_speed_mps or 0.0, 0.0])
     for b in boxes[:MAX_DETECTIONS_LISTED]:
         x, y = float(b.center[0]), float(b.center[1])
-        side = f"{abs(y):.1f} m to the {'left' if y >= 0 else 'right'}"
-        lines.append(f"- {b.category}: {x:.1f} m {'ahead' if x >= 0 else 'behind'}, {side}")
+        dist = float(np.hypot(x, y))
+        bearing = float(np.degrees(np.arctan2(y, x)))
+        side = "left" if bearing >= 0 else "right"
+        line = (f"- {_short_category(b.category)}: {dist:.1f} m away, {abs(bearing):.0f} deg to the {side} "
+                f"({x:.1f} m {'ahead' if x >= 0 else 'behind'}, {abs(y):.1f} m to the {'left' if y >= 0 else 'right'})")
+        v = np.asarray(getattr(b, "velocity_xy_mps", (np.nan, np.nan)), float)
+        if ego_speed_mps is not None and np.all(np.isfinite(v)) and dist > 0.1:
+            closing = -float((v - ego_v) @ np.array([x, y]) / dist)
+            if abs(closing) >= 0.3:
+                line += f", {'closing in' if closing > 0 else 'moving away'} at {abs(closing):.1f} m/s"
+            else:
+                line += ", keeping its distance"
+        lines.append(line)
     return "\n".join(lines)
 
 
@@ -112,6 +144,7 @@ class PlanItem:
     prev_intent: str | None = None
     detections: object = None
     stage1: Mapping[str, str] | None = None
+    history_images: Sequence = ()  # images of past keyframes, oldest first (for n_images > 1)
 
 
 class Planner:
@@ -119,7 +152,11 @@ class Planner:
 
     def __init__(self, backbone: Backbone, prompts: PromptSet | None = None, method: str = "openemma",
                  retries: int = 2, retry_temperature: float = 0.7, max_new_tokens: int | None = None,
-                 n_future: int = 10, dt_s: float = 0.5, integration: str = "paper", batch_stage1: bool = True):
+                 n_future: int = 10, dt_s: float = 0.5, integration: str = "paper", batch_stage1: bool = True,
+                 n_images: int = 1, n_samples: int = 1, sample_temperature: float = 0.7, sample_stage1: bool = False):
+        """n_images: keyframes sent as images (1 = the current one, up to 10 = the last 5 s).
+        n_samples > 1: self-consistency: that many stage-2 answers at `sample_temperature` (and,
+        with sample_stage1, that many stage-1 chains), the trajectory from their per-step median."""
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
         if integration not in INTEGRATION_METHODS:
@@ -136,18 +173,47 @@ class Planner:
         self.dt_s = float(dt_s)
         self.integration = integration
         self.batch_stage1 = batch_stage1
+        if not 1 <= int(n_images) <= MAX_IMAGES:
+            raise ValueError(f"n_images must be 1..{MAX_IMAGES}, got {n_images}")
+        if int(n_samples) < 1:
+            raise ValueError(f"n_samples must be >= 1, got {n_samples}")
+        self.n_images = int(n_images)
+        self.n_samples = int(n_samples)
+        self.sample_temperature = float(sample_temperature)
+        self.sample_stage1 = bool(sample_stage1) and self.n_samples > 1
 
     # --- requests -------------------------------------------------------------------------------
     def _values(self, motion, prev_intent, detections) -> dict:
-        return {"history": history_text(history_pairs(motion)), "detections": detections_text(detections),
+        return {"history": history_text(history_pairs(motion)),
+                "detections": detections_text(detections, motion.speed_mps),
                 "n_future": self.n_future, "dt_s": f"{self.dt_s:g}", "horizon_s": f"{self.n_future * self.dt_s:g}",
                 "previous_intent": prev_intent or "none stated"}
 
-    def _request(self, key: str, stage: str, frame, motion, values: dict, temperature: float = 0.0) -> GenerationRequest:
-        speeds, curvs = past_steps(motion)
+    def images_for(self, item: "PlanItem") -> tuple[tuple, str | None]:
+        """The images a request carries, oldest first, and a note when fewer than asked are sent."""
+        if not self.backbone.uses_images:
+            return (), None
+        current = item.frame.image_rgb
+        want = min(self.n_images, len(item.history_images) + 1)
+        if want <= 1:
+            return (current,), None
+        cap = int(getattr(self.backbone, "max_images", 1))
+        if cap < want:
+            return (current,), (f"{self.backbone.name} takes {cap} image per request: sent the current frame only "
+                                f"instead of {want}")
+        images = [*item.history_images[len(item.history_images) - (want - 1):], current]
+        return tuple(_cap_long_side(im, MULTI_IMAGE_LONG_SIDE_PX) for im in images), None
+
+    def _request(self, key: str, stage: str, item: "PlanItem", values: dict,
+                 temperature: float = 0.0) -> GenerationRequest:
+        speeds, curvs = past_steps(item.motion)
+        images, _ = self.images_for(item)
+        user = self.prompts.render(key, **values).rstrip()
+        if len(images) > 1:
+            user = MULTI_IMAGE_NOTE.format(n=len(images), dt_s=f"{self.dt_s:g}") + "\n\n" + user
         return GenerationRequest(
-            user=self.prompts.render(key, **values), system=self.prompts.render("system", **values),
-            images=(frame.image_rgb,) if self.backbone.uses_images else (),
+            user=user, system=self.prompts.render("system", **values),
+            images=images,
             temperature=temperature, max_new_tokens=self.max_new_tokens,
             context={"stage": stage, "n_future": self.n_future, "dt_s": self.dt_s,
                      "past_speed_mps": speeds, "past_curvature_per_m": curvs})
@@ -166,10 +232,10 @@ class Planner:
                            gen.completion_tokens, gen.finish_reason)
 
     # --- stages -----------------------------------------------------------------------------------
-    def _stage1_requests(self, item: "PlanItem", values: dict) -> list[GenerationRequest]:
+    def _stage1_requests(self, item: "PlanItem", values: dict, temperature: float = 0.0) -> list[GenerationRequest]:
         keys = {"scene_description": "scene_description", "critical_objects": "critical_objects",
                 "driving_intent": "driving_intent_update" if item.prev_intent else "driving_intent"}
-        return [self._request(keys[s], s, item.frame, item.motion, values) for s in STAGE1_KEYS]
+        return [self._request(keys[s], s, item, values, temperature) for s in STAGE1_KEYS]
 
     def run_stage1(self, frame, motion, prev_intent: str | None = None, detections=None,
                    cancel: threading.Event | None = None) -> dict[str, StageOutput]:
@@ -186,77 +252,104 @@ class Planner:
 
     def plan(self, frame, motion, prev_intent: str | None = None, detections=None,
              stage1: Mapping[str, str] | None = None, cancel: threading.Event | None = None,
-             on_stage: Callable[[str, StageOutput], None] | None = None) -> PlanResult:
+             on_stage: Callable[[str, StageOutput], None] | None = None, history_images: Sequence = ()) -> PlanResult:
         """Plan one keyframe.
 
         frame: has `image_rgb` (a Frame); motion: its EgoMotion; prev_intent: the previous keyframe's
         `intent`; detections: boxes or text for the {detections} placeholder. stage1: user-edited
         texts for the three stage-1 keys; stage 1 is then not run ("run stage 2 only").
         cancel: set it from another thread to stop; `Cancelled` is raised. on_stage(name, output)
-        is called as each stage finishes.
+        is called as each stage finishes. history_images: past keyframes' images, oldest first,
+        used when n_images > 1.
         """
-        return self.plan_batch([PlanItem(frame, motion, prev_intent, detections, stage1)], cancel, on_stage)[0]
+        item = PlanItem(frame, motion, prev_intent, detections, stage1, history_images)
+        return self.plan_batch([item], cancel, on_stage)[0]
 
     def plan_batch(self, items: Sequence["PlanItem"], cancel: threading.Event | None = None,
                    on_stage: Callable[[str, StageOutput], None] | None = None) -> list[PlanResult]:
         """Plan several keyframes with one `generate` per stage (the batching across samples of an
-        evaluation): every stage-1 question of every item, then every stage-2 request, then the
-        retries of the items whose answer did not parse. Results come back in item order."""
+        evaluation): every stage-1 question of every item (and chain), then every stage-2 request,
+        then the retries of the items with no complete answer. Results come back in item order."""
         t0 = time.perf_counter()
-        values = [self._values(it.motion, it.prev_intent, it.detections) for it in items]
-        stages: list[dict[str, StageOutput]] = [{} for _ in items]
+        base = [self._values(it.motion, it.prev_intent, it.detections) for it in items]
+        n_chains = self.n_samples if self.sample_stage1 else 1
+        chains: list[list[dict[str, StageOutput]]] = [[] for _ in items]  # stage-1 outputs per chain
         if self.method == "openemma":
-            batch: list[tuple[int, GenerationRequest]] = []
+            batch: list[tuple[int, int, GenerationRequest]] = []
             for i, it in enumerate(items):
                 if it.stage1 is None:
-                    batch += [(i, r) for r in self._stage1_requests(it, values[i])]
+                    temp = self.sample_temperature if n_chains > 1 else 0.0
+                    for k in range(n_chains):
+                        batch += [(i, k, r) for r in self._stage1_requests(it, base[i], temp)]
+                    chains[i] = [{} for _ in range(n_chains)]
                     continue
-                missing = [k for k in STAGE1_KEYS if k not in it.stage1]
+                missing = [key for key in STAGE1_KEYS if key not in it.stage1]
                 if missing:
                     raise ValueError(f"stage1 texts lack {missing}; give all of {list(STAGE1_KEYS)}")
-                stages[i] = {k: StageOutput("", str(it.stage1[k]), 0.0, edited=True) for k in STAGE1_KEYS}
-            gens = self._generate_stage1([r for _, r in batch], cancel) if batch else []
-            for (i, r), g in zip(batch, gens):
-                stages[i][r.context["stage"]] = self._stage(r, g)
-            for i in range(len(items)):
-                if on_stage:
-                    for name, out in stages[i].items():
+                chains[i] = [{key: StageOutput("", str(it.stage1[key]), 0.0, edited=True) for key in STAGE1_KEYS}]
+            gens = self._generate_stage1([r for _, _, r in batch], cancel) if batch else []
+            for (i, k, r), g in zip(batch, gens):
+                chains[i][k][r.context["stage"]] = self._stage(r, g)
+            if on_stage:
+                for i in range(len(items)):
+                    for name, out in chains[i][0].items():
                         on_stage(name, out)
-                values[i].update({k: stages[i][k].output.strip() or "(no answer)" for k in STAGE1_KEYS})
             key = "trajectory"
-            intents = [st["driving_intent"].output.strip() for st in stages]
         else:
             if any(it.stage1 is not None for it in items):
                 raise ValueError("method 'zero-shot' has no stage 1; drop stage1= or use method='openemma'")
-            key, intents = "zero_shot", [None] * len(items)
+            key = "zero_shot"
+            chains = [[{}] for _ in items]
+
+        def values(i: int, k: int) -> dict:
+            chain = chains[i][min(k, len(chains[i]) - 1)]
+            return {**base[i], **{s: out.output.strip() or "(no answer)" for s, out in chain.items()}}
 
         histories = [history_pairs(it.motion) for it in items]
         attempts: list[list[tuple[StageOutput, ParseResult]]] = [[] for _ in items]
         pending = list(range(len(items)))
         for attempt in range(self.retries + 1):
-            temperature = 0.0 if attempt == 0 else self.retry_temperature
-            requests = [self._request(key, TRAJECTORY, items[i].frame, items[i].motion, values[i], temperature)
-                        for i in pending]
-            for i, request, gen in zip(pending, requests, self._generate(requests, cancel)):
+            if attempt == 0 and self.n_samples > 1:
+                wanted = [(i, k, self.sample_temperature) for i in pending for k in range(self.n_samples)]
+            else:
+                wanted = [(i, 0, 0.0 if attempt == 0 else self.retry_temperature) for i in pending]
+            requests = [self._request(key, TRAJECTORY, items[i], values(i, k), temp) for i, k, temp in wanted]
+            for (i, _, _), request, gen in zip(wanted, requests, self._generate(requests, cancel)):
                 parsed = parse_speed_curvature(gen.text, history=histories[i], n_future=self.n_future)
                 out = self._stage(request, gen)
                 out.status, out.message = parsed.status, parsed.message
                 attempts[i].append((out, parsed))
-            pending = [i for i in pending if attempts[i][-1][1].status != "complete"]
+            pending = [i for i in pending if not any(p.status == "complete" for _, p in attempts[i])]
             if not pending:
                 break
-        results = []
-        for i in range(len(items)):
-            best_out, best = max(attempts[i], key=lambda a: (_RANK[a[1].status], len(a[1].pairs)))
-            stages[i][TRAJECTORY] = best_out
-            if on_stage:
-                on_stage(TRAJECTORY, best_out)
-            if best.pairs:
-                speeds, curvs = zip(*best.pairs)
-                trajectory = integrate(speeds, curvs, self.dt_s, method=self.integration)
-            else:
-                trajectory = np.zeros((0, 2))
-            results.append(PlanResult(self.method, self.backbone.name, self.prompts.hash, stages[i], list(best.pairs),
-                                      best.status, best.message, trajectory, intents[i], len(attempts[i]) - 1,
-                                      [a for a, _ in attempts[i]], time.perf_counter() - t0))
-        return results
+        return [self._result(items[i], chains[i], attempts[i], on_stage, t0) for i in range(len(items))]
+
+    def _result(self, item: "PlanItem", chains: list[dict[str, StageOutput]],
+                attempts: list[tuple[StageOutput, ParseResult]], on_stage, t0: float) -> PlanResult:
+        best_out, best = max(attempts, key=lambda a: (_RANK[a[1].status], len(a[1].pairs)))
+        stages = {**chains[0], TRAJECTORY: best_out}
+        if on_stage:
+            on_stage(TRAJECTORY, best_out)
+        pairs, status, message = list(best.pairs), best.status, best.message
+        complete = [p.pairs for _, p in attempts if p.status == "complete"]
+        samples_xy, spread = [], {}
+        if self.n_samples > 1 and complete:
+            arr = np.asarray(complete, float)  # (samples, n_future, 2)
+            pairs = [tuple(map(float, row)) for row in np.median(arr, axis=0)]
+            samples_xy = [integrate(a[:, 0], a[:, 1], self.dt_s, method=self.integration) for a in arr]
+            xy = np.stack(samples_xy)
+            spread = {"speed_mps": arr[:, :, 0].std(axis=0), "curvature_per_m": arr[:, :, 1].std(axis=0),
+                      "xy_m": np.sqrt(xy.var(axis=0).sum(axis=1))}
+            status, message = "complete", f"per-step median of {len(complete)} of {self.n_samples} sampled answers"
+        if pairs:
+            speeds, curvs = zip(*pairs)
+            trajectory = integrate(speeds, curvs, self.dt_s, method=self.integration)
+        else:
+            trajectory = np.zeros((0, 2))
+        intent = chains[0]["driving_intent"].output.strip() if "driving_intent" in chains[0] else None
+        _, note = self.images_for(item)
+        return PlanResult(self.method, self.backbone.name, self.prompts.hash, stages, pairs, status, message,
+                          trajectory, intent, max(0, len(attempts) - self.n_samples), [a for a, _ in attempts],
+                          time.perf_counter() - t0, samples=[list(map(tuple, c)) for c in complete],
+                          samples_xy=samples_xy, spread=spread, notes=[note] if note else [],
+                          stage1_chains=chains[1:], n_images=len(self.images_for(item)[0]))

@@ -48,6 +48,9 @@ def plan_record(sample_token: str, scene_name: str, motion: EgoMotion, result, s
         "gt_future_speed_mps": motion.future_speed_mps, "gt_future_curvature_per_m": motion.future_curvature_per_m,
         "l2": l2["stp3"], "l2_uniad": l2["uniad"], "intent": result.intent, "retries": result.retries,
         "seconds": result.seconds, "stages": {k: asdict(v) for k, v in result.stages.items()},
+        "attempts": [asdict(a) for a in result.attempts], "n_images": result.n_images, "notes": result.notes,
+        "samples": result.samples, "samples_xy": result.samples_xy, "spread": result.spread,
+        "stage1_chains": [{k: asdict(v) for k, v in chain.items()} for chain in result.stage1_chains],
         "created_unix": time.time(), **extra,
     }
     return json_safe(record)

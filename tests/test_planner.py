@@ -13,6 +13,7 @@ from openemma.data import Box3D, open_dataset
 from openemma.kinematics import integrate
 from openemma.parsing import STATUSES
 from openemma.planner import PlanItem, Planner, StageOutput
+from openemma.records import dumps, plan_record
 from openemma.prompts import STAGE1_KEYS, PromptSet
 
 from .chat_server import chat_server  # noqa: F401  (fixture)
@@ -59,7 +60,8 @@ def test_kinematic_plan_continues_the_last_step(ds):
     assert r.stages["trajectory"].system == PromptSet.default().prompts["system"]
     assert r.intent == r.stages["driving_intent"].output and f"{v:.2f} m/s" in r.intent
     assert r.prompt_hash == PromptSet.default().hash
-    assert json.loads(json.dumps(r.to_dict()))["stages"]["trajectory"]["status"] == "complete"
+    assert json.loads(dumps(plan_record(frame.sample_token, "s", motion, r)))["stages"]["trajectory"]["status"] == \
+        "complete"
 
 
 def test_kinematic_never_decodes_the_image(tmp_path):
@@ -207,17 +209,82 @@ def test_cancel_before_and_between_stages(ds):
     assert bb.calls == [list(STAGE1_KEYS)]
 
 
-def test_custom_prompts_with_detections_and_their_hash(ds):
+def test_detections_text_matches_the_boxes(ds):
     frame, motion = _at(ds, 12)
     prompts = PromptSet.default().replace(name="with-boxes", critical_objects="Objects found:\n{detections}")
-    boxes = [Box3D(np.array([20.0, -3.5, 0.5]), np.array([1.9, 4.5, 1.6]), 0.0, "vehicle.car"),
+    ego_v = motion.speed_mps
+    boxes = [Box3D(np.array([20.0, -3.5, 0.5]), np.array([1.9, 4.5, 1.6]), 0.0, "vehicle.car",
+                   velocity_xy_mps=np.array([ego_v - 4.0, 0.0])),  # 4 m/s slower than us, straight ahead-ish
              Box3D(np.array([8.0, 2.0, 0.5]), np.array([0.6, 0.6, 1.7]), 0.0, "human.pedestrian.adult")]
     r = Planner(load_backbone(), prompts).plan(frame, motion, detections=boxes)
-    assert r.stages["critical_objects"].prompt == ("Objects found:\n- human.pedestrian.adult: 8.0 m ahead, 2.0 m to the "
-                                                   "left\n- vehicle.car: 20.0 m ahead, 3.5 m to the right")
+    closing = 4.0 * 20.0 / np.hypot(20.0, 3.5)
+    assert r.stages["critical_objects"].prompt == (
+        "Objects found:\nObjects detected around the car (nearest first):\n"
+        "- pedestrian: 8.2 m away, 14 deg to the left (8.0 m ahead, 2.0 m to the left)\n"
+        f"- car: 20.3 m away, 10 deg to the right (20.0 m ahead, 3.5 m to the right), closing in at {closing:.1f} m/s")
     assert r.prompt_hash == prompts.hash != PromptSet.default().hash
-    assert "Objects found:\nnone detected" == Planner(load_backbone(), prompts).plan(
-        frame, motion, detections=[]).stages["critical_objects"].prompt
+    assert Planner(load_backbone(), prompts).plan(frame, motion, detections=[]).stages["critical_objects"].prompt == \
+        "Objects found:\nObjects detected around the car: none."
+    assert Planner(load_backbone(), prompts).plan(frame, motion).stages["critical_objects"].prompt == "Objects found:"
+
+
+def test_self_consistency_takes_the_per_step_median_of_known_samples(ds, chat_server, monkeypatch):
+    frame, motion = _at(ds, 12)
+    answers = iter([[(5.0, 0.00)] * 10, [(7.0, 0.02)] * 10, "no numbers here", [(6.0, 0.01)] * 9 + [(9.0, 0.03)],
+                    [(4.0, -0.01)] * 10])
+
+    def reply(body):
+        text = body["messages"][-1]["content"][0]["text"]
+        if "Final answer:" not in text:  # stage 1
+            return "A quiet road."
+        a = next(answers)
+        return a if isinstance(a, str) else "Final answer: [" + ", ".join(f"[{v}, {k}]" for v, k in a) + "]"
+
+    chat_server.reply = reply
+    bb = _api(chat_server, monkeypatch)
+    r = Planner(bb, n_samples=5, sample_temperature=0.9, retries=0).plan(frame, motion)
+    sent = [q["body"] for q in chat_server.requests if "Final answer:" in q["body"]["messages"][-1]["content"][0]["text"]]
+    assert len(sent) == 5 and all(b["temperature"] == 0.9 for b in sent)
+    known = np.array([[(5.0, 0.00)] * 10, [(7.0, 0.02)] * 10, [(6.0, 0.01)] * 9 + [(9.0, 0.03)], [(4.0, -0.01)] * 10])
+    np.testing.assert_allclose(r.pairs, np.median(known, axis=0))
+    assert r.status == "complete" and len(r.samples) == 4 and "median of 4 of 5" in r.message
+    np.testing.assert_allclose(r.spread["speed_mps"], known[:, :, 0].std(axis=0))
+    np.testing.assert_allclose(r.trajectory_xy, integrate(*np.median(known, axis=0).T, 0.5))
+    assert len(r.samples_xy) == 4 and r.spread["xy_m"][-1] > r.spread["xy_m"][0] > 0
+
+
+def test_several_images_reach_the_server_in_order(ds, chat_server, monkeypatch):
+    tokens = ds.sample_tokens("scene-test")
+    frames = [ds.frame(t) for t in tokens[8:13]]
+    history = [f.image_rgb for f in frames[:-1]]
+    r = Planner(_api(chat_server, monkeypatch), n_images=4).plan(frames[-1], ds.ego_motion(tokens[12]),
+                                                                  history_images=history)
+    assert r.n_images == 4 and not r.notes
+    from PIL import Image
+    import base64, io
+    for q in chat_server.requests:
+        parts = q["body"]["messages"][-1]["content"]
+        urls = [p["image_url"]["url"] for p in parts if p["type"] == "image_url"]
+        assert len(urls) == 4
+        got = [np.asarray(Image.open(io.BytesIO(base64.b64decode(u.split(",", 1)[1])))) for u in urls]
+        assert max(got[0].shape[:2]) == 640  # long side capped so that ten frames fit
+        want = [f.image_rgb for f in frames[1:]]  # the last three past keyframes, then now
+        for g, w in zip(got, want):
+            small = np.asarray(Image.fromarray(w).resize(g.shape[1::-1]))
+            assert np.abs(g.astype(int) - small.astype(int)).mean() < 12  # JPEG noise, same picture
+        assert "The 4 images are the front camera" in parts[0]["text"]
+
+
+def test_a_one_image_backbone_gets_the_current_frame_and_a_note(ds, tiny_vlm_root):
+    tokens = ds.sample_tokens("scene-test")
+    frame = ds.frame(tokens[12])
+    bb = load_backbone("transformers", model=str(build_tiny_vlm("llava_next", tiny_vlm_root)), max_new_tokens=4)
+    try:
+        r = Planner(bb, n_images=3, retries=0).plan(frame, ds.ego_motion(tokens[12]),
+                                                     history_images=[ds.frame(t).image_rgb for t in tokens[10:12]])
+    finally:
+        bb.close()
+    assert r.n_images == 1 and "sent the current frame only instead of 3" in r.notes[0]
 
 
 def test_bad_planner_options():
@@ -250,3 +317,18 @@ def test_plan_batch_sends_one_generate_per_stage_across_samples(tmp_path):
     for a, b in zip(batched, single):
         assert a.pairs == b.pairs and a.status == b.status
         np.testing.assert_allclose(a.trajectory_xy, b.trajectory_xy)
+
+
+def test_a_tiny_qwen2_vl_takes_several_images(ds, tiny_vlm_root):
+    tokens = ds.sample_tokens("scene-test")
+    frame, motion = ds.frame(tokens[12]), ds.ego_motion(tokens[12])
+    history = [ds.frame(t).image_rgb for t in tokens[10:12]]
+    bb = load_backbone("transformers", model=str(build_tiny_vlm("qwen2_vl", tiny_vlm_root)), max_new_tokens=4)
+    try:
+        one = Planner(bb, retries=0).plan(frame, motion)
+        three = Planner(bb, n_images=3, retries=0).plan(frame, motion, history_images=history)
+    finally:
+        bb.close()
+    assert one.n_images == 1 and three.n_images == 3 and not three.notes
+    # every image adds its vision tokens to the prompt
+    assert three.stages["trajectory"].prompt_tokens > one.stages["trajectory"].prompt_tokens + 20

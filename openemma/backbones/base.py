@@ -47,6 +47,7 @@ class Backbone(abc.ABC):
     """A multimodal model behind `generate`; `close()` gives its memory back (GPU memory included)."""
     name: str = "backbone"
     uses_images: bool = True  # False: callers need not decode images for it
+    max_images: int = 1  # images one request may carry (the planner sends fewer, with a note, beyond it)
 
     @abc.abstractmethod
     def generate(self, requests: Sequence[GenerationRequest],

@@ -32,6 +32,7 @@ def image_data_url(image, quality: int = 90) -> str:
 
 
 class OpenAICompatibleBackbone(Backbone):
+    max_images = 16  # GPT-4o and vLLM's Qwen2-VL take several images per message
     def __init__(self, model: str = "gpt-4o", base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY",
                  name: str | None = None, timeout_s: float = 120.0, max_retries: int = 4, backoff_s: float = 1.0,
                  max_backoff_s: float = 30.0, max_concurrency: int = 8, max_new_tokens: int = 1024,

@@ -74,6 +74,10 @@ class _CancelCriteria(StoppingCriteria):
         return torch.full((input_ids.shape[0],), self.event.is_set(), dtype=torch.bool, device=input_ids.device)
 
 
+# Families trained on several images per turn; LLaVA-NeXT and Llama-3.2-Vision take one.
+MULTI_IMAGE_FAMILIES = {"qwen2_vl": 10, "qwen2_5_vl": 10}
+
+
 class TransformersBackbone(Backbone):
     def __init__(self, model: str, name: str | None = None, device: str = "auto", dtype: str = "auto",
                  quantization: str | None = None, max_new_tokens: int = 1024, batch_size: int = 8,
@@ -122,6 +126,7 @@ class TransformersBackbone(Backbone):
             self.close()
             raise BackboneError(f"{model!r} has no chat template in its processor: use an instruct/chat checkpoint")
         self._system_role = self._template_keeps_system()
+        self.max_images = MULTI_IMAGE_FAMILIES.get(getattr(self.model.config, "model_type", ""), 1)
         gen = self.model.generation_config
         eos = gen.eos_token_id
         self._eos = set(eos if isinstance(eos, (list, tuple)) else [] if eos is None else [eos])

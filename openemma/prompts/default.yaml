@@ -20,6 +20,7 @@ prompts:
     - what it is and where it is in the image (left, centre or right; near or far);
     - what it is doing;
     - why you have to watch it.
+    {detections}
   driving_intent: |-
     This image comes from the front camera of the car you are driving. Your recent motion, as
     [speed in m/s, curvature in 1/m] pairs, oldest first, {dt_s} s apart: {history}
@@ -60,6 +61,7 @@ prompts:
     Speed is in metres per second. Curvature is in 1/metre: positive when the car turns left,
     negative when it turns right, near zero when it drives straight; the larger its size, the
     sharper the turn.
+    {detections}
 
     First reason in a few sentences from the image (traffic lights, other road users, lane
     markings) and your motion history: how should your speed and your curvature change? Then
