@@ -11,16 +11,19 @@ import sys
 import threading
 import time
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import tyro
 import viser
 
+from openemma.cache import cache_root, inspector_runs_path
 from openemma.data import Dataset, DatasetError, open_dataset
 
 from .backbone_manager import BackboneManager
+from .detections import DetectionService
 from .frames import FrameCache
-from .runs import RunStore, cache_dir
+from .runs import RunStore
 from .session import Session
 
 
@@ -43,6 +46,8 @@ class InspectorArgs:
     api_key_env: str | None = None
     """Name of the environment variable holding the API key (the key itself is never shown)."""
     max_new_tokens: int | None = None
+    detector_weights: Path | None = None
+    """YOLO weights for the detected-boxes layer; default: the synthetic demo weights in assets/detector."""
     cache_dir: Path | None = None
     """Where runs and saved prompts go (default: $OPENEMMA_CACHE or ~/.cache/openemma)."""
 
@@ -56,15 +61,23 @@ class InspectorApp:
         if not self.scenes:
             raise DatasetError(f"{dataset.dataroot} ({dataset.version}) holds no scenes")
         self.frames = FrameCache(dataset, n_sweeps=args.sweeps)
-        self.cache_dir = Path(args.cache_dir) if args.cache_dir else cache_dir()
-        self.runs = RunStore(self.cache_dir / "inspector" / f"runs-{_dataset_id(dataset)}.jsonl")
+        self.cache_dir = Path(args.cache_dir) if args.cache_dir else cache_root()
+        self.runs = RunStore(inspector_runs_path(dataset.dataroot, dataset.version, self.cache_dir))
         self.backbones = BackboneManager()
+        self.detector = DetectionService(args.detector_weights)
+        self.detector_note = self.detector.note
+        self.detection_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="detect")
         if args.backbone != "kinematic" or args.model:
             self._preload(args)
         self.sessions: dict[int, Session] = {}
         self._lock = threading.Lock()
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
+
+    def detections(self, view) -> list:
+        """Detected 3D boxes of a keyframe for {detections} ([] without weights)."""
+        found = self.detector.get(view)
+        return found.boxes if found is not None else []
 
     def _preload(self, args: InspectorArgs) -> None:
         options = {k: v for k, v in dict(model=args.model, base_url=args.base_url, api_key_env=args.api_key_env,
@@ -86,12 +99,6 @@ class InspectorApp:
             session = self.sessions.pop(client.client_id, None)
         if session is not None:
             session.close()
-
-
-def _dataset_id(ds: Dataset) -> str:
-    """A short name for a dataroot+version so that runs of different datasets stay apart."""
-    import hashlib
-    return hashlib.sha1(f"{ds.dataroot}|{ds.version}".encode()).hexdigest()[:10]
 
 
 def _is_loopback(host: str) -> bool:

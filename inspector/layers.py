@@ -120,6 +120,8 @@ class SceneLayers:
         self.gt_future = TrajectoryLayer(scene, "gt", GT_RGB, with_origin=True)
         self.prediction = TrajectoryLayer(scene, "pred", PRED_RGB, with_origin=True)
         self.comparison = TrajectoryLayer(scene, "compare", COMPARE_RGB, with_origin=True)
+        self.samples = scene.add_line_segments("/traj/samples", np.zeros((0, 2, 3), np.float32), (150, 200, 255),
+                                               thickness=1.5, thickness_units="screen", visible=False)
 
     def show_frame(self, view: FrameView, s: LayerSettings, detections: list[Box3D] | None = None) -> None:
         f = view.frame
@@ -143,10 +145,17 @@ class SceneLayers:
         self.detections.points = segs
         self.detections.visible = s.detections and len(segs) > 0
 
-    def show_runs(self, pred_xy: np.ndarray | None, compare_xy: np.ndarray | None, s: LayerSettings) -> None:
+    def show_runs(self, pred_xy: np.ndarray | None, compare_xy: np.ndarray | None, s: LayerSettings,
+                  samples_xy: list[np.ndarray] = ()) -> None:
+        """The prediction (bold, with corridor), the comparison, and self-consistency samples (faint)."""
         for layer, xy in ((self.prediction, pred_xy), (self.comparison, compare_xy)):
             layer.update(np.zeros((0, 2)) if xy is None else xy, s.prediction and xy is not None,
                          s.corridor, s.time_labels)
+        segs = [np.stack([p[:-1], p[1:]], axis=1) for p in
+                (np.column_stack([path_with_origin(xy), np.full(len(xy) + 1, TRAJECTORY_Z_M)]) for xy in samples_xy
+                 if len(xy))]
+        self.samples.points = np.concatenate(segs).astype(np.float32) if segs else np.zeros((0, 2, 3), np.float32)
+        self.samples.visible = s.prediction and bool(segs)
 
     def _label_boxes(self, boxes: list[Box3D], visible: bool) -> None:
         order = sorted(boxes, key=lambda b: float(np.hypot(*b.center[:2])))[:LABELLED_BOXES]

@@ -8,16 +8,11 @@ that runs survive a restart and the recorder can draw from them.
 from __future__ import annotations
 
 import json
-import os
 import threading
 from dataclasses import dataclass
 from pathlib import Path
 
 from openemma.records import dumps, read_jsonl
-
-
-def cache_dir() -> Path:
-    return Path(os.environ.get("OPENEMMA_CACHE", Path.home() / ".cache" / "openemma"))
 
 
 def run_key(record: dict) -> tuple:

@@ -23,6 +23,7 @@ from .frames import FrameView
 from .layers import LayerSettings, SceneLayers
 from .panels.backbone_panel import BackbonePanel
 from .panels.image_panel import ImagePanel
+from .panels.inputs_panel import InputsPanel
 from .panels.layers_panel import LayersPanel
 from .panels.prompt_panel import PromptPanel, Stage1Editor
 from .panels.results_panel import ResultsPanel
@@ -42,6 +43,7 @@ class RunJob:
     sample_token: str
     cancel: threading.Event
     label: str
+    intent: str | None = None  # set when the run has finished
 
 
 class Session:
@@ -53,12 +55,14 @@ class Session:
         self.compare: Run | None = None  # the run drawn in magenta
         self._compare_key: tuple | None = None  # (backbone, prompt hash, method, settings) to follow
         self.job: RunJob | None = None
+        self.detected = None  # FrameDetections of the shown keyframe, once the detector is done
+        self._play_intent: str | None = None  # the intent of the keyframe just planned while playing
         self._target: tuple[str, int] | None = None
         self._wake = threading.Event()
         self._closed = False
         gui = client.gui
-        gui.configure_theme(control_layout="fixed", control_width="large", show_share_button=False,
-                            brand_color=(30, 140, 255))
+        gui.configure_theme(control_width="large", show_share_button=False, brand_color=(30, 140, 255))
+        gui.main_panel.dock_right()
         gui.set_panel_label("OpenEMMA Inspector")
         self.layers = SceneLayers(client.scene)
 
@@ -84,13 +88,15 @@ class Session:
 
         tabs = gui.add_tab_group()
         with tabs.add_tab("Scene", icon=viser.Icon.ROAD):
-            self.timeline = TimelinePanel(gui, app.scenes, self.request_keyframe)
+            self.timeline = TimelinePanel(gui, app.scenes, self.request_keyframe, self._play_step)
             with gui.add_folder("Layers"):
                 self.layers_panel = LayersPanel(gui, self.settings, self.redraw, self.set_view)
         with tabs.add_tab("Model", icon=viser.Icon.CPU):
             self.backbone_panel = BackbonePanel(gui, app.backbones, self.notify)
         with tabs.add_tab("Prompts", icon=viser.Icon.PENCIL):
             self.prompt_panel = PromptPanel(gui, self.settings_changed, self.notify, app.cache_dir / "prompts")
+            with gui.add_folder("Planner inputs", expand_by_default=False):
+                self.inputs = InputsPanel(gui, self.settings_changed, app.detector_note)
             with gui.add_folder("Stage-1 text for 'Run stage 2 only'", expand_by_default=False):
                 self.stage1_editor = Stage1Editor(gui)
         with tabs.add_tab("Runs", icon=viser.Icon.HISTORY):
@@ -134,21 +140,42 @@ class Session:
         view = self.app.frames.get(tokens[index])
         self.app.frames.prefetch(tokens[index + 1:index + 3])
         self.view = view
+        self.detected = None
         self.shown = self._current_run()
         self.compare = self._compare_for(view.frame.sample_token)
         self.redraw(scene=True)
+        self._detect(view)
+
+    def _detect(self, view: FrameView) -> None:
+        """Run the detector off the drawing thread and draw its boxes when they arrive."""
+        if not (self.settings.detections and self.app.detector.available):
+            return
+
+        def done(future) -> None:
+            try:
+                found = future.result()
+            except Exception as exc:  # noqa: BLE001 - no boxes for this frame; the rest stays
+                self.notify("Detector failed", f"{type(exc).__name__}: {exc}", True)
+                return
+            if self.view is view and not self._closed:
+                self.detected = found
+                self.redraw()
+
+        self.app.detection_pool.submit(self.app.detector.get, view).add_done_callback(done)
 
     # --- identity of a run ----------------------------------------------------------------------------
-    def run_settings(self) -> dict:
-        """Switches that change a run's result beyond backbone, prompts and method (none yet)."""
-        return {}
-
     def _current_run(self) -> Run | None:
+        """The cached run of the shown keyframe with the current inputs (one planned in play mode
+        with a carried intent counts too)."""
         if self.view is None:
             return None
-        return self.app.runs.lookup(self.view.frame.sample_token, self.app.backbones.current.label,
-                                    self.prompt_panel.prompts.hash, self.prompt_panel.method.value,
-                                    self.run_settings())
+        for carried in (False, True):
+            run = self.app.runs.lookup(self.view.frame.sample_token, self.app.backbones.current.label,
+                                       self.prompt_panel.prompts.hash, self.prompt_panel.method.value,
+                                       self.inputs.settings(carried))
+            if run is not None:
+                return run
+        return None
 
     def _compare_for(self, token: str) -> Run | None:
         if self._compare_key is None:
@@ -189,30 +216,38 @@ class Session:
         running = None
         if self.job is not None:
             running = self.job.label if self.job.sample_token == view.frame.sample_token else None
+        det = self.detected
+        boxes = det.boxes if det is not None and self.settings.detections else []
+        samples = [np.asarray(xy, float) for xy in (rec or {}).get("samples_xy") or []]
+        xyxy = np.array([lb.box_xyxy for lb in det.lifted]) * view.K_image[0, 0] / view.frame.K[0, 0] \
+            if det is not None and det.lifted else None
         with self.client.atomic():
-            self.layers.show_frame(view, self.settings)
-            self.layers.show_runs(pred_xy, cmp_xy, self.settings)
-            self.image_panel.render(view, pred_xy, cmp_xy)
-            self.results.show(view, rec, cmp, running)
+            self.layers.show_frame(view, self.settings, boxes)
+            self.layers.show_runs(pred_xy, cmp_xy, self.settings, samples)
+            self.image_panel.render(view, pred_xy, cmp_xy, samples, boxes, xyxy if boxes else None,
+                                    [lb.box.category.split(".")[-1] for lb in det.lifted] if boxes else None)
+            self.results.show(view, rec, cmp, running, det.quality if det is not None else None)
             self.runs_panel.set_history(self.app.runs.history(view.frame.sample_token), self.shown, self.compare)
             self.stage1_editor.fill(rec)
 
     # --- runs ----------------------------------------------------------------------------------------------
-    def start_run(self, stage2_only: bool) -> None:
+    def start_run(self, stage2_only: bool, prev_intent: str | None = None) -> bool:
+        """Start planning the shown keyframe in a worker thread; False when it cannot start."""
         if self.job is not None:
             self.notify("A run is in progress", "Wait for it or press Cancel.", True)
-            return
+            return False
         view = self.view
         if view is None:
-            return
+            return False
         method = self.prompt_panel.method.value
         if stage2_only and method != "openemma":
             self.notify("Nothing to reuse", "Method 'zero-shot' has no stage 1; pick 'openemma'.", True)
-            return
+            return False
         stage1 = self.stage1_editor.values() if stage2_only else None
         if stage2_only and not any(t.strip() for t in stage1.values()):
             self.notify("No stage-1 text", "Run the whole pipeline once, or type the stage-1 texts.", True)
-            return
+            return False
+        settings = self.inputs.settings(carried=prev_intent is not None)
         job = RunJob(view.frame.sample_token, threading.Event(),
                      f"running {self.app.backbones.current.label} on keyframe {view.frame.index_in_scene}")
         self.job = job
@@ -220,11 +255,26 @@ class Session:
         self.cancel_button.disabled = False
         self.progress.visible, self.progress.value = True, 0.0
         prompts = self.prompt_panel.prompts
-        threading.Thread(target=self._run, args=(job, view, prompts, method, stage1), daemon=True,
-                         name=f"run-{self.client.client_id}").start()
+        threading.Thread(target=self._run, args=(job, view, prompts, method, stage1, settings, prev_intent),
+                         daemon=True, name=f"run-{self.client.client_id}").start()
         self.redraw()
+        return True
 
-    def _run(self, job: RunJob, view: FrameView, prompts, method: str, stage1) -> None:
+    def _planner_inputs(self, view: FrameView, n_images: int) -> tuple[list, object]:
+        """Past keyframes' images (oldest first) and the boxes for {detections}, per the Inputs panel."""
+        tokens = self.app.dataset.sample_tokens(view.frame.scene_name)
+        i = view.frame.index_in_scene
+        history = [self.app.dataset.frame(t).image_rgb for t in tokens[max(0, i - n_images + 1):i]]
+        source = self.inputs.detection_source
+        detections = None
+        if source == "gt":
+            detections = view.frame.gt_boxes
+        elif source == "detector":
+            detections = self.app.detections(view)
+        return history, detections
+
+    def _run(self, job: RunJob, view: FrameView, prompts, method: str, stage1, settings: dict,
+             prev_intent: str | None) -> None:
         total = 4 if method == "openemma" and stage1 is None else 1
         done = []
 
@@ -241,13 +291,19 @@ class Session:
             try:
                 backbone = self.app.backbones.current.backbone
                 self.run_status.content = f"<small>running {backbone.name}…</small>"
-                planner = Planner(backbone, prompts, method)
-                result = planner.plan(view.frame, view.motion, stage1=stage1, cancel=job.cancel, on_stage=on_stage)
+                options = self.inputs.planner_options()
+                planner = Planner(backbone, prompts, method, **options)
+                history, detections = self._planner_inputs(view, options["n_images"])
+                result = planner.plan(view.frame, view.motion, prev_intent=prev_intent, detections=detections,
+                                      stage1=stage1, cancel=job.cancel, on_stage=on_stage, history_images=history)
             finally:
                 self.app.backbones.lock.release()
-            record = plan_record(view.frame.sample_token, view.frame.scene_name, view.motion, result,
-                                 self.run_settings())
+            for note in result.notes:
+                self.notify("Note", note, False)
+            record = plan_record(view.frame.sample_token, view.frame.scene_name, view.motion, result, settings,
+                                 previous_intent=prev_intent)
             run = self.app.runs.add(record)
+            job.intent = result.intent
             self.run_status.content = f"<small>done: {result.status} in {result.seconds:.1f} s</small>"
             if self.view is not None and self.view.frame.sample_token == job.sample_token:
                 self.shown = run
@@ -268,6 +324,27 @@ class Session:
                 self.cancel_button.disabled = True
                 self.progress.visible = False
                 self.redraw()
+
+    def _play_step(self) -> None:
+        """Called by the timeline before each step while playing: plan the shown keyframe first
+        (feeding the previous keyframe's intent when asked) when 'Plan while playing' is on."""
+        if not self.inputs.plan_while_playing.value or self._closed:
+            self._play_intent = None
+            return
+        wait_until = time.monotonic() + 5.0
+        while (self.view is None or self._target is None or self.view.frame.index_in_scene != self._target[1]) \
+                and time.monotonic() < wait_until:
+            time.sleep(0.02)  # the drawing thread is still on its way to this keyframe
+        if self._current_run() is None:
+            carry = self._play_intent if self.inputs.carry_intent.value else None
+            if not self.start_run(stage2_only=False, prev_intent=carry):
+                return
+            job = self.job
+            while job is not None and self.job is job and not self._closed:
+                time.sleep(0.05)
+            self._play_intent = job.intent if job is not None else None
+        else:
+            self._play_intent = self._current_run().record.get("intent")
 
     def cancel_run(self) -> None:
         if self.job is not None:

@@ -33,3 +33,9 @@ def wait_until(predicate, timeout_s: float = 30.0, interval_s: float = 0.1, what
             return value
         time.sleep(interval_s)
     raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+
+
+def text_input(page, label: str):
+    """The input of a viser text field. Its <label for=...> names an id that is not in the page
+    (viser 1.1), so get_by_label finds nothing; the input sits in the label's row instead."""
+    return page.locator(f"xpath=//label[normalize-space()='{label}']/ancestor::div[2]//input")

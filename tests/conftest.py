@@ -30,3 +30,13 @@ def _torch_threads():
         torch.set_num_threads(1)
     except ImportError:
         pass
+
+
+@pytest.fixture(scope="session")
+def demo_root(tmp_path_factory) -> Path:
+    """The demo dataset, built once per test session (into a temporary cache unless OPENEMMA_CACHE is set)."""
+    from openemma.data import demo_dataroot
+    with pytest.MonkeyPatch.context() as mp:
+        if not os.environ.get("OPENEMMA_CACHE"):
+            mp.setenv("OPENEMMA_CACHE", str(tmp_path_factory.mktemp("cache")))
+        return Path(demo_dataroot())

@@ -1,6 +1,7 @@
 """Pick a backbone of the registry, set its options, load it; see what is loaded and the memory used."""
 from __future__ import annotations
 
+import html
 import threading
 import time
 from typing import Callable
@@ -55,7 +56,7 @@ class BackbonePanel:
             handle.visible = name in wanted
         self.fields["model"].value = str(info.defaults.get("model", ""))
         gpu = f" · about {info.gpu_memory_gb:.0f} GB GPU memory in bf16" if info.gpu_memory_gb else ""
-        self.needs.content = f"<small>Needs: {info.needs}{gpu}</small>"
+        self.needs.content = f"<small>Needs: {html.escape(info.needs)}{gpu}</small>"
 
     def options(self) -> dict:
         opts = {}

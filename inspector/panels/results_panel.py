@@ -48,6 +48,34 @@ def metrics_html(runs: list[tuple[str, str, dict | None]]) -> str:
     return (f"<table style='font-size:0.8em;border-collapse:collapse;width:100%'>{head}{''.join(rows)}</table>")
 
 
+def spread_html(rec: dict | None) -> str:
+    """Self-consistency: how many samples parsed and how far apart their trajectories are."""
+    spread = (rec or {}).get("spread") or {}
+    if not spread:
+        return ""
+    xy = spread.get("xy_m") or []
+    at = {t: xy[i] for t, i in (("1 s", 1), ("3 s", 5), ("5 s", 9)) if i < len(xy)}
+    cells = " · ".join(f"{t} {v:.2f} m" for t, v in at.items())
+    n = len((rec or {}).get("samples") or [])
+    return (f"<div style='font-size:0.8em'><b>Self-consistency:</b> median of {n} parsed samples "
+            f"(faint lines); position spread (std) {cells}</div>")
+
+
+def detection_html(q: dict | None) -> str:
+    """Detection quality of this keyframe against the ground truth (nuScenes 2 m centre rule)."""
+    if not q:
+        return ""
+
+    def f(v, fmt):
+        return "–" if v is None or v != v else fmt.format(v)
+
+    return (f"<div style='font-size:0.8em'><b>Detections vs ground truth</b> (2 m rule, in view, 50 m): "
+            f"{q['n_tp']} of {q['n_gt']} found, {q['n_pred']} detected · precision {f(q['precision'], '{:.0%}')} · "
+            f"recall {f(q['recall'], '{:.0%}')} · translation {f(q['mean_translation_error_m'], '{:.2f} m')} · "
+            f"scale {f(q['mean_scale_error'], '{:.2f}')} · orientation "
+            f"{f(q['mean_orientation_error_rad'], '{:.2f} rad')}</div>")
+
+
 def pairs_markdown(rec: dict) -> str:
     pairs = rec.get("pairs") or []
     gt_v, gt_k = rec.get("gt_future_speed_mps") or [], rec.get("gt_future_curvature_per_m") or []
@@ -85,6 +113,8 @@ class ResultsPanel:
         self.gui = gui
         self.header = gui.add_html("<i>No run yet.</i>")
         self.metrics = gui.add_html("")
+        self.spread = gui.add_html("")
+        self.detection = gui.add_html("")
         self.speed_plot = self._plot("Speed (m/s)")
         self.curv_plot = self._plot("Curvature (1/m, left +)")
         self.stage_md: dict[str, viser.GuiMarkdownHandle] = {}
@@ -106,7 +136,8 @@ class ResultsPanel:
                                   scales={"x": uplot.Scale(time=False, auto=False, range=(-5.0, 5.0))},
                                   axes=(uplot.Axis(label="t (s)"), uplot.Axis()))
 
-    def show(self, view, rec: dict | None, compare: dict | None, running: str | None = None) -> None:
+    def show(self, view, rec: dict | None, compare: dict | None, running: str | None = None,
+             detection_quality: dict | None = None) -> None:
         m = view.motion
         past_v, past_k = past_steps(m)
         data = plot_series(rec, past_v, past_k, m.future_speed_mps, m.future_curvature_per_m, compare)
@@ -132,16 +163,18 @@ class ResultsPanel:
                 warn = f"\n\n> ⚠️ **{st.get('status')}**: {st.get('message', '')}"
             md.content = f"**{st.get('seconds', 0.0):.2f} s**{note}{warn}\n\n{st.get('output') or '_(empty)_'}"
         self.pairs.content = pairs_markdown(rec) if rec else "–"
+        self.spread.content = spread_html(rec)
+        self.detection.content = detection_html(detection_quality)
 
     @staticmethod
     def _header(rec: dict) -> str:
         colour, text = STATUS_STYLE.get(rec.get("status"), ("#555", rec.get("status", "?")))
         msg = rec.get("message") or ""
         intent = rec.get("intent")
-        prev = (rec.get("settings") or {}).get("previous_intent")
+        prev = rec.get("previous_intent")
         intent_html = ""
         if intent:
-            arrow = f"{html.escape(prev)} → " if prev else ""
+            arrow = f"<i>{html.escape(prev[:200])}</i> → " if prev else ""
             intent_html = f"<div style='font-size:0.85em'><b>Intent:</b> {arrow}{html.escape(intent[:300])}</div>"
         return (f"<div style='font-size:0.9em'><b>{html.escape(rec['backbone'])}</b> · {html.escape(rec['method'])} · "
                 f"prompts {html.escape(rec['prompt_hash'][:8])} · {rec.get('seconds', 0.0):.1f} s · "

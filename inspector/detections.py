@@ -1,0 +1,73 @@
+"""The YOLO detector and 3D lifting for the inspector, loaded on first use and cached per keyframe.
+
+Detection runs on the full-resolution CAM_FRONT image; the 3D boxes (YOLO3D-style lifting) and
+their quality against the ground truth are kept per sample token, so scrubbing back is free.
+ultralytics and torch are imported only when the first frame is detected, which keeps the
+inspector's start-up light.
+"""
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+from openemma.data import Box3D
+
+from .frames import FrameView
+
+DEMO_WEIGHTS = Path(__file__).resolve().parents[1] / "assets" / "detector" / "yolo11n_synthetic.pt"
+
+
+@dataclass
+class FrameDetections:
+    lifted: list  # openemma.detection.LiftedBox
+    quality: dict  # DetectionQuality.summary()
+
+    @property
+    def boxes(self) -> list[Box3D]:
+        return [lb.box for lb in self.lifted]
+
+
+class DetectionService:
+    def __init__(self, weights: Path | None = None, capacity: int = 64):
+        self.weights = Path(weights) if weights else (DEMO_WEIGHTS if DEMO_WEIGHTS.is_file() else None)
+        self._detector: Detector2D | None = None
+        self._lock = threading.Lock()
+        self._cache: OrderedDict[str, FrameDetections] = OrderedDict()
+        self.capacity = capacity
+        self.error: str | None = None
+
+    @property
+    def available(self) -> bool:
+        return self.weights is not None
+
+    @property
+    def note(self) -> str:
+        if self.weights is None:
+            return ("No detector weights: start with --detector-weights PATH (e.g. OpenEMMA's yolo11n "
+                    "fine-tuned on nuImages) to see detected boxes.")
+        if self.weights.resolve() == DEMO_WEIGHTS.resolve():
+            return "Detected boxes: YOLO11n demo weights trained on synthetic frames only (assets/detector)."
+        return f"Detected boxes: YOLO weights {self.weights.name}."
+
+    def get(self, view: FrameView) -> FrameDetections | None:
+        """Detections of a keyframe (None without weights); raises what the detector raises."""
+        if self.weights is None:
+            return None
+        token = view.frame.sample_token
+        with self._lock:
+            if token in self._cache:
+                self._cache.move_to_end(token)
+                return self._cache[token]
+            from openemma.detection import Detector2D, frame_quality, lift_boxes
+            if self._detector is None:
+                self._detector = Detector2D(self.weights)
+            f = view.frame
+            lifted = lift_boxes(f, self._detector.detect(f.image_rgb))
+            quality = frame_quality([lb.box for lb in lifted], f.gt_boxes, f.K, f.T_ego_cam, f.image_size_wh)
+            result = FrameDetections(lifted, quality.summary())
+            self._cache[token] = result
+            while len(self._cache) > self.capacity:
+                self._cache.popitem(last=False)
+            return result

@@ -1,0 +1,204 @@
+"""The inspector in a real browser: Chromium (Playwright) against the app on the demo dataset."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from inspector.app import InspectorArgs, serve
+
+from .browser import free_port, launch_chromium, text_input, wait_until
+from .chat_server import ChatServer
+from .tiny_vlms import build_tiny_vlm, tiny_vlm_root  # noqa: F401  (fixture)
+
+pytest.importorskip("playwright")
+from playwright.sync_api import sync_playwright  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def app(demo_root, tmp_path_factory):
+    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(),
+                                      cache_dir=tmp_path_factory.mktemp("inspector-cache")))
+    yield app
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def browser(app):
+    with sync_playwright() as p:
+        browser = launch_chromium(p)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture(scope="module")
+def page(app, browser):
+    page = browser.new_page(viewport={"width": 1700, "height": 1000})
+    page.goto(f"http://127.0.0.1:{app.server.get_port()}")
+    page.get_by_role("button", name="Run", exact=True).wait_for(timeout=60_000)
+    wait_until(lambda: app.sessions, what="a session")
+    client = next(iter(app.server.get_clients().values()))
+    client.get_render(64, 64)  # returns once the first 3D frame is drawn
+    time.sleep(2.0)
+    return page
+
+
+def session(app):
+    return next(iter(app.sessions.values()))
+
+
+def test_page_loads_with_every_panel(page, app):
+    for text in ("OpenEMMA Inspector", "Front camera", "Reasoning and results"):
+        page.get_by_text(text).first.wait_for(timeout=30_000)
+    for tab in ("Scene", "Model", "Prompts", "Runs"):
+        assert page.get_by_role("tab", name=tab).is_visible()
+    s = session(app)
+    wait_until(lambda: s.view is not None, what="the first keyframe")
+    assert s.view.frame.scene_name == app.scenes[0].name
+
+
+def test_3d_canvas_is_not_blank(page, app):
+    client = next(iter(app.server.get_clients().values()))
+    img = client.get_render(240, 320)
+    assert img.shape[:2] == (240, 320)
+    assert img.std() > 10.0  # LiDAR, boxes, car and grid, not a flat background
+    assert len(np.unique(img.reshape(-1, img.shape[-1])[:, :3], axis=0)) > 200
+
+
+def test_pick_scene_and_keyframe(page, app):
+    s = session(app)
+    target = app.scenes[1]
+    page.get_by_role("tab", name="Scene").click()
+    page.get_by_label("Scene").click()
+    page.get_by_role("option", name=target.name).click()
+    wait_until(lambda: s.view is not None and s.view.frame.scene_name == target.name, what="the scene switch")
+    slider_number = page.locator("input.mantine-NumberInput-input").first
+    slider_number.fill("12")
+    slider_number.press("Enter")
+    wait_until(lambda: s.view.frame.index_in_scene == 12, what="keyframe 12")
+    page.get_by_role("button", name="Next ▶").click()
+    wait_until(lambda: s.view.frame.index_in_scene == 13, what="keyframe 13")
+    page.get_by_text("keyframe 13").first.wait_for(timeout=30_000)  # the image caption follows
+
+
+def test_edit_a_prompt_marks_the_set_modified(page, app):
+    s = session(app)
+    default_hash = s.prompt_panel.prompts.hash
+    page.get_by_role("tab", name="Prompts").click()
+    page.get_by_text("Stage 2 · trajectory").click()
+    box = page.locator("textarea.mantine-Textarea-input").filter(has_text="Final answer").first
+    box.fill(box.input_value() + "\nKeep the answer short.")
+    box.blur()
+    wait_until(lambda: s.prompt_panel.prompts.hash != default_hash, what="the edited prompt")
+    assert "Keep the answer short." in s.prompt_panel.prompts.prompts["trajectory"]
+    page.get_by_text("● modified").wait_for(timeout=30_000)
+    page.get_by_text("Prompt-set file").click()
+    reset = page.get_by_role("button", name="Reset to default")
+    reset.wait_for(state="visible")
+    time.sleep(1.0)  # let the folder finish opening
+    reset.click()
+    wait_until(lambda: s.prompt_panel.prompts.hash == default_hash, what="the reset")
+
+
+def test_run_with_the_kinematic_backbone_shows_reasoning_metrics_and_trajectory(page, app):
+    s = session(app)
+    page.get_by_role("button", name="Run", exact=True).click()
+    wait_until(lambda: s.shown is not None and s.job is None, timeout_s=60, what="the kinematic run")
+    rec = s.shown.record
+    assert rec["backbone"] == "kinematic" and rec["status"] == "complete"
+    assert len(rec["trajectory_xy"]) == 10 and rec["l2"]["1s"] is not None
+    page.get_by_text("Kinematic baseline").first.wait_for(timeout=30_000)  # the reasoning text
+    page.get_by_text("L2 1 s").first.wait_for(timeout=30_000)  # the metrics table
+    assert s.layers.prediction.line.visible
+    # a revisit shows the cached run at once
+    page.get_by_role("tab", name="Scene").click()
+    page.get_by_role("button", name="◀ Prev").click()
+    wait_until(lambda: s.view.frame.index_in_scene == 12, what="keyframe 12")
+    assert s.shown is None
+    page.get_by_role("button", name="Next ▶").click()
+    wait_until(lambda: s.view.frame.index_in_scene == 13 and s.shown is not None, what="the cached run")
+
+
+def test_a_run_in_one_browser_leaves_another_as_it_was(page, app, browser):
+    first = session(app)
+    other_page = browser.new_page(viewport={"width": 1400, "height": 900})
+    try:
+        other_page.goto(f"http://127.0.0.1:{app.server.get_port()}")
+        other_page.get_by_role("button", name="Run", exact=True).wait_for(timeout=60_000)
+        wait_until(lambda: len(app.sessions) == 2, what="the second session")
+        second = next(s for s in app.sessions.values() if s is not first)
+        wait_until(lambda: second.view is not None, what="the second browser's first keyframe")
+        assert second.view.frame.scene_name == app.scenes[0].name and second.view.frame.index_in_scene == 0
+        # the first browser plans a new keyframe; the second keeps its own keyframe and shows no run
+        page.get_by_role("button", name="Next ▶").click()
+        wait_until(lambda: first.view.frame.index_in_scene == 14, what="keyframe 14")
+        page.get_by_role("button", name="Run", exact=True).click()
+        wait_until(lambda: first.shown is not None and first.job is None, timeout_s=60, what="the run")
+        time.sleep(1.0)
+        assert second.view.frame.index_in_scene == 0 and second.view.frame.scene_name == app.scenes[0].name
+        assert second.shown is None and not second.layers.prediction.line.visible
+        assert first.layers.prediction.line.visible
+    finally:
+        other_page.close()
+    wait_until(lambda: len(app.sessions) == 1, what="the second session to close")
+    page.get_by_role("button", name="◀ Prev").click()
+    wait_until(lambda: first.view.frame.index_in_scene == 13, what="keyframe 13")
+
+
+def _load_backbone(page, display_name: str, model: str | None = None, base_url: str | None = None):
+    page.get_by_role("tab", name="Model").click()
+    page.get_by_label("Backbone").click()
+    page.get_by_role("option", name=display_name).click()
+    if model is not None:
+        text_input(page, "Model (hub id or dir)").fill(model)
+        text_input(page, "Model (hub id or dir)").blur()
+    if base_url is not None:
+        text_input(page, "Base URL").fill(base_url)
+        text_input(page, "Base URL").blur()
+    time.sleep(0.5)
+    page.get_by_role("button", name="Load backbone").click()
+
+
+def test_missing_weights_show_a_notification_and_the_app_keeps_working(page, app, tmp_path):
+    _load_backbone(page, "Any transformers image-text-to-text model", model=str(tmp_path / "no-such-model"))
+    page.get_by_text("Could not load").first.wait_for(timeout=60_000)  # the notification
+    assert app.backbones.current.key == "kinematic"
+    s = session(app)
+    page.get_by_role("tab", name="Scene").click()
+    page.get_by_role("button", name="Next ▶").click()
+    wait_until(lambda: s.view.frame.index_in_scene == 14, what="the app to keep working")
+    page.get_by_role("button", name="◀ Prev").click()
+    wait_until(lambda: s.view.frame.index_in_scene == 13, what="keyframe 13 again")
+
+
+def test_run_with_a_tiny_transformers_model(page, app, tiny_vlm_root):
+    model_dir = build_tiny_vlm("qwen2_vl", tiny_vlm_root)
+    _load_backbone(page, "Any transformers image-text-to-text model", model=str(model_dir))
+    wait_until(lambda: app.backbones.current.key == "transformers", timeout_s=120, what="the tiny model")
+    s = session(app)
+    page.get_by_role("button", name="Run", exact=True).click()
+    wait_until(lambda: s.job is None and s.shown is not None and s.shown.record["backbone"] == str(model_dir),
+               timeout_s=300, what="the tiny-model run")
+    rec = s.shown.record
+    assert set(rec["stages"]) == {"scene_description", "critical_objects", "driving_intent", "trajectory"}
+    assert rec["status"] in ("complete", "partial", "none", "invalid")  # random weights: any status, never a crash
+
+
+def test_cancel_stops_a_run(page, app):
+    server = ChatServer()
+    server.delay_s = 30.0
+    try:
+        _load_backbone(page, "Any OpenAI-compatible server (vLLM, SGLang, Ollama)", model="slow", base_url=server.url)
+        wait_until(lambda: app.backbones.current.key == "openai-compatible", timeout_s=60, what="the API backbone")
+        s = session(app)
+        before = len(app.runs.history(s.view.frame.sample_token))
+        page.get_by_role("button", name="Run", exact=True).click()
+        wait_until(lambda: server.requests, timeout_s=30, what="a request at the server")
+        assert s.job is not None
+        page.get_by_role("button", name="Cancel").click()
+        wait_until(lambda: s.job is None, timeout_s=30, what="the cancelled run to end")
+        assert len(app.runs.history(s.view.frame.sample_token)) == before
+        page.get_by_text("Run cancelled").first.wait_for(timeout=30_000)
+    finally:
+        server.close()
