@@ -64,7 +64,7 @@ class TrajectoryLayer:
         empty = np.zeros((0, 2, 3), np.float32)
         self.line = scene.add_line_segments(f"/traj/{name}/line", empty, rgb, thickness=0.12 if not faint else 0.05)
         self.dots = scene.add_point_cloud(f"/traj/{name}/dots", np.zeros((0, 3), np.float32), rgb,
-                                          point_size=0.35, point_shape="circle", precision="float32")
+                                          point_size=0.3, point_shape="circle", precision="float32")
         self.corridor = scene.add_mesh_simple(f"/traj/{name}/corridor", np.zeros((3, 3), np.float32),
                                               np.zeros((1, 3), np.uint32), color=rgb, opacity=0.25, side="double",
                                               cast_shadow=False, receive_shadow=False)

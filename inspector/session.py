@@ -26,13 +26,14 @@ from .panels.image_panel import ImagePanel
 from .panels.inputs_panel import InputsPanel
 from .panels.layers_panel import LayersPanel
 from .panels.prompt_panel import PromptPanel, Stage1Editor
+from .panels.record_panel import RecordPanel
 from .panels.results_panel import ResultsPanel
 from .panels.runs_panel import RunsPanel
 from .panels.timeline import TimelinePanel
 from .runs import Run, run_key
 
 VIEWS = {
-    "Chase": dict(position=(-13.0, -0.01, 7.0), look_at=(14.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
+    "Chase": dict(position=(-11.0, -0.01, 11.0), look_at=(16.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
     "Bird's-eye": dict(position=(18.0, 0.0, 75.0), look_at=(18.0, 0.0, 0.0), up=(1.0, 0.0, 0.0)),
     "Front": dict(position=(1.7, 0.0, 1.6), look_at=(20.0, 0.0, 1.0), up=(0.0, 0.0, 1.0)),
 }
@@ -101,6 +102,8 @@ class Session:
                 self.stage1_editor = Stage1Editor(gui)
         with tabs.add_tab("Runs", icon=viser.Icon.HISTORY):
             self.runs_panel = RunsPanel(gui, self.pick_run, self.pick_compare)
+        with tabs.add_tab("Record", icon=viser.Icon.MOVIE):
+            self.record_panel = RecordPanel(gui, self.start_recording, app.cache_dir / "recordings")
         app.backbones.on_change(self._backbone_changed)
 
         self.set_view("Chase")
@@ -285,24 +288,7 @@ class Session:
 
         try:
             self.run_status.content = "<small>waiting for the backbone…</small>"
-            while not self.app.backbones.lock.acquire(timeout=0.2):
-                if job.cancel.is_set():
-                    raise Cancelled("cancelled before the backbone was free")
-            try:
-                backbone = self.app.backbones.current.backbone
-                self.run_status.content = f"<small>running {backbone.name}…</small>"
-                options = self.inputs.planner_options()
-                planner = Planner(backbone, prompts, method, **options)
-                history, detections = self._planner_inputs(view, options["n_images"])
-                result = planner.plan(view.frame, view.motion, prev_intent=prev_intent, detections=detections,
-                                      stage1=stage1, cancel=job.cancel, on_stage=on_stage, history_images=history)
-            finally:
-                self.app.backbones.lock.release()
-            for note in result.notes:
-                self.notify("Note", note, False)
-            record = plan_record(view.frame.sample_token, view.frame.scene_name, view.motion, result, settings,
-                                 previous_intent=prev_intent)
-            run = self.app.runs.add(record)
+            run, result = self._plan(view, prompts, method, settings, prev_intent, job.cancel, stage1, on_stage)
             job.intent = result.intent
             self.run_status.content = f"<small>done: {result.status} in {result.seconds:.1f} s</small>"
             if self.view is not None and self.view.frame.sample_token == job.sample_token:
@@ -324,6 +310,97 @@ class Session:
                 self.cancel_button.disabled = True
                 self.progress.visible = False
                 self.redraw()
+
+    def _plan(self, view: FrameView, prompts, method: str, settings: dict, prev_intent: str | None,
+              cancel: threading.Event, stage1=None, on_stage=None):
+        """Plan one keyframe with the loaded backbone and the Inputs panel; store and return the run."""
+        while not self.app.backbones.lock.acquire(timeout=0.2):
+            if cancel.is_set():
+                raise Cancelled("cancelled before the backbone was free")
+        try:
+            backbone = self.app.backbones.current.backbone
+            self.run_status.content = f"<small>running {backbone.name}…</small>"
+            options = self.inputs.planner_options()
+            planner = Planner(backbone, prompts, method, **options)
+            history, detections = self._planner_inputs(view, options["n_images"])
+            result = planner.plan(view.frame, view.motion, prev_intent=prev_intent, detections=detections,
+                                  stage1=stage1, cancel=cancel, on_stage=on_stage, history_images=history)
+        finally:
+            self.app.backbones.lock.release()
+        for note in result.notes:
+            self.notify("Note", note, False)
+        record = plan_record(view.frame.sample_token, view.frame.scene_name, view.motion, result, settings,
+                             previous_intent=prev_intent)
+        return self.app.runs.add(record), result
+
+    # --- recordings -----------------------------------------------------------------------------------
+    def start_recording(self, kind: str) -> None:
+        if self.view is None:
+            return
+        self.record_panel.set_busy(True)
+        threading.Thread(target=self._record, args=(kind, self.view.frame.scene_name), daemon=True,
+                         name=f"record-{self.client.client_id}").start()
+
+    def _scene_records(self, scene_name: str, plan_missing: bool) -> dict[str, dict]:
+        """The run of every keyframe of a scene with the current identity, planning the missing ones."""
+        prompts, method = self.prompt_panel.prompts, self.prompt_panel.method.value
+        settings = self.inputs.settings()
+        tokens = self.app.dataset.sample_tokens(scene_name)
+        records = {}
+        for i, token in enumerate(tokens):
+            run = self.app.runs.lookup(token, self.app.backbones.current.label, prompts.hash, method, settings)
+            if run is None and plan_missing:
+                run, _ = self._plan(self.app.frames.get(token), prompts, method, settings, None, threading.Event())
+            if run is not None:
+                records[token] = run.record
+            self.record_panel.report(i + 1, len(tokens), "runs")
+        return records
+
+    def _record(self, kind: str, scene_name: str) -> None:
+        from openemma.composition import Layout, compose
+        from openemma.video import VideoWriter
+
+        from .recording import camera_path_video, export_html, record_viser
+        panel = self.record_panel
+        w, h = panel.size_wh
+        fps = float(panel.fps.value)
+        try:
+            if kind == "screenshot":
+                out = panel.path(scene_name, ".png")
+                from PIL import Image
+                out.parent.mkdir(parents=True, exist_ok=True)
+                Image.fromarray(self.client.get_render(h, w)[..., :3]).save(out)
+                files = [out]
+            elif kind == "video":
+                records = self._scene_records(scene_name, bool(panel.plan_missing.value))
+                out = panel.path(scene_name, ".mp4")
+                tokens = self.app.dataset.sample_tokens(scene_name)
+                with VideoWriter(out, fps, (w, h)) as video:
+                    for i, token in enumerate(tokens):
+                        view = self.app.frames.get(token)
+                        video.write(compose(view.frame, view.motion, records.get(token), layout=Layout(w, h)))
+                        panel.report(i + 1, len(tokens), "frames")
+                files = [out]
+            elif kind == "camera_path":
+                out = panel.path(scene_name, "-3d.mp4")
+                n = len(self.app.dataset.sample_tokens(scene_name))
+                camera_path_video(self.client, lambda i: self.show_keyframe(scene_name, i), n, out, (w, h), fps,
+                                  lambda d, t: panel.report(d, t, "frames"), lambda: self._closed)
+                files = [out]
+            else:
+                records = self._scene_records(scene_name, bool(panel.plan_missing.value))
+                out = record_viser(self.app.dataset, scene_name, records, panel.path(scene_name, ".viser"), fps,
+                                   on_progress=lambda d, t: panel.report(d, t, "keyframes"))
+                files = [out, export_html(out, out.with_suffix(".html"))]
+            for f in files:
+                self.client.send_file_download(f.name, f.read_bytes())
+            self.notify("Recorded", ", ".join(str(f) for f in files), False)
+            panel.status.content = "<small>" + "<br>".join(f"<code>{f}</code>" for f in files) + "</small>"
+        except Exception as exc:  # noqa: BLE001 - a failed recording is reported, nothing else changes
+            traceback.print_exc()
+            self.notify("Recording failed", f"{type(exc).__name__}: {exc}", True)
+        finally:
+            panel.set_busy(False)
 
     def _play_step(self) -> None:
         """Called by the timeline before each step while playing: plan the shown keyframe first

@@ -146,6 +146,26 @@ def test_a_run_in_one_browser_leaves_another_as_it_was(page, app, browser):
     wait_until(lambda: first.view.frame.index_in_scene == 13, what="keyframe 13")
 
 
+def test_record_button_produces_a_video_of_the_scene(page, app):
+    import cv2
+    s = session(app)
+    folder = app.cache_dir / "recordings"
+    before = set(folder.glob("*.mp4")) if folder.exists() else set()
+    page.get_by_role("tab", name="Record").click()
+    page.get_by_role("button", name="Record scene video (mp4)").click()
+    new = wait_until(lambda: [p for p in folder.glob("*.mp4") if p not in before] if folder.exists() else [],
+                     timeout_s=240, what="the recorded video")
+    wait_until(lambda: not s.record_panel.video.disabled, timeout_s=240, what="the recording to finish")
+    cap = cv2.VideoCapture(str(new[0]))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    ok, frame = cap.read()
+    assert ok and frame.shape == (720, 1280, 3) and frame.std() > 20
+    assert n == len(app.dataset.sample_tokens(s.view.frame.scene_name))
+    # every keyframe was planned with the kinematic baseline for the video, and is cached now
+    assert all(app.runs.history(t) for t in app.dataset.sample_tokens(s.view.frame.scene_name))
+    page.get_by_role("tab", name="Scene").click()
+
+
 def _load_backbone(page, display_name: str, model: str | None = None, base_url: str | None = None):
     page.get_by_role("tab", name="Model").click()
     page.get_by_label("Backbone").click()

@@ -18,6 +18,18 @@ STAGE_TITLES = {"scene_description": "Scene description", "critical_objects": "C
 STATUS_STYLE = {"complete": ("#1a7f37", "parsed: 10 of 10 pairs"), "partial": ("#b35900", "partial answer"),
                 "none": ("#c62828", "no answer found"), "invalid": ("#c62828", "invalid values")}
 DT_S = 0.5
+X_SCALE = {"x": uplot.Scale(time=False, auto=False, range=(-5.0, 5.0))}
+
+
+def _y_range(series, pad: float) -> tuple[float, float]:
+    """A y range over the finite values (uPlot's auto range gives up on the NaN gaps)."""
+    values = np.concatenate([np.asarray(s, float) for s in series])
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return (-pad, pad)
+    lo, hi = float(values.min()), float(values.max())
+    margin = max(pad, 0.1 * (hi - lo))
+    return (lo - margin, hi + margin)
 
 
 def _fmt(v) -> str:
@@ -133,7 +145,7 @@ class ResultsPanel:
                   uplot.Series(label="prediction", stroke="#1e8cff", width=2),
                   uplot.Series(label="comparison", stroke="#eb3cc8", width=2, dash=(6, 4)))
         return self.gui.add_uplot((t, empty, empty, empty, empty), series, title=title, aspect=2.4,
-                                  scales={"x": uplot.Scale(time=False, auto=False, range=(-5.0, 5.0))},
+                                  scales=X_SCALE,
                                   axes=(uplot.Axis(label="t (s)"), uplot.Axis()))
 
     def show(self, view, rec: dict | None, compare: dict | None, running: str | None = None,
@@ -141,8 +153,10 @@ class ResultsPanel:
         m = view.motion
         past_v, past_k = past_steps(m)
         data = plot_series(rec, past_v, past_k, m.future_speed_mps, m.future_curvature_per_m, compare)
-        self.speed_plot.data = (data["t"], data["hist_v"], data["gt_v"], data["pred_v"], data["cmp_v"])
-        self.curv_plot.data = (data["t"], data["hist_k"], data["gt_k"], data["pred_k"], data["cmp_k"])
+        for plot, key, pad in ((self.speed_plot, "v", 0.5), (self.curv_plot, "k", 0.005)):
+            series = (data[f"hist_{key}"], data[f"gt_{key}"], data[f"pred_{key}"], data[f"cmp_{key}"])
+            plot.data = (data["t"], *series)
+            plot.scales = {**X_SCALE, "y": uplot.Scale(auto=False, range=_y_range(series, pad))}
         self.metrics.content = metrics_html([("prediction", "#1e8cff", rec), ("comparison", "#eb3cc8", compare)])
         if running:
             self.header.content = f"<b style='color:#1e8cff'>⏳ {html.escape(running)}</b>"

@@ -1,0 +1,91 @@
+"""Server-side time of an inspector keyframe switch beside the devkit's own rendering, and memory.
+
+A switch is what happens when the slider moves to a keyframe not seen before: load the Frame
+(image, LiDAR, boxes, ego motion), update every 3D node and redraw the image panel, with a real
+Chromium client connected (so every message is serialized and sent). The baseline is the devkit's
+`render_sample_data` of the same CAM_FRONT (image + boxes) and `render_pointcloud_in_image` (LiDAR
+projected into it), each saved to a PNG with matplotlib's Agg backend. Interleaved, one run.
+Targets: switch / render_sample_data at most 0.1; median switch under 100 ms on 2 cores;
+resident memory with the demo loaded and no model under 1.5 GB.
+
+    python benchmarks/inspector_bench.py [--keyframes 20]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import psutil  # noqa: E402
+from playwright.sync_api import sync_playwright  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(__file__))
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from common import print_result  # noqa: E402
+
+from inspector.app import InspectorArgs, serve  # noqa: E402
+from openemma.data import demo_dataroot  # noqa: E402
+from tests.browser import free_port, launch_chromium, wait_until  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--keyframes", type=int, default=20)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        server, app = serve(InspectorArgs(dataroot=demo_dataroot(), port=free_port(), cache_dir=tmp))
+        with sync_playwright() as p:
+            browser = launch_chromium(p)
+            page = browser.new_page(viewport={"width": 1600, "height": 900})
+            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            wait_until(lambda: app.sessions and next(iter(app.sessions.values())).view is not None, 120,
+                       what="the first keyframe")
+            session = next(iter(app.sessions.values()))
+            time.sleep(3.0)
+            nusc = app.dataset.nusc
+            scene = app.scenes[1].name
+            tokens = app.dataset.sample_tokens(scene)[: args.keyframes]
+            switch, render, lidar_img = [], [], []
+            for i, token in enumerate(tokens):
+                app.frames._views.clear()  # a keyframe not seen before: loading counts
+                t0 = time.perf_counter()
+                session.show_keyframe(scene, i)
+                switch.append(time.perf_counter() - t0)
+                sample = nusc.get("sample", token)
+                t0 = time.perf_counter()
+                nusc.render_sample_data(sample["data"]["CAM_FRONT"], out_path=os.path.join(tmp, "rsd.png"),
+                                        verbose=False)
+                plt.close("all")
+                render.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                nusc.render_pointcloud_in_image(token, camera_channel="CAM_FRONT",
+                                                out_path=os.path.join(tmp, "pc.png"), verbose=False)
+                plt.close("all")
+                lidar_img.append(time.perf_counter() - t0)
+            rss_gb = psutil.Process().memory_info().rss / 1e9
+            torch_loaded = "torch" in sys.modules
+            browser.close()
+        server.stop()
+    med = {k: statistics.median(v) for k, v in (("switch", switch), ("render", render), ("lidar", lidar_img))}
+    print(f"{len(tokens)} keyframes of {scene}, Chromium connected")
+    print(f"  inspector keyframe switch (load + every node + image panel): median {med['switch'] * 1e3:7.1f} ms, "
+          f"max {max(switch) * 1e3:.1f} ms")
+    print(f"  devkit render_sample_data(CAM_FRONT):                          median {med['render'] * 1e3:7.1f} ms")
+    print(f"  devkit render_pointcloud_in_image(CAM_FRONT):                  median {med['lidar'] * 1e3:7.1f} ms")
+    print(f"  resident memory with the demo loaded, no model: {rss_gb:.2f} GB (torch imported: {torch_loaded})")
+    print_result({"switch_median_s": med["switch"], "switch_max_s": max(switch),
+                  "render_sample_data_median_s": med["render"], "render_pointcloud_in_image_median_s": med["lidar"],
+                  "switch_vs_render_sample_data_ratio": med["switch"] / med["render"],
+                  "switch_vs_render_pointcloud_in_image_ratio": med["switch"] / med["lidar"],
+                  "rss_gb": rss_gb, "target_ratio_max": 0.1, "target_switch_median_s": 0.1, "target_rss_gb": 1.5})
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,161 @@
+"""3D recordings of a scene's timeline: a `.viser` file the viser client plays back, a
+self-contained HTML page around it, and a camera-path video captured from a browser.
+
+The `.viser` file is made without any browser: a private viser server with no clients draws the
+same SceneLayers the inspector uses while a scene serializer records the messages, one keyframe
+every 1/fps seconds, with the intent and L2s as an in-scene label.
+"""
+from __future__ import annotations
+
+import base64
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import viser
+
+from openemma.composition import l2_text
+from openemma.data import Dataset
+from openemma.video import VideoWriter
+
+from .frames import build_view
+from .layers import LayerSettings, SceneLayers
+
+CHASE = dict(position=(-11.0, -0.01, 11.0), look_at=(16.0, 0.0, 0.0), up=(0.0, 0.0, 1.0))
+_CLIENT_HTML = Path(viser.__file__).parent / "client" / "build" / "index.html"
+
+
+def run_label(record: dict | None, index: int) -> str:
+    """The in-scene text of one keyframe: its number, the intent and the L2s."""
+    if not record:
+        return f"keyframe {index} · no run"
+    intent = " ".join((record.get("intent") or "").split())[:120]
+    return f"keyframe {index} · {record.get('backbone')} · {l2_text(record)}" + (f"\n{intent}" if intent else "")
+
+
+def record_viser(ds: Dataset, scene_name: str, records: dict[str, dict], out: Path, fps: float = 2.0,
+                 settings: LayerSettings | None = None,
+                 on_progress: Callable[[int, int], None] | None = None) -> Path:
+    """Write `out` (.viser): the scene's keyframes with LiDAR, boxes, trajectories and the reasoning label."""
+    settings = settings or LayerSettings(box_labels=False)
+    tokens = ds.sample_tokens(scene_name)
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        server.initial_camera.position = CHASE["position"]
+        server.initial_camera.look_at = CHASE["look_at"]
+        serializer = server.get_scene_serializer()
+        layers = SceneLayers(server.scene)
+        label = server.scene.add_label("/reasoning", "", position=(8.0, 0.0, 6.0), font_screen_scale=1.1,
+                                       anchor="bottom-center")
+        for i, token in enumerate(tokens):
+            view = build_view(ds, token)
+            rec = records.get(token)
+            pred = np.asarray(rec["trajectory_xy"], float).reshape(-1, 2) if rec else None
+            layers.show_frame(view, settings)
+            layers.show_runs(pred, None, settings, [np.asarray(x) for x in (rec or {}).get("samples_xy") or []])
+            label.text = run_label(rec, i)
+            serializer.insert_sleep(1.0 / fps)
+            if on_progress:
+                on_progress(i + 1, len(tokens))
+        data = serializer.serialize()
+    finally:
+        server.stop()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(data)
+    return out
+
+
+def export_html(viser_file: Path, out: Path) -> Path:
+    """One HTML file that plays the recording from file:// or any web server: the viser client
+    with the recording embedded, handed to the client as a blob URL before it starts."""
+    payload = base64.b64encode(Path(viser_file).read_bytes()).decode("ascii")
+    boot = ("<script>(function(){var q=new URLSearchParams(location.search);if(q.get('playbackPath'))return;"
+            f"var b=atob({json.dumps(payload)});var a=new Uint8Array(b.length);"
+            "for(var i=0;i<b.length;i++)a[i]=b.charCodeAt(i);"
+            "q.set('playbackPath',URL.createObjectURL(new Blob([a])));"
+            "history.replaceState(null,'',location.pathname+'?'+q.toString()+location.hash);})();</script>")
+    html = _CLIENT_HTML.read_text(encoding="utf-8")
+    head = html.index("<head>") + len("<head>")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(html[:head] + boot + html[head:], encoding="utf-8")
+    return out
+
+
+def camera_path_video(client: viser.ClientHandle, show_keyframe: Callable[[int], None], n_keyframes: int,
+                      out: Path, size_wh: tuple[int, int] = (1280, 720), fps: float = 2.0,
+                      on_progress: Callable[[int, int], None] | None = None,
+                      cancelled: Callable[[], bool] = lambda: False) -> Path:
+    """Replay the timeline in a connected browser with a fixed chase camera and capture each frame."""
+    w, h = size_wh
+    with VideoWriter(out, fps, (w, h)) as video:
+        for i in range(n_keyframes):
+            if cancelled():
+                break
+            show_keyframe(i)
+            frame = client.get_render(h, w, position=CHASE["position"], wxyz=_look_at_wxyz(), fov=np.radians(55))
+            video.write(np.ascontiguousarray(frame[..., :3]))
+            if on_progress:
+                on_progress(i + 1, n_keyframes)
+    return Path(out)
+
+
+def _look_at_wxyz() -> np.ndarray:
+    """Camera orientation (OpenCV convention: +z forward, +y down) looking from CHASE's position at its target."""
+    import viser.transforms as vtf
+    eye, target = np.array(CHASE["position"]), np.array(CHASE["look_at"])
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return vtf.SO3.from_matrix(np.stack([x, y, z], axis=1)).wxyz
+
+
+def _free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Record3DArgs:
+    """Write a scene's timeline as a .viser recording and a one-file HTML page that plays it."""
+    scene: str
+    out: Path = Path("scene.viser")
+    dataroot: Path | None = None
+    """nuScenes dataroot; default: the demo dataset."""
+    version: str = "v1.0-mini"
+    results: Path | None = None
+    """Draw the runs of a results.jsonl (or its folder); default: the inspector's stored runs."""
+    select: str | None = None
+    fps: float = 2.0
+
+
+def main() -> None:
+    import sys
+
+    import tyro
+
+    from openemma.cache import inspector_runs_path
+    from openemma.compare import load_results
+    from openemma.data import DatasetError, demo_dataroot, open_dataset
+    from openemma.records import read_jsonl
+
+    args = tyro.cli(Record3DArgs)
+    try:
+        ds = open_dataset(args.dataroot or demo_dataroot(), args.version)
+        if args.results is not None:
+            records, _ = load_results(args.results, args.select)
+        else:
+            path = inspector_runs_path(ds.dataroot, ds.version)
+            records = read_jsonl(path)[0] if path.is_file() else []
+        out = record_viser(ds, args.scene, {r["sample_token"]: r for r in records}, args.out, args.fps)
+    except (DatasetError, FileNotFoundError, ValueError) as exc:
+        sys.exit(f"openemma-record-3d: {exc}")
+    html = export_html(out, out.with_suffix(".html"))
+    print(f"wrote {out} (play: any web server + viser client with ?playbackPath=) and {html} (open directly)")
