@@ -175,7 +175,7 @@ class Session:
         for carried in (False, True):
             run = self.app.runs.lookup(self.view.frame.sample_token, self.app.backbones.current.label,
                                        self.prompt_panel.prompts.hash, self.prompt_panel.method.value,
-                                       self.inputs.settings(carried))
+                                       self.inputs.run_settings(carried).identity())
             if run is not None:
                 return run
         return None
@@ -250,7 +250,7 @@ class Session:
         if stage2_only and not any(t.strip() for t in stage1.values()):
             self.notify("No stage-1 text", "Run the whole pipeline once, or type the stage-1 texts.", True)
             return False
-        settings = self.inputs.settings(carried=prev_intent is not None)
+        settings = self.inputs.run_settings(carried=prev_intent is not None)
         job = RunJob(view.frame.sample_token, threading.Event(),
                      f"running {self.app.backbones.current.label} on keyframe {view.frame.index_in_scene}")
         self.job = job
@@ -263,16 +263,13 @@ class Session:
         self.redraw()
         return True
 
-    def _planner_inputs(self, view: FrameView, n_images: int) -> tuple[list, object]:
-        """Past keyframes' images (oldest first) and the boxes for {detections}, per the Inputs panel."""
-        tokens = self.app.dataset.sample_tokens(view.frame.scene_name)
-        i = view.frame.index_in_scene
-        history = [self.app.dataset.frame(t).image_rgb for t in tokens[max(0, i - n_images + 1):i]]
-        source = self.inputs.detection_source
+    def _planner_inputs(self, view: FrameView, settings) -> tuple[list, object]:
+        """Past keyframes' images (oldest first) and the boxes for {detections}, per the settings."""
+        history = self.app.dataset.history_images(view.frame.sample_token, settings.n_images)
         detections = None
-        if source == "gt":
+        if settings.detections == "gt":
             detections = view.frame.gt_boxes
-        elif source == "detector":
+        elif settings.detections == "detector":
             detections = self.app.detections(view)
         return history, detections
 
@@ -320,17 +317,16 @@ class Session:
         try:
             backbone = self.app.backbones.current.backbone
             self.run_status.content = f"<small>running {backbone.name}…</small>"
-            options = self.inputs.planner_options()
-            planner = Planner(backbone, prompts, method, **options)
-            history, detections = self._planner_inputs(view, options["n_images"])
+            planner = Planner(backbone, prompts, method, **settings.planner_options())
+            history, detections = self._planner_inputs(view, settings)
             result = planner.plan(view.frame, view.motion, prev_intent=prev_intent, detections=detections,
                                   stage1=stage1, cancel=cancel, on_stage=on_stage, history_images=history)
         finally:
             self.app.backbones.lock.release()
         for note in result.notes:
             self.notify("Note", note, False)
-        record = plan_record(view.frame.sample_token, view.frame.scene_name, view.motion, result, settings,
-                             previous_intent=prev_intent)
+        record = plan_record(view.frame.sample_token, view.frame.scene_name, view.motion, result,
+                             settings.identity(), previous_intent=prev_intent)
         return self.app.runs.add(record), result
 
     # --- recordings -----------------------------------------------------------------------------------
@@ -344,11 +340,12 @@ class Session:
     def _scene_records(self, scene_name: str, plan_missing: bool) -> dict[str, dict]:
         """The run of every keyframe of a scene with the current identity, planning the missing ones."""
         prompts, method = self.prompt_panel.prompts, self.prompt_panel.method.value
-        settings = self.inputs.settings()
+        settings = self.inputs.run_settings()
         tokens = self.app.dataset.sample_tokens(scene_name)
         records = {}
         for i, token in enumerate(tokens):
-            run = self.app.runs.lookup(token, self.app.backbones.current.label, prompts.hash, method, settings)
+            run = self.app.runs.lookup(token, self.app.backbones.current.label, prompts.hash, method,
+                                       settings.identity())
             if run is None and plan_missing:
                 run, _ = self._plan(self.app.frames.get(token), prompts, method, settings, None, threading.Event())
             if run is not None:

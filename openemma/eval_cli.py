@@ -22,6 +22,7 @@ from .evaluate import (RESULTS, ResultsFile, eligible_samples, identity, run_sam
 from .planner import PlanItem, Planner
 from .prompts import PromptError, PromptSet
 from .records import plan_record
+from .run_settings import RunSettings
 
 
 @dataclasses.dataclass
@@ -50,6 +51,18 @@ class EvalArgs:
     batch_size: int | None = None
     """Samples batched into one generate per stage (local models; default 8 for transformers, else 1)."""
     retries: int = 2
+    n_images: int = 1
+    """Keyframes sent as images per request (1 = the current one; up to 10 = the last 5 s)."""
+    detections: str = "none"
+    """Fill {detections} from: none, gt (ground-truth boxes, an upper bound) or detector (YOLO + 3D lifting)."""
+    detector_weights: Path | None = None
+    """YOLO weights for --detections detector (default: the synthetic demo weights in assets/detector)."""
+    n_samples: int = 1
+    """Self-consistency: stage-2 answers per sample; the plan is their per-step median."""
+    temperature: float = 0.7
+    sample_stage1: bool = False
+    carry_intent: bool = False
+    """Feed each keyframe's intent to the next one of its scene ({previous_intent}); scenes run in order."""
     min_past: int = 10
     min_future: int = 10
     limit: int | None = None
@@ -65,6 +78,31 @@ def _backbone_options(args: EvalArgs) -> dict:
     return {k: v for k, v in opts.items() if v is not None}
 
 
+def carried_intent(ds, results: ResultsFile, ident: tuple, sample_token: str) -> str | None:
+    """The intent stored for the keyframe before this one (same experiment), to resume a carried chain."""
+    scene = ds.sample_tokens(ds.scene_of(sample_token))
+    i = scene.index(sample_token)
+    if i == 0:
+        return None
+    prev = scene[i - 1]
+    for r in reversed(results.records):
+        if r["sample_token"] == prev and identity(r) == ident:
+            return r.get("intent")
+    return None
+
+
+def make_detector(weights: Path | None):
+    """frame -> (ego-frame boxes, detection quality) with YOLO + 3D lifting (loaded once)."""
+    from .detection import DEMO_WEIGHTS, Detector2D, frame_quality, lift_boxes
+    detector = Detector2D(weights or DEMO_WEIGHTS)
+
+    def detect(frame):
+        boxes = [lb.box for lb in lift_boxes(frame, detector.detect(frame.image_rgb))]
+        quality = frame_quality(boxes, frame.gt_boxes, frame.K, frame.T_ego_cam, frame.image_size_wh)
+        return boxes, quality.summary()
+    return detect
+
+
 def run(args: EvalArgs) -> int:
     if args.dataroot is None:
         from .data import demo_dataroot
@@ -77,8 +115,11 @@ def run(args: EvalArgs) -> int:
     samples = elig.samples[: args.limit] if args.limit else elig.samples
     backbone = load_backbone(args.backbone, **_backbone_options(args))
     try:
-        planner = Planner(backbone, prompts, args.method, retries=args.retries)
-        settings: dict = {}
+        run_settings = RunSettings(args.n_images, args.detections, args.n_samples, args.temperature,
+                                   args.sample_stage1, args.carry_intent)
+        planner = Planner(backbone, prompts, args.method, retries=args.retries, **run_settings.planner_options())
+        settings = run_settings.identity()
+        detect = make_detector(args.detector_weights) if args.detections == "detector" else None
         results = ResultsFile(args.out / RESULTS)
         ident = identity({"backbone": backbone.name, "method": args.method, "prompt_hash": prompts.hash,
                           "settings": settings})
@@ -86,16 +127,37 @@ def run(args: EvalArgs) -> int:
               f"(>= {args.min_past} past and >= {args.min_future} future keyframes), planning {len(samples)} "
               f"with {backbone.name} / {args.method} / prompts {prompts.hash}", flush=True)
 
+        def item(token: str) -> tuple[PlanItem, dict]:
+            frame = ds.frame(token)
+            history = ds.history_images(token, args.n_images) if args.n_images > 1 and backbone.uses_images else []
+            extra: dict = {}
+            boxes = None
+            if args.detections == "gt":
+                boxes = frame.gt_boxes
+            elif detect is not None:
+                boxes, extra["detection_quality"] = detect(frame)
+            return PlanItem(frame, ds.ego_motion(token), detections=boxes, history_images=history), extra
+
         def plan_group(group: list[tuple[str, str]]) -> list[dict]:
-            items = [PlanItem(ds.frame(token), ds.ego_motion(token)) for _, token in group]
-            plans = planner.plan_batch(items)
-            return [plan_record(token, scene, item.motion, plan, settings)
-                    for (scene, token), item, plan in zip(group, items, plans)]
+            built = [item(token) for _, token in group]
+            if not args.carry_intent:
+                plans = planner.plan_batch([it for it, _ in built])
+                return [plan_record(token, scene, it.motion, plan, settings, **extra)
+                        for (scene, token), (it, extra), plan in zip(group, built, plans)]
+            records = []  # one scene in time order: each keyframe gets the previous one's intent
+            prev = carried_intent(ds, results, ident, group[0][1])
+            for (scene, token), (it, extra) in zip(group, built):
+                it.prev_intent = prev
+                plan = planner.plan_batch([it])[0]
+                records.append(plan_record(token, scene, it.motion, plan, settings, previous_intent=prev, **extra))
+                prev = plan.intent
+            return records
 
         local = BACKBONES[args.backbone].backend == "transformers"
         group = args.batch_size or (8 if local else 1)
         workers = 1 if local else args.concurrency  # one model, one batch at a time
-        totals = run_samples(samples, plan_group, results, ident, workers, group, args.progress)
+        totals = run_samples(samples, plan_group, results, ident, workers, group, args.progress,
+                             by_scene=args.carry_intent)
         results.close()
     finally:
         backbone.close()

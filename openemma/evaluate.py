@@ -201,12 +201,14 @@ def _account(totals: RunTotals, record: dict, lock: threading.Lock) -> None:
 
 def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple[str, str]]], list[dict]],
                 results: ResultsFile, ident: tuple, concurrency: int = 1, group_size: int = 1, progress: bool = True,
-                max_consecutive_errors: int = 10, on_record: Callable[[dict], None] | None = None) -> RunTotals:
+                max_consecutive_errors: int = 10, on_record: Callable[[dict], None] | None = None,
+                by_scene: bool = False) -> RunTotals:
     """Plan every sample not yet in `results`; write each record as soon as its group is done.
 
     `plan_group([(scene_name, sample_token), ...])` returns one results record per sample, in order:
     groups of `group_size` samples let a local model batch across samples, `concurrency` workers
-    keep an API server busy. An exception in a group is counted and reported for each of its
+    keep an API server busy; `by_scene` makes each scene one group, in time order (for the intent
+    carried from keyframe to keyframe). An exception in a group is counted and reported for each of its
     samples (they are retried by the next run); after `max_consecutive_errors` in a row the run
     stops, since the backbone is then most likely unreachable.
     """
@@ -215,7 +217,15 @@ def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple
     totals = RunTotals(n_eligible=len(samples))
     todo = [(scene, tok) for scene, tok in samples if not results.done(ident, tok)]
     totals.n_skipped_done = len(samples) - len(todo)
-    groups = [todo[i:i + max(1, group_size)] for i in range(0, len(todo), max(1, group_size))]
+    if by_scene:
+        groups: list[list[tuple[str, str]]] = []
+        for item in todo:
+            if groups and groups[-1][0][0] == item[0]:
+                groups[-1].append(item)
+            else:
+                groups.append([item])
+    else:
+        groups = [todo[i:i + max(1, group_size)] for i in range(0, len(todo), max(1, group_size))]
     lock, stop = threading.Lock(), threading.Event()
     consecutive = [0]
     bar = tqdm(total=len(todo), disable=not progress, unit="sample", dynamic_ncols=True, desc="planning")

@@ -186,3 +186,38 @@ def test_tiny_transformers_model_batches_across_samples(root, tmp_path, tiny_vlm
         assert l["stages"]["trajectory"]["prompt_tokens"] > 0
     rows = json.loads((out / "summary.json").read_text())
     assert rows[0]["n_samples"] == 3
+
+
+def test_carried_intent_reaches_the_next_keyframes_prompt_and_resumes(root, tmp_path):
+    out = tmp_path / "carry"
+    assert run(EvalArgs(out=out, dataroot=root, progress=False, carry_intent=True, min_past=0, min_future=0,
+                        limit=5)) == 0
+    run(EvalArgs(out=out, dataroot=root, progress=False, carry_intent=True, min_past=0, min_future=0))
+    lines = [json.loads(l) for l in (out / RESULTS).read_text().splitlines()]
+    ds = open_dataset(root)
+    order = {t: i for i, t in enumerate(ds.sample_tokens("scene-test"))}
+    lines.sort(key=lambda l: order[l["sample_token"]])
+    assert len(lines) == len(SPEEDS) + 1 and lines[0]["previous_intent"] is None
+    for before, after in zip(lines, lines[1:]):  # across the resume at keyframe 5 too
+        assert after["previous_intent"] == before["intent"]
+        assert before["intent"] in after["stages"]["driving_intent"]["prompt"]
+        assert after["settings"] == {"carry_intent": True}
+
+
+def test_one_summary_row_per_setting_and_compare_pairs_them(root, tmp_path):
+    out = tmp_path / "settings"
+    for kw in ({}, {"detections": "gt"}, {"n_samples": 3, "temperature": 0.5}, {"n_images": 3}):
+        assert run(EvalArgs(out=out, dataroot=root, progress=False, **kw)) == 0
+    rows = [r for r in json.loads((out / "summary.json").read_text()) if r["convention"] == "stp3"]
+    assert sorted(json.dumps(r["settings"], sort_keys=True) for r in rows) == sorted(
+        ["{}", '{"detections": "gt"}', '{"n_samples": 3, "temperature": 0.5}', '{"n_images": 3}'])
+    lines = [json.loads(l) for l in (out / RESULTS).read_text().splitlines()]
+    with_boxes = [l for l in lines if l["settings"] == {"detections": "gt"}]
+    assert "Objects detected around the car" in with_boxes[0]["stages"]["critical_objects"]["prompt"]
+    sampled = [l for l in lines if l["settings"].get("n_samples") == 3]
+    assert len(sampled[0]["samples"]) == 3 and "median of 3 of 3" in sampled[0]["message"]
+    md = (out / "summary.md").read_text()
+    assert "detections=gt" in md and "n_samples=3, temperature=0.5" in md
+    a, _ = load_results(out, '"detections": "gt"')
+    b, _ = load_results(out, '"n_images": 3')
+    assert len(compare(a, b).rows) == len(a)

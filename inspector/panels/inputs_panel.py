@@ -1,7 +1,7 @@
 """Planner inputs beyond the prompts: images per request, detections in the prompt,
 self-consistency, and the intent carried from one keyframe to the next while playing.
 
-Every switch that changes a result is part of the run's identity (`settings()`), so runs with
+Every switch that changes a result is part of the run's identity (`run_settings().identity()`), so runs with
 different inputs are cached, listed and compared apart.
 """
 from __future__ import annotations
@@ -10,14 +10,16 @@ from typing import Callable
 
 import viser
 
-DETECTION_SOURCES = {"none": "none", "ground truth (upper bound)": "gt", "detector": "detector"}
+from openemma.run_settings import RunSettings
+
+DETECTION_LABELS = {"none": "none", "ground truth (upper bound)": "gt", "detector": "detector"}
 
 
 class InputsPanel:
     def __init__(self, gui: viser.GuiApi, on_change: Callable[[], None], detector_note: str):
         self.n_images = gui.add_slider("Images per request", 1, 10, 1, 1,
                                        hint="1 = the current frame; 10 = the last 5 s (multi-image backbones)")
-        self.detections = gui.add_dropdown("Detections in prompt", list(DETECTION_SOURCES), initial_value="none",
+        self.detections = gui.add_dropdown("Detections in prompt", list(DETECTION_LABELS), initial_value="none",
                                            hint="fills the {detections} placeholder")
         self.detector_note = gui.add_markdown(f"<small>{detector_note}</small>")
         self.n_samples = gui.add_number("Self-consistency samples", 1, min=1, max=16, step=1,
@@ -31,26 +33,8 @@ class InputsPanel:
         for handle in (self.n_images, self.detections, self.n_samples, self.temperature, self.sample_stage1):
             handle.on_update(lambda _: on_change())
 
-    @property
-    def detection_source(self) -> str:
-        return DETECTION_SOURCES[self.detections.value]
-
-    def planner_options(self) -> dict:
-        n = int(self.n_samples.value)
-        return {"n_images": int(self.n_images.value), "n_samples": n,
-                "sample_temperature": float(self.temperature.value), "sample_stage1": bool(self.sample_stage1.value)}
-
-    def settings(self, carried: bool = False) -> dict:
-        """The non-default switches, as stored in a run's `settings` (its identity)."""
-        out: dict = {}
-        if int(self.n_images.value) > 1:
-            out["n_images"] = int(self.n_images.value)
-        if self.detection_source != "none":
-            out["detections"] = self.detection_source
-        if int(self.n_samples.value) > 1:
-            out.update(n_samples=int(self.n_samples.value), temperature=round(float(self.temperature.value), 3))
-            if self.sample_stage1.value:
-                out["sample_stage1"] = True
-        if carried:
-            out["carry_intent"] = True
-        return out
+    def run_settings(self, carried: bool = False) -> RunSettings:
+        """The panel's switches; `carried` when the run gets the previous keyframe's intent."""
+        return RunSettings(n_images=int(self.n_images.value), detections=DETECTION_LABELS[self.detections.value],
+                           n_samples=int(self.n_samples.value), temperature=float(self.temperature.value),
+                           sample_stage1=bool(self.sample_stage1.value), carry_intent=carried)

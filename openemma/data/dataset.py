@@ -159,6 +159,13 @@ class Dataset:
                                num_lidar_pts=int(a.get("num_lidar_pts", -1))))
         return boxes
 
+    def history_images(self, sample_token: str, n_images: int) -> list[np.ndarray]:
+        """CAM_FRONT images of the up to n_images - 1 keyframes before this one, oldest first
+        (for a planner that is sent the last n_images frames)."""
+        scene = self.sample_tokens(self.scene_of(sample_token))
+        i = scene.index(sample_token)
+        return [self.frame(t).image_rgb for t in scene[max(0, i - n_images + 1):i]]
+
     # --- ego motion ----------------------------------------------------------------------------
     def _scene_poses(self, scene_name: str) -> tuple[np.ndarray, np.ndarray]:
         poses, stamps = [], []

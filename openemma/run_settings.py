@@ -1,0 +1,46 @@
+"""The switches that change a run besides backbone, prompts and method, and their identity.
+
+The inspector's Inputs panel and `openemma-eval` both describe a run with a RunSettings; its
+`identity()` (only what differs from the defaults) is stored in every results record as
+`settings`, so runs with different inputs are cached, summarized and compared apart, and a
+default run keeps an empty identity.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+DETECTION_SOURCES = ("none", "gt", "detector")
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    n_images: int = 1  # keyframes sent as images, the current one last
+    detections: str = "none"  # source of {detections}: none, gt (ground truth, an upper bound), detector
+    n_samples: int = 1  # self-consistency: stage-2 answers whose per-step median is the plan
+    temperature: float = 0.7  # their sampling temperature
+    sample_stage1: bool = False  # sample stage 1 as many times too (one chain per answer)
+    carry_intent: bool = False  # keyframe t's stated intent fills {previous_intent} at t + 1
+
+    def __post_init__(self):
+        if self.detections not in DETECTION_SOURCES:
+            raise ValueError(f"detections must be one of {DETECTION_SOURCES}, not {self.detections!r}")
+
+    def identity(self) -> dict:
+        """The non-default switches (an empty dict for a default run)."""
+        out: dict = {}
+        if self.n_images > 1:
+            out["n_images"] = int(self.n_images)
+        if self.detections != "none":
+            out["detections"] = self.detections
+        if self.n_samples > 1:
+            out.update(n_samples=int(self.n_samples), temperature=round(float(self.temperature), 3))
+            if self.sample_stage1:
+                out["sample_stage1"] = True
+        if self.carry_intent:
+            out["carry_intent"] = True
+        return out
+
+    def planner_options(self) -> dict:
+        """Keyword arguments of `Planner` for these settings."""
+        return {"n_images": int(self.n_images), "n_samples": int(self.n_samples),
+                "sample_temperature": float(self.temperature), "sample_stage1": bool(self.sample_stage1)}
