@@ -3,7 +3,7 @@
 Detection runs on the full-resolution CAM_FRONT image; the 3D boxes (YOLO3D-style lifting) and
 their quality against the ground truth are kept per sample token, so scrubbing back is free.
 ultralytics and torch are imported only when the first frame is detected, which keeps the
-inspector's start-up light.
+inspector's start-up light. The demo weights run at the confidence chosen for them (DEMO_CONF).
 """
 from __future__ import annotations
 
@@ -13,10 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from openemma.data import Box3D
+from openemma.detection.detector2d import DEMO_WEIGHTS
 
 from .frames import FrameView
-
-DEMO_WEIGHTS = Path(__file__).resolve().parents[1] / "assets" / "detector" / "yolo11n_synthetic.pt"
 
 
 @dataclass
@@ -62,7 +61,8 @@ class DetectionService:
                 return self._cache[token]
             from openemma.detection import Detector2D, frame_quality, lift_boxes
             if self._detector is None:
-                self._detector = Detector2D(self.weights)
+                demo = self.weights.resolve() == DEMO_WEIGHTS.resolve()
+                self._detector = Detector2D.demo() if demo else Detector2D(self.weights)
             f = view.frame
             lifted = lift_boxes(f, self._detector.detect(f.image_rgb))
             quality = frame_quality([lb.box for lb in lifted], f.gt_boxes, f.K, f.T_ego_cam, f.image_size_wh)

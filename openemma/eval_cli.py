@@ -93,8 +93,8 @@ def carried_intent(ds, results: ResultsFile, ident: tuple, sample_token: str) ->
 
 def make_detector(weights: Path | None):
     """frame -> (ego-frame boxes, detection quality) with YOLO + 3D lifting (loaded once)."""
-    from .detection import DEMO_WEIGHTS, Detector2D, frame_quality, lift_boxes
-    detector = Detector2D(weights or DEMO_WEIGHTS)
+    from .detection import Detector2D, frame_quality, lift_boxes
+    detector = Detector2D(weights) if weights else Detector2D.demo()
 
     def detect(frame):
         boxes = [lb.box for lb in lift_boxes(frame, detector.detect(frame.image_rgb))]
