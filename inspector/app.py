@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import ipaddress
+import json
 import sys
 import threading
 import time
@@ -19,6 +20,7 @@ import viser
 
 from openemma.cache import cache_root, inspector_runs_path
 from openemma.data import Dataset, DatasetError, open_dataset
+from openemma.records import read_jsonl
 
 from .backbone_manager import BackboneManager
 from .detections import DetectionService
@@ -46,6 +48,8 @@ class InspectorArgs:
     api_key_env: str | None = None
     """Name of the environment variable holding the API key (the key itself is never shown)."""
     max_new_tokens: int | None = None
+    results: Path | None = None
+    """An openemma-eval results.jsonl (or its folder) to open: its samples are listed worst L2 first."""
     detector_weights: Path | None = None
     """YOLO weights for the detected-boxes layer; default: the synthetic demo weights in assets/detector."""
     cache_dir: Path | None = None
@@ -61,18 +65,43 @@ class InspectorApp:
         if not self.scenes:
             raise DatasetError(f"{dataset.dataroot} ({dataset.version}) holds no scenes")
         self.frames = FrameCache(dataset, n_sweeps=args.sweeps)
+        self._all_tokens = {t for s in self.scenes for t in dataset.sample_tokens(s.name)}
         self.cache_dir = Path(args.cache_dir) if args.cache_dir else cache_root()
         self.runs = RunStore(inspector_runs_path(dataset.dataroot, dataset.version, self.cache_dir))
         self.backbones = BackboneManager()
         self.detector = DetectionService(args.detector_weights)
         self.detector_note = self.detector.note
         self.detection_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="detect")
+        self.opened_results: list[tuple[str, list, int]] = []  # (name, runs, lines not in this dataset)
+        if args.results is not None:
+            self.opened_results.append(self.open_results(str(args.results)))
         if args.backbone != "kinematic" or args.model:
             self._preload(args)
         self.sessions: dict[int, Session] = {}
         self._lock = threading.Lock()
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
+
+    def open_results(self, path: str) -> tuple[str, list, int]:
+        """Load a results file's records as stored runs (not copied into the inspector's own file)."""
+        p = Path(path).expanduser()
+        if p.is_dir():
+            p = p / "results.jsonl"
+        if not p.is_file():
+            raise FileNotFoundError(f"no results file at {p}")
+        return self._add_results(str(p), read_jsonl(p)[0])
+
+    def open_results_text(self, name: str, text: str) -> tuple[str, list, int]:
+        records = [json.loads(line) for line in text.splitlines() if line.strip()]
+        return self._add_results(name, records)
+
+    def _add_results(self, name: str, records: list[dict]) -> tuple[str, list, int]:
+        known = [r for r in records if r.get("sample_token") in self._all_tokens]
+        if records and not known:
+            raise ValueError(f"{name}: none of its {len(records)} samples is in {self.dataset.dataroot} "
+                             f"({self.dataset.version}); open the dataset it was made on (--dataroot/--version)")
+        runs = [self.runs.add(r, source=name, persist=False) for r in known]
+        return name, runs, len(records) - len(known)
 
     def detections(self, view) -> list:
         """Detected 3D boxes of a keyframe for {detections} ([] without weights)."""
@@ -131,7 +160,7 @@ def main() -> None:
     args = tyro.cli(InspectorArgs)
     try:
         server, _ = serve(args)
-    except DatasetError as exc:
+    except (DatasetError, FileNotFoundError, ValueError) as exc:
         sys.exit(f"openemma-inspector: {exc}")
     print(f"OpenEMMA inspector running at http://{args.host}:{server.get_port()}  (Ctrl+C to stop)", flush=True)
     try:

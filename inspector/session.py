@@ -27,6 +27,7 @@ from .panels.inputs_panel import InputsPanel
 from .panels.layers_panel import LayersPanel
 from .panels.prompt_panel import PromptPanel, Stage1Editor
 from .panels.record_panel import RecordPanel
+from .panels.results_file_panel import ResultsFilePanel
 from .panels.results_panel import ResultsPanel
 from .panels.runs_panel import RunsPanel
 from .panels.timeline import TimelinePanel
@@ -57,7 +58,9 @@ class Session:
         self._compare_key: tuple | None = None  # (backbone, prompt hash, method, settings) to follow
         self.job: RunJob | None = None
         self.detected = None  # FrameDetections of the shown keyframe, once the detector is done
-        self._play_intent: str | None = None  # the intent of the keyframe just planned while playing
+        self._play_intent: str | None = None
+        self._pending_run: Run | None = None  # a stored run to show once its keyframe is drawn
+        self._redraw_lock = threading.RLock()  # the intent of the keyframe just planned while playing
         self._target: tuple[str, int] | None = None
         self._wake = threading.Event()
         self._closed = False
@@ -102,10 +105,15 @@ class Session:
                 self.stage1_editor = Stage1Editor(gui)
         with tabs.add_tab("Runs", icon=viser.Icon.HISTORY):
             self.runs_panel = RunsPanel(gui, self.pick_run, self.pick_compare)
+            with gui.add_folder("Results file (openemma-eval)"):
+                self.results_file = ResultsFilePanel(gui, str(app.args.results or ""), self.open_results_path,
+                                                     self.open_results_upload, self.jump_to_run)
         with tabs.add_tab("Record", icon=viser.Icon.MOVIE):
             self.record_panel = RecordPanel(gui, self.start_recording, app.cache_dir / "recordings")
         app.backbones.on_change(self._backbone_changed)
 
+        for name, runs, skipped in app.opened_results:
+            self._list_results(name, runs, skipped)
         self.set_view("Chase")
         threading.Thread(target=self._draw_loop, daemon=True, name=f"draw-{client.client_id}").start()
         self.request_keyframe(self.timeline.scene_name, 0)
@@ -144,9 +152,11 @@ class Session:
         self.app.frames.prefetch(tokens[index + 1:index + 3])
         self.view = view
         self.detected = None
-        self.shown = self._current_run()
+        pending, self._pending_run = self._pending_run, None
+        self.shown = pending if pending is not None and pending.record["sample_token"] == view.frame.sample_token \
+            else self._current_run()
         self.compare = self._compare_for(view.frame.sample_token)
-        self.redraw(scene=True)
+        self.redraw()
         self._detect(view)
 
     def _detect(self, view: FrameView) -> None:
@@ -206,9 +216,41 @@ class Session:
         self._compare_key = run_key(run.record)[1:] if run is not None else None
         self.redraw()
 
+    # --- results files ------------------------------------------------------------------------------
+    def open_results_path(self, path: str) -> None:
+        try:
+            self._list_results(*self.app.open_results(path))
+        except (OSError, ValueError) as exc:
+            self.notify("Could not open results", str(exc), True)
+
+    def open_results_upload(self, name: str, content: bytes) -> None:
+        try:
+            self._list_results(*self.app.open_results_text(name, content.decode("utf-8")))
+        except (UnicodeDecodeError, ValueError) as exc:
+            self.notify("Could not open results", str(exc), True)
+
+    def _list_results(self, name: str, runs: list[Run], skipped: int) -> None:
+        self.results_file.show(name, runs, lambda r: self.app.dataset.sample_tokens(
+            r.record["scene_name"]).index(r.record["sample_token"]), skipped)
+
+    def jump_to_run(self, run: Run) -> None:
+        """Show a stored run at its keyframe (no model runs)."""
+        rec = run.record
+        self._pending_run = run
+        self.timeline.set_position(rec["scene_name"],
+                                   self.app.dataset.sample_tokens(rec["scene_name"]).index(rec["sample_token"]))
+
     # --- drawing -----------------------------------------------------------------------------------------
-    def redraw(self, scene: bool = False) -> None:
-        """Draw the shown keyframe, its runs and the panels that depend on them."""
+    def redraw(self) -> None:
+        """Draw the shown keyframe, its runs and the panels that depend on them.
+
+        The drawing, run and detection threads all call this; the lock makes each call read the
+        state and draw it whole, so the last call always leaves the latest state on screen.
+        """
+        with self._redraw_lock:
+            self._redraw()
+
+    def _redraw(self) -> None:
         view = self.view
         if view is None:
             return

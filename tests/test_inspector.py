@@ -166,6 +166,29 @@ def test_record_button_produces_a_video_of_the_scene(page, app):
     page.get_by_role("tab", name="Scene").click()
 
 
+def test_open_a_results_file_and_jump_to_the_worst_sample(page, app, demo_root, tmp_path):
+    from openemma.eval_cli import EvalArgs, run
+    run(EvalArgs(out=tmp_path / "eval", dataroot=demo_root, scenes=("scene-0003",), progress=False))
+    s = session(app)
+    page.get_by_role("tab", name="Runs").click()
+    text_input(page, "Results file").fill(str(tmp_path / "eval"))
+    text_input(page, "Results file").blur()
+    time.sleep(0.5)
+    page.get_by_role("button", name="Open results").click()
+    page.get_by_text("20 samples").first.wait_for(timeout=30_000)
+    labels = list(s.results_file._runs)
+    worst = s.results_file._runs[labels[0]]
+    averages = [r.record["l2"]["avg"] for r in s.results_file._runs.values()]
+    assert averages == sorted(averages, reverse=True)  # worst first (kinematic: all parsed, none failed)
+    page.get_by_label("Samples, worst first").click()
+    page.get_by_role("option", name=labels[0]).click()
+    wait_until(lambda: s.view.frame.sample_token == worst.record["sample_token"] and s.shown is worst,
+               what="the jump to the worst sample")
+    assert s.shown.source.endswith("results.jsonl") and s.job is None  # the stored run; nothing ran
+    page.get_by_text(f"{worst.record['l2']['1s']:.2f}").first.wait_for(timeout=30_000)
+    page.get_by_role("tab", name="Scene").click()
+
+
 def _load_backbone(page, display_name: str, model: str | None = None, base_url: str | None = None):
     page.get_by_role("tab", name="Model").click()
     page.get_by_label("Backbone").click()
