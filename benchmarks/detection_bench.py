@@ -11,7 +11,6 @@ The solver comparison solves one box both ways: every corner-to-edge assignment 
 from __future__ import annotations
 
 import argparse
-import itertools
 import os
 import sys
 
@@ -19,34 +18,16 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(__file__))
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from common import interleaved_medians, print_result  # noqa: E402
 
 from openemma.data import open_dataset  # noqa: E402
 from openemma.detection import (DEMO_WEIGHTS, Detection2D, Detector2D, fit_translation, gt_in_image,  # noqa: E402
                                 lift_boxes)
 from openemma.detection.orientation import R_cam_box_from_yaw  # noqa: E402
-from openemma.geometry import box_corners, project_points  # noqa: E402
+from tests.test_detection_solver import solve_loop  # noqa: E402
 
 DEFAULT_ROOT = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "nuscenes-real-sample")
-
-
-def solve_loop(box, wlh, R_cam_box, K) -> np.ndarray:
-    """The unvectorised reference: one least-squares solve and reprojection per assignment."""
-    offsets = box_corners(np.zeros(3), wlh, R_cam_box)
-    rows = [K[0] - box[0] * K[2], K[1] - box[1] * K[2], K[0] - box[2] * K[2], K[1] - box[3] * K[2]]
-    A = np.array([r / np.linalg.norm(r) for r in rows])
-    best, best_err = None, np.inf
-    for assign in itertools.product(range(8), repeat=4):
-        b = np.array([-A[e] @ offsets[c] for e, c in enumerate(assign)])
-        T = np.linalg.lstsq(A, b, rcond=None)[0]
-        corners = offsets + T
-        if corners[:, 2].min() <= 0.1:
-            continue
-        uv, _ = project_points(corners, K)
-        err = np.sqrt(np.mean((np.concatenate([uv.min(0), uv.max(0)]) - box) ** 2))
-        if err < best_err:
-            best, best_err = T, err
-    return best
 
 
 def main() -> None:
@@ -75,7 +56,7 @@ def main() -> None:
     g, box = frame.gt_boxes[idx[k]], xyxy[k]
     R = R_cam_box_from_yaw(g.yaw, frame.T_ego_cam[:3, :3].T)
     vec = fit_translation(box, g.wlh, R, frame.K).center_cam
-    assert np.allclose(vec, solve_loop(box, g.wlh, R, frame.K), atol=1e-9)
+    assert np.allclose(vec, solve_loop(box, g.wlh, R, frame.K)[0], atol=1e-9)
     s = interleaved_medians({"vectorised": lambda: fit_translation(box, g.wlh, R, frame.K),
                              "loop": lambda: solve_loop(box, g.wlh, R, frame.K)}, repeats=5, warmup=1)
 

@@ -139,19 +139,12 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
-def open_data(args: InspectorArgs) -> Dataset:
-    if args.dataroot is None:
-        from openemma.data import demo_dataroot
-        return open_dataset(demo_dataroot(), "v1.0-mini")
-    return open_dataset(args.dataroot, args.version)
-
-
 def serve(args: InspectorArgs) -> tuple[viser.ViserServer, InspectorApp]:
     """Start the server and app (used by main() and by tests)."""
     if not _is_loopback(args.host):
         warnings.warn(f"binding {args.host}: anyone who can reach this address can use the inspector "
                       "and the loaded model", stacklevel=2)
-    dataset = open_data(args)
+    dataset = open_dataset(args.dataroot, args.version)
     server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     return server, InspectorApp(server, dataset, args)
 

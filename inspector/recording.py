@@ -143,12 +143,12 @@ def main() -> None:
 
     from openemma.cache import inspector_runs_path
     from openemma.compare import load_results
-    from openemma.data import DatasetError, demo_dataroot, open_dataset
+    from openemma.data import DatasetError, open_dataset
     from openemma.records import read_jsonl
 
     args = tyro.cli(Record3DArgs)
     try:
-        ds = open_dataset(args.dataroot or demo_dataroot(), args.version)
+        ds = open_dataset(args.dataroot, args.version)
         if args.results is not None:
             records, _ = load_results(args.results, args.select)
         else:

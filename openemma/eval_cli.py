@@ -104,11 +104,7 @@ def make_detector(weights: Path | None):
 
 
 def run(args: EvalArgs) -> int:
-    if args.dataroot is None:
-        from .data import demo_dataroot
-        ds = open_dataset(demo_dataroot(), "v1.0-mini")
-    else:
-        ds = open_dataset(args.dataroot, args.version)
+    ds = open_dataset(args.dataroot, args.version)
     prompts = PromptSet.load(args.prompts) if args.prompts else PromptSet.default()
     scenes = select_scenes(ds, args.split, args.scenes)
     elig = eligible_samples(ds, scenes, args.min_past, args.min_future)

@@ -89,11 +89,7 @@ def records_for(ds: Dataset, tokens: list[str], runs: dict[str, dict], planner: 
 
 
 def run(args: RecordArgs) -> Path:
-    if args.dataroot is None:
-        from .data import demo_dataroot
-        ds = open_dataset(demo_dataroot(), "v1.0-mini")
-    else:
-        ds = open_dataset(args.dataroot, args.version)
+    ds = open_dataset(args.dataroot, args.version)
     tokens = ds.sample_tokens(args.scene)
     runs = stored_runs(args, ds)
     backbone_name = args.backbone or (None if runs else "kinematic")

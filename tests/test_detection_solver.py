@@ -59,6 +59,26 @@ def test_the_chosen_corners_touch_their_edges():
     np.testing.assert_allclose(touching, box, atol=1e-6)
 
 
+def solve_loop(box, wlh, R_cam_box, K) -> tuple[np.ndarray, float]:
+    """The unvectorised reference: one least-squares solve and reprojection per assignment
+    (also the baseline of benchmarks/detection_bench.py)."""
+    offsets = box_corners(np.zeros(3), wlh, R_cam_box)
+    rows = [K[0] - box[0] * K[2], K[1] - box[1] * K[2], K[0] - box[2] * K[2], K[1] - box[3] * K[2]]
+    A = np.array([r / np.linalg.norm(r) for r in rows])
+    best, best_err = None, np.inf
+    for assign in itertools.product(range(8), repeat=4):
+        b = np.array([-A[e] @ offsets[c] for e, c in enumerate(assign)])
+        T = np.linalg.lstsq(A, b, rcond=None)[0]
+        corners = offsets + T
+        if corners[:, 2].min() <= 0.1:
+            continue
+        uv, _ = project_points(corners, K)
+        err = np.sqrt(np.mean((np.concatenate([uv.min(0), uv.max(0)]) - box) ** 2))
+        if err < best_err:
+            best, best_err = T, err
+    return best, best_err
+
+
 def test_matches_a_per_assignment_lstsq_loop():
     """The vectorised enumeration picks what solving each of the 4096 systems one by one picks."""
     rng = np.random.default_rng(2)
@@ -66,20 +86,7 @@ def test_matches_a_per_assignment_lstsq_loop():
         K, R_cam_ego = random_camera(rng)
         wlh, R, center = random_box(rng, R_cam_ego)
         box = tight_box(center, wlh, R, K) + rng.normal(0, 2.0, 4)
-        offsets = box_corners(np.zeros(3), wlh, R)
-        rows = [K[0] - box[0] * K[2], K[1] - box[1] * K[2], K[0] - box[2] * K[2], K[1] - box[3] * K[2]]
-        A = np.array([r / np.linalg.norm(r) for r in rows])
-        best, best_err = None, np.inf
-        for assign in itertools.product(range(8), repeat=4):
-            b = np.array([-A[e] @ offsets[c] for e, c in enumerate(assign)])
-            T = np.linalg.lstsq(A, b, rcond=None)[0]
-            corners = box_corners(T, wlh, R)
-            if corners[:, 2].min() <= 0.1:
-                continue
-            uv, _ = project_points(corners, K)
-            err = np.sqrt(np.mean((np.concatenate([uv.min(0), uv.max(0)]) - box) ** 2))
-            if err < best_err:
-                best, best_err = T, err
+        best, best_err = solve_loop(box, wlh, R, K)
         fit = fit_translation(box, wlh, R, K)
         np.testing.assert_allclose(fit.center_cam, best, atol=1e-9)
         assert fit.error_px == pytest.approx(best_err, rel=1e-9)

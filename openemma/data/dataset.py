@@ -54,8 +54,12 @@ def _check_dataroot(dataroot: str, version: str) -> None:
         raise DatasetError(f"{table_root!r} is missing nuScenes tables: {', '.join(t + '.json' for t in missing)}")
 
 
-def open_dataset(dataroot: str, version: str = "v1.0-mini") -> "Dataset":
-    """Open a nuScenes dataroot (the folder holding `version/`, `samples/`, `sweeps/`, `maps/`)."""
+def open_dataset(dataroot: str | None, version: str = "v1.0-mini") -> "Dataset":
+    """Open a nuScenes dataroot (the folder holding `version/`, `samples/`, `sweeps/`, `maps/`);
+    None opens the bundled demo dataset (built on first use)."""
+    if dataroot is None:
+        from .synthetic import VERSION, demo_dataroot
+        dataroot, version = demo_dataroot(), VERSION
     dataroot = os.path.abspath(os.path.expanduser(str(dataroot)))
     _check_dataroot(dataroot, version)
     try:
