@@ -2,8 +2,10 @@
 
 Detection runs on the full-resolution CAM_FRONT image; the 3D boxes (YOLO3D-style lifting) and
 their quality against the ground truth are kept per sample token, so scrubbing back is free.
-ultralytics and torch are imported only when the first frame is detected, which keeps the
-inspector's start-up light. The demo weights run at the confidence chosen for them (DEMO_CONF).
+ultralytics (and torch) are imported when the service is made, in the main thread: importing
+it calls cv2.setNumThreads(0), which crashes the process (SIGFPE) if another thread is inside an
+OpenCV call at that moment, as the drawing threads of open sessions would be. The demo weights
+run at the confidence chosen for them (DEMO_CONF).
 """
 from __future__ import annotations
 
@@ -35,7 +37,9 @@ class DetectionService:
         self._lock = threading.Lock()
         self._cache: OrderedDict[str, FrameDetections] = OrderedDict()
         self.capacity = capacity
-        self.error: str | None = None
+        if self.weights is not None:
+            from openemma.detection.detector2d import ultralytics_offline
+            ultralytics_offline()
 
     @property
     def available(self) -> bool:

@@ -32,7 +32,7 @@ class LayerSettings:
     """What the Layers panel toggles; every field maps to one control."""
     lidar: bool = True
     color_mode: str = "height"
-    point_size_m: float = 0.04
+    point_size_m: float = 0.03
     gt_boxes: bool = True
     box_labels: bool = True
     detections: bool = True
@@ -175,7 +175,7 @@ class SceneLayers:
         if self.frustum is None:
             fov = 2.0 * np.arctan2(h / 2.0, view.K_image[1, 1])
             self.frustum = self.scene.add_camera_frustum(
-                "/cam_front", fov=float(fov), aspect=w / h, scale=2.0, image=thumb, format="jpeg",
+                "/cam_front", fov=float(fov), aspect=w / h, scale=1.2, image=thumb, format="jpeg",
                 jpeg_quality=70, color=(60, 60, 60), thickness=0.03)
         else:
             self.frustum.image = thumb

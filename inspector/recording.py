@@ -23,7 +23,7 @@ from openemma.video import VideoWriter
 from .frames import build_view
 from .layers import LayerSettings, SceneLayers
 
-CHASE = dict(position=(-11.0, -0.01, 11.0), look_at=(16.0, 0.0, 0.0), up=(0.0, 0.0, 1.0))
+CHASE = dict(position=(-18.0, -0.01, 14.0), look_at=(18.0, 0.0, 0.0), up=(0.0, 0.0, 1.0))
 _CLIENT_HTML = Path(viser.__file__).parent / "client" / "build" / "index.html"
 
 

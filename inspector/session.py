@@ -34,7 +34,7 @@ from .panels.timeline import TimelinePanel
 from .runs import Run, run_key
 
 VIEWS = {
-    "Chase": dict(position=(-11.0, -0.01, 11.0), look_at=(16.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
+    "Chase": dict(position=(-18.0, -0.01, 14.0), look_at=(18.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
     "Bird's-eye": dict(position=(18.0, 0.0, 75.0), look_at=(18.0, 0.0, 0.0), up=(1.0, 0.0, 0.0)),
     "Front": dict(position=(1.7, 0.0, 1.6), look_at=(20.0, 0.0, 1.0), up=(0.0, 0.0, 1.0)),
 }
@@ -58,9 +58,9 @@ class Session:
         self._compare_key: tuple | None = None  # (backbone, prompt hash, method, settings) to follow
         self.job: RunJob | None = None
         self.detected = None  # FrameDetections of the shown keyframe, once the detector is done
-        self._play_intent: str | None = None
+        self._play_chain: tuple[str, int, str | None] | None = None  # (scene, keyframe, intent) last planned in play
         self._pending_run: Run | None = None  # a stored run to show once its keyframe is drawn
-        self._redraw_lock = threading.RLock()  # the intent of the keyframe just planned while playing
+        self._redraw_lock = threading.RLock()
         self._target: tuple[str, int] | None = None
         self._wake = threading.Event()
         self._closed = False
@@ -276,22 +276,22 @@ class Session:
             self.stage1_editor.fill(rec)
 
     # --- runs ----------------------------------------------------------------------------------------------
-    def start_run(self, stage2_only: bool, prev_intent: str | None = None) -> bool:
-        """Start planning the shown keyframe in a worker thread; False when it cannot start."""
+    def start_run(self, stage2_only: bool, prev_intent: str | None = None) -> RunJob | None:
+        """Start planning the shown keyframe in a worker thread; None when it cannot start."""
         if self.job is not None:
             self.notify("A run is in progress", "Wait for it or press Cancel.", True)
-            return False
+            return None
         view = self.view
         if view is None:
-            return False
+            return None
         method = self.prompt_panel.method.value
         if stage2_only and method != "openemma":
             self.notify("Nothing to reuse", "Method 'zero-shot' has no stage 1; pick 'openemma'.", True)
-            return False
+            return None
         stage1 = self.stage1_editor.values() if stage2_only else None
         if stage2_only and not any(t.strip() for t in stage1.values()):
             self.notify("No stage-1 text", "Run the whole pipeline once, or type the stage-1 texts.", True)
-            return False
+            return None
         settings = self.inputs.run_settings(carried=prev_intent is not None)
         job = RunJob(view.frame.sample_token, threading.Event(),
                      f"running {self.app.backbones.current.label} on keyframe {view.frame.index_in_scene}")
@@ -303,7 +303,7 @@ class Session:
         threading.Thread(target=self._run, args=(job, view, prompts, method, stage1, settings, prev_intent),
                          daemon=True, name=f"run-{self.client.client_id}").start()
         self.redraw()
-        return True
+        return job
 
     def _planner_inputs(self, view: FrameView, settings) -> tuple[list, object]:
         """Past keyframes' images (oldest first) and the boxes for {detections}, per the settings."""
@@ -443,24 +443,36 @@ class Session:
 
     def _play_step(self) -> None:
         """Called by the timeline before each step while playing: plan the shown keyframe first
-        (feeding the previous keyframe's intent when asked) when 'Plan while playing' is on."""
+        when 'Plan while playing' is on, feeding it the intent of the keyframe planned just before
+        (a chain starts afresh wherever playing starts). A cached run with the same inputs and a
+        carried intent is reused."""
         if not self.inputs.plan_while_playing.value or self._closed:
-            self._play_intent = None
+            self._play_chain = None
             return
         wait_until = time.monotonic() + 5.0
         while (self.view is None or self._target is None or self.view.frame.index_in_scene != self._target[1]) \
                 and time.monotonic() < wait_until:
             time.sleep(0.02)  # the drawing thread is still on its way to this keyframe
-        if self._current_run() is None:
-            carry = self._play_intent if self.inputs.carry_intent.value else None
-            if not self.start_run(stage2_only=False, prev_intent=carry):
-                return
-            job = self.job
-            while job is not None and self.job is job and not self._closed:
-                time.sleep(0.05)
-            self._play_intent = job.intent if job is not None else None
+        view = self.view
+        here = (view.frame.scene_name, view.frame.index_in_scene)
+        chain = self._play_chain
+        follows = chain is not None and chain[0] == here[0] and chain[1] == here[1] - 1
+        prev = chain[2] if follows and self.inputs.carry_intent.value else None
+        carried = prev is not None
+        run = self.app.runs.lookup(view.frame.sample_token, self.app.backbones.current.label,
+                                   self.prompt_panel.prompts.hash, self.prompt_panel.method.value,
+                                   self.inputs.run_settings(carried).identity())
+        if run is not None and (not carried or run.record.get("previous_intent") == prev):
+            intent = run.record.get("intent")
         else:
-            self._play_intent = self._current_run().record.get("intent")
+            job = self.start_run(stage2_only=False, prev_intent=prev)
+            if job is None:
+                self._play_chain = None
+                return
+            while self.job is job and not self._closed:
+                time.sleep(0.05)
+            intent = job.intent
+        self._play_chain = (here[0], here[1], intent)
 
     def cancel_run(self) -> None:
         if self.job is not None:

@@ -166,6 +166,44 @@ def test_record_button_produces_a_video_of_the_scene(page, app):
     page.get_by_role("tab", name="Scene").click()
 
 
+def test_play_with_planning_carries_the_intent_from_keyframe_to_keyframe(page, app):
+    s = session(app)
+    page.get_by_role("tab", name="Prompts").click()
+    page.get_by_text("Planner inputs").click()
+    page.get_by_text("Plan while playing").click()
+    wait_until(lambda: s.inputs.plan_while_playing.value, what="the checkbox")
+    page.get_by_role("tab", name="Scene").click()
+    start = s.view.frame.index_in_scene
+    page.get_by_role("button", name="Play").click()
+    wait_until(lambda: s.view.frame.index_in_scene >= start + 3, timeout_s=90, what="three keyframes played")
+    page.get_by_role("button", name="Pause").click()
+    wait_until(lambda: not s.timeline._playing.is_set() and s.job is None, what="the pause")
+    tokens = app.dataset.sample_tokens(s.view.frame.scene_name)
+    chain = [max(app.runs.history(t), key=lambda r: r.run_id).record for t in tokens[start:start + 3]]
+    assert chain[0]["previous_intent"] is None
+    for before, after in zip(chain, chain[1:]):
+        assert after["previous_intent"] == before["intent"] and after["settings"] == {"carry_intent": True}
+        assert before["intent"] in after["stages"]["driving_intent"]["prompt"]
+    page.get_by_role("tab", name="Prompts").click()
+    page.get_by_text("Plan while playing").click()
+    wait_until(lambda: not s.inputs.plan_while_playing.value, what="the checkbox off")
+    page.get_by_role("tab", name="Scene").click()
+
+
+def test_screenshot_of_the_3d_view(page, app):
+    s = session(app)
+    folder = app.cache_dir / "recordings"
+    before = set(folder.glob("*.png")) if folder.exists() else set()
+    page.get_by_role("tab", name="Record").click()
+    page.get_by_role("button", name="Save screenshot of the 3D view").click()
+    new = wait_until(lambda: [p for p in folder.glob("*.png") if p not in before], timeout_s=60, what="the screenshot")
+    wait_until(lambda: not s.record_panel.screenshot.disabled, what="the screenshot to finish")
+    from PIL import Image
+    img = np.asarray(Image.open(new[0]))
+    assert img.shape[:2] == (720, 1280) and img[..., :3].std() > 10
+    page.get_by_role("tab", name="Scene").click()
+
+
 def test_open_a_results_file_and_jump_to_the_worst_sample(page, app, demo_root, tmp_path):
     from openemma.eval_cli import EvalArgs, run
     run(EvalArgs(out=tmp_path / "eval", dataroot=demo_root, scenes=("scene-0003",), progress=False))
