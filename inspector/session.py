@@ -97,6 +97,7 @@ class Session:
                 self.layers_panel = LayersPanel(gui, self.settings, self.redraw, self.set_view)
         with tabs.add_tab("Model", icon=viser.Icon.CPU):
             self.backbone_panel = BackbonePanel(gui, app.backbones, self.notify)
+            self.backbone_panel.temperature.on_update(lambda _: self.settings_changed())
         with tabs.add_tab("Prompts", icon=viser.Icon.PENCIL):
             self.prompt_panel = PromptPanel(gui, self.settings_changed, self.notify, app.cache_dir / "prompts")
             with gui.add_folder("Planner inputs", expand_by_default=False):
@@ -185,10 +186,14 @@ class Session:
         for carried in (False, True):
             run = self.app.runs.lookup(self.view.frame.sample_token, self.app.backbones.current.label,
                                        self.prompt_panel.prompts.hash, self.prompt_panel.method.value,
-                                       self.inputs.run_settings(carried).identity())
+                                       self._settings(carried).identity())
             if run is not None:
                 return run
         return None
+
+    def _settings(self, carried: bool = False):
+        """The RunSettings of a run started now: the Inputs panel plus the Model tab's temperature."""
+        return self.inputs.run_settings(carried, float(self.backbone_panel.temperature.value))
 
     def _compare_for(self, token: str) -> Run | None:
         if self._compare_key is None:
@@ -292,7 +297,7 @@ class Session:
         if stage2_only and not any(t.strip() for t in stage1.values()):
             self.notify("No stage-1 text", "Run the whole pipeline once, or type the stage-1 texts.", True)
             return None
-        settings = self.inputs.run_settings(carried=prev_intent is not None)
+        settings = self._settings(carried=prev_intent is not None)
         job = RunJob(view.frame.sample_token, threading.Event(),
                      f"running {self.app.backbones.current.label} on keyframe {view.frame.index_in_scene}")
         self.job = job
@@ -382,7 +387,7 @@ class Session:
     def _scene_records(self, scene_name: str, plan_missing: bool) -> dict[str, dict]:
         """The run of every keyframe of a scene with the current identity, planning the missing ones."""
         prompts, method = self.prompt_panel.prompts, self.prompt_panel.method.value
-        settings = self.inputs.run_settings()
+        settings = self._settings()
         tokens = self.app.dataset.sample_tokens(scene_name)
         records = {}
         for i, token in enumerate(tokens):
@@ -461,7 +466,7 @@ class Session:
         carried = prev is not None
         run = self.app.runs.lookup(view.frame.sample_token, self.app.backbones.current.label,
                                    self.prompt_panel.prompts.hash, self.prompt_panel.method.value,
-                                   self.inputs.run_settings(carried).identity())
+                                   self._settings(carried).identity())
         if run is not None and (not carried or run.record.get("previous_intent") == prev):
             intent = run.record.get("intent")
         else:

@@ -60,7 +60,10 @@ class EvalArgs:
     n_samples: int = 1
     """Self-consistency: stage-2 answers per sample; the plan is their per-step median."""
     temperature: float = 0.7
+    """Sampling temperature of the self-consistency answers."""
     sample_stage1: bool = False
+    decoding_temperature: float = 0.0
+    """Temperature of the ordinary requests (0 = greedy decoding)."""
     carry_intent: bool = False
     """Feed each keyframe's intent to the next one of its scene ({previous_intent}); scenes run in order."""
     min_past: int = 10
@@ -112,7 +115,7 @@ def run(args: EvalArgs) -> int:
     backbone = load_backbone(args.backbone, **_backbone_options(args))
     try:
         run_settings = RunSettings(args.n_images, args.detections, args.n_samples, args.temperature,
-                                   args.sample_stage1, args.carry_intent)
+                                   args.sample_stage1, args.carry_intent, args.decoding_temperature)
         planner = Planner(backbone, prompts, args.method, retries=args.retries, **run_settings.planner_options())
         settings = run_settings.identity()
         detect = make_detector(args.detector_weights) if args.detections == "detector" else None

@@ -20,6 +20,7 @@ class RunSettings:
     temperature: float = 0.7  # their sampling temperature
     sample_stage1: bool = False  # sample stage 1 as many times too (one chain per answer)
     carry_intent: bool = False  # keyframe t's stated intent fills {previous_intent} at t + 1
+    decoding_temperature: float = 0.0  # of the ordinary requests; 0 = greedy
 
     def __post_init__(self):
         if self.detections not in DETECTION_SOURCES:
@@ -38,9 +39,12 @@ class RunSettings:
                 out["sample_stage1"] = True
         if self.carry_intent:
             out["carry_intent"] = True
+        if self.decoding_temperature > 0:
+            out["decoding_temperature"] = round(float(self.decoding_temperature), 3)
         return out
 
     def planner_options(self) -> dict:
         """Keyword arguments of `Planner` for these settings."""
         return {"n_images": int(self.n_images), "n_samples": int(self.n_samples),
-                "sample_temperature": float(self.temperature), "sample_stage1": bool(self.sample_stage1)}
+                "sample_temperature": float(self.temperature), "sample_stage1": bool(self.sample_stage1),
+                "temperature": float(self.decoding_temperature)}

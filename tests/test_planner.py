@@ -332,3 +332,9 @@ def test_a_tiny_qwen2_vl_takes_several_images(ds, tiny_vlm_root):
     assert one.n_images == 1 and three.n_images == 3 and not three.notes
     # every image adds its vision tokens to the prompt
     assert three.stages["trajectory"].prompt_tokens > one.stages["trajectory"].prompt_tokens + 20
+
+
+def test_decoding_temperature_reaches_every_ordinary_request(ds, chat_server, monkeypatch):
+    frame, motion = _at(ds, 12)
+    Planner(_api(chat_server, monkeypatch), temperature=0.3).plan(frame, motion)
+    assert [q["body"]["temperature"] for q in chat_server.requests] == [0.3] * 4

@@ -37,6 +37,8 @@ class BackbonePanel:
             "quantization": gui.add_dropdown("Quantization", ["none", "4bit", "8bit"], initial_value="none"),
             "max_new_tokens": gui.add_number("Max new tokens", 1024, min=16, max=8192, step=16),
         }
+        self.temperature = gui.add_number("Temperature", 0.0, min=0.0, max=2.0, step=0.05,
+                                          hint="of every request; 0 = greedy decoding (applies to the next run)")
         self.load = gui.add_button("Load backbone", icon=viser.Icon.DOWNLOAD)
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
         self.status = gui.add_markdown("")
