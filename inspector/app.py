@@ -103,10 +103,10 @@ class InspectorApp:
         runs = [self.runs.add(r, source=name, persist=False) for r in known]
         return name, runs, len(records) - len(known)
 
-    def detections(self, view) -> list:
-        """Detected 3D boxes of a keyframe for {detections} ([] without weights)."""
-        found = self.detector.get(view)
-        return found.boxes if found is not None else []
+    def detect(self, frame) -> tuple[list, dict]:
+        """Detected 3D boxes of a keyframe and their quality, for {detections} ([] without weights)."""
+        found = self.detector.get(frame)
+        return (found.boxes, found.quality) if found is not None else ([], {})
 
     def _preload(self, args: InspectorArgs) -> None:
         options = {k: v for k, v in dict(model=args.model, base_url=args.base_url, api_key_env=args.api_key_env,

@@ -7,6 +7,7 @@ at a time, which is what a single GPU does anyway.
 from __future__ import annotations
 
 import gc
+import sys
 import threading
 from dataclasses import dataclass
 from typing import Callable
@@ -33,7 +34,6 @@ def memory_text() -> str:
     """Resident memory of this process and, when CUDA is in use, GPU memory allocated."""
     rss_gb = psutil.Process().memory_info().rss / 1e9
     text = f"RAM {rss_gb:.2f} GB"
-    import sys
     torch = sys.modules.get("torch")  # never import torch just to report memory
     if torch is not None and torch.cuda.is_available():
         alloc = sum(torch.cuda.memory_allocated(i) for i in range(torch.cuda.device_count())) / 1e9

@@ -14,10 +14,8 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
-from openemma.data import Box3D
+from openemma.data import Box3D, Frame
 from openemma.detection.detector2d import DEMO_WEIGHTS
-
-from .frames import FrameView
 
 
 @dataclass
@@ -33,7 +31,7 @@ class FrameDetections:
 class DetectionService:
     def __init__(self, weights: Path | None = None, capacity: int = 64):
         self.weights = Path(weights) if weights else (DEMO_WEIGHTS if DEMO_WEIGHTS.is_file() else None)
-        self._detector: Detector2D | None = None
+        self._detector = None  # openemma.detection.Detector2D, made on first use
         self._lock = threading.Lock()
         self._cache: OrderedDict[str, FrameDetections] = OrderedDict()
         self.capacity = capacity
@@ -54,22 +52,19 @@ class DetectionService:
             return "Detected boxes: YOLO11n demo weights trained on synthetic frames only (assets/detector)."
         return f"Detected boxes: YOLO weights {self.weights.name}."
 
-    def get(self, view: FrameView) -> FrameDetections | None:
+    def get(self, frame: Frame) -> FrameDetections | None:
         """Detections of a keyframe (None without weights); raises what the detector raises."""
         if self.weights is None:
             return None
-        token = view.frame.sample_token
+        token = frame.sample_token
         with self._lock:
             if token in self._cache:
                 self._cache.move_to_end(token)
                 return self._cache[token]
-            from openemma.detection import Detector2D, frame_quality, lift_boxes
+            from openemma.detection import detect_frame, load_detector
             if self._detector is None:
-                demo = self.weights.resolve() == DEMO_WEIGHTS.resolve()
-                self._detector = Detector2D.demo() if demo else Detector2D(self.weights)
-            f = view.frame
-            lifted = lift_boxes(f, self._detector.detect(f.image_rgb))
-            quality = frame_quality([lb.box for lb in lifted], f.gt_boxes, f.K, f.T_ego_cam, f.image_size_wh)
+                self._detector = load_detector(self.weights)
+            lifted, quality = detect_frame(self._detector, frame)
             result = FrameDetections(lifted, quality.summary())
             self._cache[token] = result
             while len(self._cache) > self.capacity:

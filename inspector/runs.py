@@ -71,11 +71,3 @@ class RunStore:
     def history(self, sample_token: str) -> list[Run]:
         with self._lock:
             return list(self._history.get(sample_token, []))
-
-    def get(self, run_id: int) -> Run | None:
-        with self._lock:
-            for runs in self._history.values():
-                for run in runs:
-                    if run.run_id == run_id:
-                        return run
-        return None

@@ -175,7 +175,7 @@ class Session:
                 self.detected = found
                 self.redraw()
 
-        self.app.detection_pool.submit(self.app.detector.get, view).add_done_callback(done)
+        self.app.detection_pool.submit(self.app.detector.get, view.frame).add_done_callback(done)
 
     # --- identity of a run ----------------------------------------------------------------------------
     def _current_run(self) -> Run | None:
@@ -310,16 +310,6 @@ class Session:
         self.redraw()
         return job
 
-    def _planner_inputs(self, view: FrameView, settings) -> tuple[list, object]:
-        """Past keyframes' images (oldest first) and the boxes for {detections}, per the settings."""
-        history = self.app.dataset.history_images(view.frame.sample_token, settings.n_images)
-        detections = None
-        if settings.detections == "gt":
-            detections = view.frame.gt_boxes
-        elif settings.detections == "detector":
-            detections = self.app.detections(view)
-        return history, detections
-
     def _run(self, job: RunJob, view: FrameView, prompts, method: str, stage1, settings: dict,
              prev_intent: str | None) -> None:
         total = 4 if method == "openemma" and stage1 is None else 1
@@ -365,15 +355,16 @@ class Session:
             backbone = self.app.backbones.current.backbone
             self.run_status.content = f"<small>running {backbone.name}…</small>"
             planner = Planner(backbone, prompts, method, **settings.planner_options())
-            history, detections = self._planner_inputs(view, settings)
-            result = planner.plan(view.frame, view.motion, prev_intent=prev_intent, detections=detections,
-                                  stage1=stage1, cancel=cancel, on_stage=on_stage, history_images=history)
+            item, extra = settings.plan_item(self.app.dataset, view.frame.sample_token, backbone.uses_images,
+                                             self.app.detect, view.frame, view.motion)
+            item.prev_intent, item.stage1 = prev_intent, stage1
+            (result,) = planner.plan_batch([item], cancel, on_stage)
         finally:
             self.app.backbones.lock.release()
         for note in result.notes:
             self.notify("Note", note, False)
         record = plan_record(view.frame.sample_token, view.frame.scene_name, view.motion, result,
-                             settings.identity(), previous_intent=prev_intent)
+                             settings.identity(), previous_intent=prev_intent, **extra)
         return self.app.runs.add(record), result
 
     # --- recordings -----------------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from .compare import compare, load_results
 from .data import DatasetError, open_dataset
 from .evaluate import (RESULTS, ResultsFile, eligible_samples, identity, run_samples, select_scenes,
                        summary_markdown, write_summary)
-from .planner import PlanItem, Planner
+from .planner import Planner
 from .prompts import PromptError, PromptSet
 from .records import plan_record
 from .run_settings import RunSettings
@@ -96,13 +96,12 @@ def carried_intent(ds, results: ResultsFile, ident: tuple, sample_token: str) ->
 
 def make_detector(weights: Path | None):
     """frame -> (ego-frame boxes, detection quality) with YOLO + 3D lifting (loaded once)."""
-    from .detection import Detector2D, frame_quality, lift_boxes
-    detector = Detector2D(weights) if weights else Detector2D.demo()
+    from .detection import detect_frame, load_detector
+    detector = load_detector(weights)
 
     def detect(frame):
-        boxes = [lb.box for lb in lift_boxes(frame, detector.detect(frame.image_rgb))]
-        quality = frame_quality(boxes, frame.gt_boxes, frame.K, frame.T_ego_cam, frame.image_size_wh)
-        return boxes, quality.summary()
+        lifted, quality = detect_frame(detector, frame)
+        return [lb.box for lb in lifted], quality.summary()
     return detect
 
 
@@ -126,19 +125,8 @@ def run(args: EvalArgs) -> int:
               f"(>= {args.min_past} past and >= {args.min_future} future keyframes), planning {len(samples)} "
               f"with {backbone.name} / {args.method} / prompts {prompts.hash}", flush=True)
 
-        def item(token: str) -> tuple[PlanItem, dict]:
-            frame = ds.frame(token)
-            history = ds.history_images(token, args.n_images) if args.n_images > 1 and backbone.uses_images else []
-            extra: dict = {}
-            boxes = None
-            if args.detections == "gt":
-                boxes = frame.gt_boxes
-            elif detect is not None:
-                boxes, extra["detection_quality"] = detect(frame)
-            return PlanItem(frame, ds.ego_motion(token), detections=boxes, history_images=history), extra
-
         def plan_group(group: list[tuple[str, str]]) -> list[dict]:
-            built = [item(token) for _, token in group]
+            built = [run_settings.plan_item(ds, token, backbone.uses_images, detect) for _, token in group]
             if not args.carry_intent:
                 plans = planner.plan_batch([it for it, _ in built])
                 return [plan_record(token, scene, it.motion, plan, settings, **extra)

@@ -103,12 +103,13 @@ class ResultsFile:
         return (ident, sample_token) in self._done
 
     def write(self, record: dict) -> None:
-        line = dumps(record) + "\n"
+        clean = json_safe(record)
+        line = dumps(clean) + "\n"
         with self._lock:
             self._fh.write(line)
             self._fh.flush()
             os.fsync(self._fh.fileno())
-            self.records.append(json.loads(line))
+            self.records.append(clean)
             self._done.add((identity(record), record["sample_token"]))
 
     def close(self) -> None:

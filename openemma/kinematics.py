@@ -68,12 +68,3 @@ def estimate_curvature(xy, min_step_m: float = 0.05) -> np.ndarray:
     out[1:-1] = k
     out[0], out[-1] = k[0], k[-1]
     return out
-
-
-def speeds_from_positions(xy, timestamps_s) -> np.ndarray:
-    """Speed (m/s) over each step of an (N, 2) polyline with real timestamps -> (N-1,)."""
-    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
-    dt = np.diff(np.asarray(timestamps_s, dtype=float))
-    if np.any(dt <= 0):
-        raise ValueError("timestamps must increase")
-    return np.linalg.norm(np.diff(xy, axis=0), axis=1) / dt

@@ -8,6 +8,10 @@ default run keeps an empty identity.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
+
+from .data import Dataset
+from .planner import PlanItem
 
 DETECTION_SOURCES = ("none", "gt", "detector")
 
@@ -42,6 +46,26 @@ class RunSettings:
         if self.decoding_temperature > 0:
             out["decoding_temperature"] = round(float(self.decoding_temperature), 3)
         return out
+
+    def plan_item(self, ds: Dataset, sample_token: str, uses_images: bool,
+                  detect: Callable | None = None, frame=None, motion=None) -> tuple[PlanItem, dict]:
+        """The planner's inputs for one keyframe under these settings, and what to add to its record.
+
+        History images are loaded only for a backbone that uses images; `detect(frame) ->
+        (boxes, quality dict)` fills {detections} when the source is the detector.
+        """
+        frame = frame if frame is not None else ds.frame(sample_token)
+        motion = motion if motion is not None else ds.ego_motion(sample_token)
+        history = ds.history_images(sample_token, self.n_images) if self.n_images > 1 and uses_images else []
+        extra: dict = {}
+        boxes = None
+        if self.detections == "gt":
+            boxes = frame.gt_boxes
+        elif self.detections == "detector":
+            if detect is None:
+                raise ValueError("detections='detector' needs a detector (weights)")
+            boxes, extra["detection_quality"] = detect(frame)
+        return PlanItem(frame, motion, detections=boxes, history_images=history), extra
 
     def planner_options(self) -> dict:
         """Keyword arguments of `Planner` for these settings."""

@@ -221,3 +221,18 @@ def test_one_summary_row_per_setting_and_compare_pairs_them(root, tmp_path):
     a, _ = load_results(out, '"detections": "gt"')
     b, _ = load_results(out, '"n_images": 3')
     assert len(compare(a, b).rows) == len(a)
+
+
+def test_detector_boxes_fill_the_prompt_and_their_quality_is_recorded(demo_root, tmp_path):
+    from openemma.detection.detector2d import DEMO_WEIGHTS
+    if not DEMO_WEIGHTS.is_file():
+        pytest.skip(f"demo detector weights not found at {DEMO_WEIGHTS}")
+    out = tmp_path / "det"
+    assert run(EvalArgs(out=out, dataroot=demo_root, scenes=("scene-0001",), detections="detector", limit=2,
+                        progress=False)) == 0
+    lines = [json.loads(l) for l in (out / RESULTS).read_text().splitlines()]
+    assert len(lines) == 2 and all(l["settings"] == {"detections": "detector"} for l in lines)
+    for l in lines:
+        q = l["detection_quality"]
+        assert q["n_pred"] > 0 and q["n_gt"] > 0 and 0 <= q["n_tp"] <= min(q["n_pred"], q["n_gt"])
+        assert "Objects detected around the car (nearest first)" in l["stages"]["critical_objects"]["prompt"]

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from openemma.kinematics import estimate_curvature, integrate, speeds_from_positions
+from openemma.kinematics import estimate_curvature, integrate
 
 
 def arc(speed, curvature, t):
@@ -72,11 +72,6 @@ def test_estimate_curvature_on_closed_form_circle_and_standstill():
     t = np.linspace(0, 4, 9)
     np.testing.assert_allclose(estimate_curvature(arc(5.0, -0.04, t + 0.1)), -0.04, rtol=1e-9)
     assert np.all(estimate_curvature(np.zeros((5, 2))) == 0.0)
-
-
-def test_speeds_from_positions_uses_real_timestamps():
-    xy = np.array([[0.0, 0.0], [5.0, 0.0], [10.0, 0.0]])
-    np.testing.assert_allclose(speeds_from_positions(xy, [0.0, 0.5, 1.1]), [10.0, 5.0 / 0.6])
 
 
 def test_bad_arguments():

@@ -7,14 +7,15 @@ from .classes import to_nuscenes_category
 from .detector2d import DEMO_WEIGHTS, Detection2D, Detector2D, resolve_weights
 from .dimensions import ClassDimensions, builtin_wlh
 from .lift import LiftedBox, lift_box, lift_boxes
+from .pipeline import detect_frame, load_detector
 from .orientation import LidarInCamera, LidarYawFit, alpha_from_yaw, fit_yaw_lidar, yaw_from_alpha
 from .quality import DetectionQuality, Match, frame_quality, gt_in_camera, match_detections
 from .solver import TranslationFit, fit_translation, solve_translation
 
 __all__ = ["DEMO_WEIGHTS", "Boxes2D", "ClassDimensions", "Detection2D", "DetectionQuality", "Detector2D",
            "LidarInCamera", "LidarYawFit", "LiftedBox", "Match", "MultiBin", "MultiBinRegressor", "TranslationFit",
-           "alpha_from_yaw", "box_iou", "builtin_wlh", "fit_translation", "fit_yaw_lidar", "frame_quality",
-           "gt_in_camera", "gt_in_image", "lift_box", "lift_boxes", "match_detections", "occluded_fraction",
+           "alpha_from_yaw", "box_iou", "builtin_wlh", "detect_frame", "fit_translation", "fit_yaw_lidar", "frame_quality",
+           "gt_in_camera", "gt_in_image", "lift_box", "lift_boxes", "load_detector", "match_detections", "occluded_fraction",
            "project_boxes", "project_boxes_ego", "resolve_weights", "solve_translation", "to_nuscenes_category",
            "yaw_from_alpha"]
 
