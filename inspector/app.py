@@ -2,6 +2,10 @@
 
     openemma-inspector                                  # demo dataset, kinematic backbone, 127.0.0.1:8080
     openemma-inspector --dataroot /data/nuscenes --version v1.0-mini
+    openemma-inspector --api-server vllm=http://127.0.0.1:8000/v1 --model-dir ~/models
+
+What a page user may pick (API servers, model folders, results folders) is set here, on the
+command line; bound beyond loopback, the page needs the token printed at start (`access`).
 """
 from __future__ import annotations
 
@@ -22,11 +26,15 @@ from openemma.cache import cache_root, inspector_runs_path
 from openemma.data import Dataset, DatasetError, open_dataset
 from openemma.records import read_jsonl
 
+from .access import TokenGate, new_token
 from .backbone_manager import BackboneManager
 from .detections import DetectionService
 from .frames import FrameCache
-from .runs import RunStore
+from .offers import ApiServer, Offers
+from .runs import Run, RunStore
 from .session import Session
+
+RUN_FIELDS = ("sample_token", "scene_name", "backbone", "method", "prompt_hash")  # what a run must have
 
 
 @dataclasses.dataclass
@@ -36,8 +44,12 @@ class InspectorArgs:
     """nuScenes dataroot (the folder holding VERSION/, samples/, sweeps/, maps/); default: the demo dataset."""
     version: str = "v1.0-mini"
     host: str = "127.0.0.1"
-    """Interface to bind. Anything but loopback exposes the app (and your GPU) to the network."""
+    """Interface to bind. Anything but loopback exposes the app (and your GPU) to the network, behind a token."""
     port: int = 8080
+    token: str | None = None
+    """The access token of the page link (default: a random one when bound beyond loopback)."""
+    require_token: bool | None = None
+    """Ask for the token even on loopback (default: only when bound beyond it)."""
     sweeps: int = 1
     """LiDAR sweeps per keyframe (1 = the keyframe sweep; more adds earlier, motion-compensated sweeps)."""
     backbone: str = "kinematic"
@@ -45,8 +57,15 @@ class InspectorArgs:
     model: str | None = None
     """Hub id or local directory for transformers backbones; served model name for API backbones."""
     base_url: str | None = None
+    """An OpenAI-compatible server to load --model from at start (offered in the page as 'command line')."""
     api_key_env: str | None = None
     """Name of the environment variable holding the API key (the key itself is never shown)."""
+    api_server: tuple[str, ...] = ()
+    """OpenAI-compatible servers the page may use: NAME=URL or NAME=URL,ENV_VAR_WITH_THE_KEY (repeatable)."""
+    model_dir: tuple[Path, ...] = ()
+    """Folders whose model directories (with config.json) the page may load; the HF cache is offered too."""
+    results_dir: tuple[Path, ...] = ()
+    """Folders the page may open results.jsonl files from (default: ./runs and the cache's runs folder)."""
     max_new_tokens: int | None = None
     results: Path | None = None
     """An openemma-eval results.jsonl (or its folder) to open: its samples are listed worst L2 first."""
@@ -59,22 +78,27 @@ class InspectorArgs:
 class InspectorApp:
     """Shared by all browser sessions: dataset, frame cache, the loaded backbone and the runs."""
 
-    def __init__(self, server: viser.ViserServer, dataset: Dataset, args: InspectorArgs):
-        self.server, self.dataset, self.args = server, dataset, args
+    def __init__(self, server: viser.ViserServer, dataset: Dataset, args: InspectorArgs,
+                 gate: TokenGate | None = None):
+        self.server, self.dataset, self.args, self.gate = server, dataset, args, gate
         self.scenes = dataset.scenes()
         if not self.scenes:
             raise DatasetError(f"{dataset.dataroot} ({dataset.version}) holds no scenes")
         self.frames = FrameCache(dataset, n_sweeps=args.sweeps)
         self._all_tokens = {t for s in self.scenes for t in dataset.sample_tokens(s.name)}
         self.cache_dir = Path(args.cache_dir) if args.cache_dir else cache_root()
+        self.offers = offers_of(args, self.cache_dir)
         self.runs = RunStore(inspector_runs_path(dataset.dataroot, dataset.version, self.cache_dir))
         self.backbones = BackboneManager()
         self.detector = DetectionService(args.detector_weights)
         self.detector_note = self.detector.note
         self.detection_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="detect")
         self.opened_results: list[tuple[str, list, int]] = []  # (name, runs, lines not in this dataset)
-        if args.results is not None:
-            self.opened_results.append(self.open_results(str(args.results)))
+        if args.results is not None:  # named on the command line: shown to every session
+            path = args.results / "results.jsonl" if args.results.is_dir() else args.results
+            if not path.is_file():
+                raise FileNotFoundError(f"no results file at {path}")
+            self.opened_results.append(self.add_results(str(path), read_jsonl(path)[0], self.runs))
         if args.backbone != "kinematic" or args.model:
             self._preload(args)
         self.sessions: dict[int, Session] = {}
@@ -82,25 +106,16 @@ class InspectorApp:
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
 
-    def open_results(self, path: str) -> tuple[str, list, int]:
-        """Load a results file's records as stored runs (not copied into the inspector's own file)."""
-        p = Path(path).expanduser()
-        if p.is_dir():
-            p = p / "results.jsonl"
-        if not p.is_file():
-            raise FileNotFoundError(f"no results file at {p}")
-        return self._add_results(str(p), read_jsonl(p)[0])
+    def add_results(self, name: str, records: list, store: RunStore) -> tuple[str, list[Run], int]:
+        """A results file's records as stored runs in `store` (never written to the inspector's own file).
 
-    def open_results_text(self, name: str, text: str) -> tuple[str, list, int]:
-        records = [json.loads(line) for line in text.splitlines() if line.strip()]
-        return self._add_results(name, records)
-
-    def _add_results(self, name: str, records: list[dict]) -> tuple[str, list, int]:
-        known = [r for r in records if r.get("sample_token") in self._all_tokens]
+        Returns (name, runs, lines skipped: not a run record, or a sample not in this dataset)."""
+        known = [r for r in records if isinstance(r, dict) and all(isinstance(r.get(k), str) for k in RUN_FIELDS)
+                 and r["sample_token"] in self._all_tokens]
         if records and not known:
-            raise ValueError(f"{name}: none of its {len(records)} samples is in {self.dataset.dataroot} "
-                             f"({self.dataset.version}); open the dataset it was made on (--dataroot/--version)")
-        runs = [self.runs.add(r, source=name, persist=False) for r in known]
+            raise ValueError(f"{name}: none of its {len(records)} lines is a run on a sample of this dataset; "
+                             "start the inspector on the dataset it was made on (--dataroot, --version)")
+        runs = [store.add(r, source=name, persist=False) for r in known]
         return name, runs, len(records) - len(known)
 
     def detect(self, frame) -> tuple[list, dict]:
@@ -108,9 +123,17 @@ class InspectorApp:
         found = self.detector.get(frame)
         return (found.boxes, found.quality) if found is not None else ([], {})
 
+    def read_results_upload(self, text: str) -> list:
+        try:
+            return [json.loads(line) for line in text.splitlines() if line.strip()]
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"not a results.jsonl file (line {exc.lineno}: {exc.msg})") from None
+
     def _preload(self, args: InspectorArgs) -> None:
         options = {k: v for k, v in dict(model=args.model, base_url=args.base_url, api_key_env=args.api_key_env,
                                          max_new_tokens=args.max_new_tokens).items() if v is not None}
+        if args.base_url and not args.api_key_env:
+            options["api_key_env"] = None  # a server of one's own gets no key unless --api-key-env names it
         try:
             loaded = self.backbones.load(args.backbone, **options)
             print(f"loaded backbone {loaded.label}", flush=True)
@@ -139,27 +162,57 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
+def offers_of(args: InspectorArgs, cache_dir: Path) -> Offers:
+    """What the page may choose from, as the command line sets it."""
+    servers = [ApiServer.parse(spec) for spec in args.api_server]
+    if args.base_url:
+        servers.insert(0, ApiServer("command line", args.base_url, args.api_key_env))
+    results = args.results_dir or (Path("runs").resolve(), cache_dir / "runs")
+    return Offers(tuple(servers), tuple(Path(d).expanduser() for d in args.model_dir),
+                  tuple(Path(d).expanduser() for d in results))
+
+
 def serve(args: InspectorArgs) -> tuple[viser.ViserServer, InspectorApp]:
-    """Start the server and app (used by main() and by tests)."""
+    """Start the server and app (used by main() and by tests).
+
+    With a token, viser listens on a private loopback port and `app.gate` answers on --host:--port,
+    passing on only the requests that carry the token."""
+    need_token = args.require_token if args.require_token is not None else not _is_loopback(args.host)
     if not _is_loopback(args.host):
-        warnings.warn(f"binding {args.host}: anyone who can reach this address can use the inspector "
+        warnings.warn(f"binding {args.host}: whoever has the link with its token can use the inspector "
                       "and the loaded model", stacklevel=2)
     dataset = open_dataset(args.dataroot, args.version)
-    server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
-    return server, InspectorApp(server, dataset, args)
+    if need_token:
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        gate = TokenGate(args.host, args.port, server.get_port(), args.token or new_token())
+    else:
+        server, gate = viser.ViserServer(host=args.host, port=args.port, verbose=False), None
+    return server, InspectorApp(server, dataset, args, gate)
+
+
+def page_url(app: InspectorApp) -> str:
+    """The link to give people: host, port and, when the page needs one, its token."""
+    if app.gate is not None:
+        return app.gate.url
+    return f"http://{app.args.host}:{app.server.get_port()}"
 
 
 def main() -> None:
     args = tyro.cli(InspectorArgs)
     try:
-        server, _ = serve(args)
+        server, app = serve(args)
     except (DatasetError, FileNotFoundError, ValueError) as exc:
         sys.exit(f"openemma-inspector: {exc}")
-    print(f"OpenEMMA inspector running at http://{args.host}:{server.get_port()}  (Ctrl+C to stop)", flush=True)
+    print(f"OpenEMMA inspector running at {page_url(app)}  (Ctrl+C to stop)", flush=True)
+    if app.gate is not None:
+        print("  the page needs this link with its token: give it only to people who may use the loaded model",
+              flush=True)
     try:
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:
+        if app.gate is not None:
+            app.gate.stop()
         server.stop()
 
 

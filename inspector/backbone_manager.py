@@ -2,7 +2,9 @@
 
 Loading happens outside the lock, so runs keep using the old backbone meanwhile; a failed
 load leaves everything as it was. Generation holds `lock`: one model answers one request batch
-at a time, which is what a single GPU does anyway.
+at a time, which is what a single GPU does anyway. Loading is per server, not per browser tab:
+every session hears of a change (`loaded_by` says which tab made it) and checks, before it
+generates, that the backbone in use is still the one its user saw.
 """
 from __future__ import annotations
 
@@ -30,6 +32,16 @@ class LoadedBackbone:
         return self.backbone.name
 
 
+class BackboneChanged(RuntimeError):
+    """The backbone was swapped (by another browser tab) between pressing Run and generating."""
+
+
+@dataclass(frozen=True)
+class FailedLoad:
+    key: str
+    message: str
+
+
 def memory_text() -> str:
     """Resident memory of this process and, when CUDA is in use, GPU memory allocated."""
     rss_gb = psutil.Process().memory_info().rss / 1e9
@@ -46,6 +58,8 @@ class BackboneManager:
         self.lock = threading.Lock()
         self._swap_lock = threading.Lock()
         self.loading: str | None = None
+        self.loaded_by: int | None = None  # client id of the tab that loaded `current`; None: the command line
+        self.last_failure: FailedLoad | None = None  # the latest load that failed, until one succeeds
         self._listeners: list[Callable[[], None]] = []
         self.current = LoadedBackbone(key, dict(options), load_backbone(key, **options))
 
@@ -63,8 +77,10 @@ class BackboneManager:
             except Exception:  # noqa: BLE001 - a closed session must not stop the others
                 pass
 
-    def load(self, key: str, **options) -> LoadedBackbone:
-        """Load and swap in a backbone (blocking; call from a worker thread). Raises on failure."""
+    def load(self, key: str, by: int | None = None, **options) -> LoadedBackbone:
+        """Load and swap in a backbone (blocking; call from a worker thread). Raises on failure.
+
+        `by` is the client id of the browser tab asking (None: the command line)."""
         bad = [k for k in options if k in SECRET_OPTIONS]
         if bad:
             raise ValueError(f"pass API keys through an environment variable (api_key_env), not {bad}")
@@ -73,9 +89,14 @@ class BackboneManager:
         try:
             self.loading = key
             self._notify()
-            new = LoadedBackbone(key, dict(options), load_backbone(key, **options))
+            try:
+                new = LoadedBackbone(key, dict(options), load_backbone(key, **options))
+            except Exception as exc:
+                self.last_failure = FailedLoad(key, f"{type(exc).__name__}: {exc}")
+                raise
             with self.lock:  # wait for runs on the old backbone to finish
                 old, self.current = self.current, new
+                self.loaded_by, self.last_failure = by, None
             old.backbone.close()
             gc.collect()
             return new

@@ -3,16 +3,21 @@
 A run is a results record (`openemma.records`). The key is (sample, backbone, prompt hash,
 method, settings): the same inputs give the same cached run. Every run is also kept in a
 per-sample history, for the comparison view, and appended to a JSONL file in the user cache so
-that runs survive a restart and the recorder can draw from them.
+that runs survive a restart and the recorder can draw from them. Results files a browser tab
+opens go into that tab's own store, never the shared one: what one tab uploads cannot show up in
+another as its cached run. Run ids are unique across stores.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import threading
 from dataclasses import dataclass
 from pathlib import Path
 
 from openemma.records import dumps, read_jsonl
+
+_run_ids = itertools.count(1)  # shared by every store, so labels never collide
 
 
 def run_key(record: dict) -> tuple:
@@ -42,7 +47,6 @@ class RunStore:
         self._lock = threading.Lock()
         self._by_key: dict[tuple, Run] = {}
         self._history: dict[str, list[Run]] = {}
-        self._next_id = 1
         if path is not None and path.is_file():
             records, _ = read_jsonl(path)
             for rec in records:
@@ -53,8 +57,7 @@ class RunStore:
 
     def _add(self, record: dict, source: str, persist: bool) -> Run:
         with self._lock:
-            run = Run(self._next_id, record, source)
-            self._next_id += 1
+            run = Run(next(_run_ids), record, source)
             self._by_key[run_key(record)] = run
             self._history.setdefault(record["sample_token"], []).append(run)
             if persist and self.path is not None:

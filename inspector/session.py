@@ -17,8 +17,9 @@ import viser
 
 from openemma.backbones import Cancelled
 from openemma.planner import Planner
-from openemma.records import plan_record
+from openemma.records import plan_record, read_jsonl
 
+from .backbone_manager import BackboneChanged, LoadedBackbone
 from .frames import FrameView
 from .layers import LayerSettings, SceneLayers
 from .panels.backbone_panel import BackbonePanel
@@ -31,7 +32,7 @@ from .panels.results_file_panel import ResultsFilePanel
 from .panels.results_panel import ResultsPanel
 from .panels.runs_panel import RunsPanel
 from .panels.timeline import TimelinePanel
-from .runs import Run, run_key
+from .runs import Run, RunStore, run_key
 
 VIEWS = {
     "Chase": dict(position=(-18.0, -0.01, 14.0), look_at=(18.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
@@ -45,6 +46,7 @@ class RunJob:
     sample_token: str
     cancel: threading.Event
     label: str
+    backbone: LoadedBackbone  # the one the user saw when pressing Run; the run uses no other
     intent: str | None = None  # set when the run has finished
 
 
@@ -60,6 +62,10 @@ class Session:
         self.detected = None  # FrameDetections of the shown keyframe, once the detector is done
         self._play_chain: tuple[str, int, str | None] | None = None  # (scene, keyframe, intent) last planned in play
         self._pending_run: Run | None = None  # a stored run to show once its keyframe is drawn
+        self.own_runs = RunStore()  # results files this tab opened or uploaded: seen by this tab alone
+        self._detect_lock = threading.Lock()
+        self._detect_wanted: FrameView | None = None  # the keyframe whose boxes are wanted next
+        self._detect_busy = False  # this session has a detection job in the pool
         self._redraw_lock = threading.RLock()
         self._target: tuple[str, int] | None = None
         self._wake = threading.Event()
@@ -96,7 +102,7 @@ class Session:
             with gui.add_folder("Layers"):
                 self.layers_panel = LayersPanel(gui, self.settings, self.redraw, self.set_view)
         with tabs.add_tab("Model", icon=viser.Icon.CPU):
-            self.backbone_panel = BackbonePanel(gui, app.backbones, self.notify)
+            self.backbone_panel = BackbonePanel(gui, app.backbones, app.offers, client.client_id, self.notify)
             self.backbone_panel.temperature.on_update(lambda _: self.settings_changed())
         with tabs.add_tab("Prompts", icon=viser.Icon.PENCIL):
             self.prompt_panel = PromptPanel(gui, self.settings_changed, self.notify, app.cache_dir / "prompts")
@@ -107,10 +113,12 @@ class Session:
         with tabs.add_tab("Runs", icon=viser.Icon.HISTORY):
             self.runs_panel = RunsPanel(gui, self.pick_run, self.pick_compare)
             with gui.add_folder("Results file (openemma-eval)"):
-                self.results_file = ResultsFilePanel(gui, str(app.args.results or ""), self.open_results_path,
+                self.results_file = ResultsFilePanel(gui, app.offers, self.open_results_path,
                                                      self.open_results_upload, self.jump_to_run)
+                self.results_file.list_files()
         with tabs.add_tab("Record", icon=viser.Icon.MOVIE):
             self.record_panel = RecordPanel(gui, self.start_recording, app.cache_dir / "recordings")
+        self._backbone_seen = app.backbones.current
         app.backbones.on_change(self._backbone_changed)
 
         for name, runs, skipped in app.opened_results:
@@ -161,21 +169,34 @@ class Session:
         self._detect(view)
 
     def _detect(self, view: FrameView) -> None:
-        """Run the detector off the drawing thread and draw its boxes when they arrive."""
+        """Ask for the detector's boxes of `view` off the drawing thread; they are drawn when they arrive.
+
+        A session has at most one job in the shared pool: scrubbing through keyframes replaces the
+        wanted keyframe instead of queueing one job (holding a whole keyframe) per step."""
         if not (self.settings.detections and self.app.detector.available):
             return
+        with self._detect_lock:
+            self._detect_wanted = view
+            if self._detect_busy:
+                return
+            self._detect_busy = True
+        self.app.detection_pool.submit(self._detect_latest)
 
-        def done(future) -> None:
+    def _detect_latest(self) -> None:
+        while True:
+            with self._detect_lock:
+                view, self._detect_wanted = self._detect_wanted, None
+                if view is None or self._closed:
+                    self._detect_busy = False
+                    return
             try:
-                found = future.result()
+                found = self.app.detector.get(view.frame)
             except Exception as exc:  # noqa: BLE001 - no boxes for this frame; the rest stays
                 self.notify("Detector failed", f"{type(exc).__name__}: {exc}", True)
-                return
+                continue
             if self.view is view and not self._closed:
                 self.detected = found
                 self.redraw()
-
-        self.app.detection_pool.submit(self.app.detector.get, view.frame).add_done_callback(done)
 
     # --- identity of a run ----------------------------------------------------------------------------
     def _current_run(self) -> Run | None:
@@ -184,12 +205,20 @@ class Session:
         if self.view is None:
             return None
         for carried in (False, True):
-            run = self.app.runs.lookup(self.view.frame.sample_token, self.app.backbones.current.label,
-                                       self.prompt_panel.prompts.hash, self.prompt_panel.method.value,
-                                       self._settings(carried).identity())
+            run = self._lookup(self.view.frame.sample_token, self.app.backbones.current.label,
+                               self.prompt_panel.prompts.hash, self.prompt_panel.method.value,
+                               self._settings(carried).identity())
             if run is not None:
                 return run
         return None
+
+    def _lookup(self, *key) -> Run | None:
+        """A run of the shared store (this server's runs) or, failing that, of the files this tab opened."""
+        return self.app.runs.lookup(*key) or self.own_runs.lookup(*key)
+
+    def _history(self, sample_token: str) -> list[Run]:
+        return sorted(self.app.runs.history(sample_token) + self.own_runs.history(sample_token),
+                      key=lambda r: r.run_id)
 
     def _settings(self, carried: bool = False):
         """The RunSettings of a run started now: the Inputs panel plus the Model tab's temperature."""
@@ -198,7 +227,7 @@ class Session:
     def _compare_for(self, token: str) -> Run | None:
         if self._compare_key is None:
             return None
-        return self.app.runs.lookup(token, *self._compare_key)
+        return self._lookup(token, *self._compare_key)
 
     def settings_changed(self) -> None:
         """Prompts or method changed: show the cached run of the new identity, if any."""
@@ -207,10 +236,20 @@ class Session:
             self.redraw()
 
     def _backbone_changed(self) -> None:
+        """Every tab hears of a load. One made in another tab is announced; the run shown here stays."""
         if self._closed:
             return
+        current, seen = self.app.backbones.current, self._backbone_seen
         self.backbone_panel.refresh()
-        self.settings_changed()
+        if current is seen:
+            return
+        self._backbone_seen = current
+        if self.app.backbones.loaded_by == self.client.client_id:
+            self.settings_changed()
+        else:
+            self.notify("Backbone changed", f"Another browser tab loaded {current.label}. The backbone is shared "
+                        "by every tab of this inspector: your next run uses it.", False)
+            self.redraw()
 
     def pick_run(self, run: Run | None) -> None:
         self.shown = run if run is not None else self._current_run()
@@ -222,16 +261,24 @@ class Session:
         self.redraw()
 
     # --- results files ------------------------------------------------------------------------------
-    def open_results_path(self, path: str) -> None:
+    def open_results_path(self, label: str) -> None:
+        """Open a results file the server offers (by its label in the list)."""
         try:
-            self._list_results(*self.app.open_results(path))
-        except (OSError, ValueError) as exc:
+            path = self.app.offers.results_file(label)
+            records, _ = read_jsonl(path)
+            self._list_results(*self.app.add_results(label, records, self.own_runs))
+        except OSError as exc:
+            self.notify("Could not open results", f"{label}: {exc.strerror or exc}", True)
+        except ValueError as exc:
             self.notify("Could not open results", str(exc), True)
 
     def open_results_upload(self, name: str, content: bytes) -> None:
         try:
-            self._list_results(*self.app.open_results_text(name, content.decode("utf-8")))
-        except (UnicodeDecodeError, ValueError) as exc:
+            records = self.app.read_results_upload(content.decode("utf-8"))
+            self._list_results(*self.app.add_results(name, records, self.own_runs))
+        except UnicodeDecodeError:
+            self.notify("Could not open results", f"{name} is not a UTF-8 text file.", True)
+        except ValueError as exc:
             self.notify("Could not open results", str(exc), True)
 
     def _list_results(self, name: str, runs: list[Run], skipped: int) -> None:
@@ -277,7 +324,7 @@ class Session:
             self.image_panel.render(view, pred_xy, cmp_xy, samples, boxes, xyxy if boxes else None,
                                     [lb.box.category.split(".")[-1] for lb in det.lifted] if boxes else None)
             self.results.show(view, rec, cmp, running, det.quality if det is not None else None)
-            self.runs_panel.set_history(self.app.runs.history(view.frame.sample_token), self.shown, self.compare)
+            self.runs_panel.set_history(self._history(view.frame.sample_token), self.shown, self.compare)
             self.stage1_editor.fill(rec)
 
     # --- runs ----------------------------------------------------------------------------------------------
@@ -298,8 +345,9 @@ class Session:
             self.notify("No stage-1 text", "Run the whole pipeline once, or type the stage-1 texts.", True)
             return None
         settings = self._settings(carried=prev_intent is not None)
+        seen = self.app.backbones.current
         job = RunJob(view.frame.sample_token, threading.Event(),
-                     f"running {self.app.backbones.current.label} on keyframe {view.frame.index_in_scene}")
+                     f"running {seen.label} on keyframe {view.frame.index_in_scene}", seen)
         self.job = job
         self.run_button.disabled = self.stage2_button.disabled = True
         self.cancel_button.disabled = False
@@ -322,7 +370,8 @@ class Session:
 
         try:
             self.run_status.content = "<small>waiting for the backbone…</small>"
-            run, result = self._plan(view, prompts, method, settings, prev_intent, job.cancel, stage1, on_stage)
+            run, result = self._plan(view, prompts, method, settings, prev_intent, job.cancel, stage1, on_stage,
+                                     expected=job.backbone)
             job.intent = result.intent
             self.run_status.content = f"<small>done: {result.status} in {result.seconds:.1f} s</small>"
             if self.view is not None and self.view.frame.sample_token == job.sample_token:
@@ -333,6 +382,9 @@ class Session:
         except Cancelled:
             self.run_status.content = "<small>cancelled</small>"
             self.notify("Run cancelled", "Nothing was stored.", False)
+        except BackboneChanged as exc:
+            self.run_status.content = "<small>not run: the backbone changed</small>"
+            self.notify("Run not started", str(exc), True)
         except Exception as exc:  # noqa: BLE001 - a failed run is reported, the session goes on
             traceback.print_exc()
             self.run_status.content = f"<small style='color:#c62828'>failed: {type(exc).__name__}</small>"
@@ -346,13 +398,19 @@ class Session:
                 self.redraw()
 
     def _plan(self, view: FrameView, prompts, method: str, settings: dict, prev_intent: str | None,
-              cancel: threading.Event, stage1=None, on_stage=None):
-        """Plan one keyframe with the loaded backbone and the Inputs panel; store and return the run."""
+              cancel: threading.Event, stage1=None, on_stage=None, expected: LoadedBackbone | None = None):
+        """Plan one keyframe with the loaded backbone and the Inputs panel; store and return the run.
+
+        With `expected`, raise BackboneChanged instead of running on any other backbone."""
         while not self.app.backbones.lock.acquire(timeout=0.2):
             if cancel.is_set():
                 raise Cancelled("cancelled before the backbone was free")
         try:
-            backbone = self.app.backbones.current.backbone
+            current = self.app.backbones.current
+            if expected is not None and current is not expected:
+                raise BackboneChanged(f"While this run waited, another browser tab loaded {current.label} in place "
+                                      f"of {expected.label}. Press Run again to plan with {current.label}.")
+            backbone = current.backbone
             self.run_status.content = f"<small>running {backbone.name}…</small>"
             planner = Planner(backbone, prompts, method, **settings.planner_options())
             item, extra = settings.plan_item(self.app.dataset, view.frame.sample_token, backbone.uses_images,
@@ -382,8 +440,7 @@ class Session:
         tokens = self.app.dataset.sample_tokens(scene_name)
         records = {}
         for i, token in enumerate(tokens):
-            run = self.app.runs.lookup(token, self.app.backbones.current.label, prompts.hash, method,
-                                       settings.identity())
+            run = self._lookup(token, self.app.backbones.current.label, prompts.hash, method, settings.identity())
             if run is None and plan_missing:
                 run, _ = self._plan(self.app.frames.get(token), prompts, method, settings, None, threading.Event())
             if run is not None:
@@ -455,9 +512,9 @@ class Session:
         follows = chain is not None and chain[0] == here[0] and chain[1] == here[1] - 1
         prev = chain[2] if follows and self.inputs.carry_intent.value else None
         carried = prev is not None
-        run = self.app.runs.lookup(view.frame.sample_token, self.app.backbones.current.label,
-                                   self.prompt_panel.prompts.hash, self.prompt_panel.method.value,
-                                   self._settings(carried).identity())
+        run = self._lookup(view.frame.sample_token, self.app.backbones.current.label,
+                           self.prompt_panel.prompts.hash, self.prompt_panel.method.value,
+                           self._settings(carried).identity())
         if run is not None and (not carried or run.record.get("previous_intent") == prev):
             intent = run.record.get("intent")
         else:

@@ -17,8 +17,8 @@ import tyro
 from .backbones import BACKBONES, BackboneError, load_backbone
 from .compare import compare, load_results
 from .data import DatasetError, open_dataset
-from .evaluate import (RESULTS, ResultsFile, eligible_samples, identity, run_samples, select_scenes,
-                       summary_markdown, write_summary)
+from .evaluate import (ERRORS, RESULTS, ResultsFile, eligible_samples, identity, plan_within, run_samples,
+                       select_scenes, summary_markdown, unresolved_errors, write_summary)
 from .planner import Planner
 from .prompts import PromptError, PromptSet
 from .records import plan_record
@@ -42,6 +42,13 @@ class EvalArgs:
     base_url: str | None = None
     api_key_env: str | None = None
     max_new_tokens: int | None = None
+    timeout: float | None = None
+    """API backbones: seconds to wait for one request's answer (default 120)."""
+    max_retries: int | None = None
+    """API backbones: retries of a request that timed out or got HTTP 429/5xx, with backoff (default 4)."""
+    sample_deadline: float | None = None
+    """Seconds one sample may take, all stages and retries together (a batch planned at once shares it);
+    past it the sample is recorded as an error and the run goes on. It also caps --timeout. Default: none."""
     method: str = "openemma"
     """openemma (chain of thought, then speed/curvature) or zero-shot."""
     prompts: Path | None = None
@@ -73,11 +80,18 @@ class EvalArgs:
     progress: bool = True
 
 
+class UsageError(ValueError):
+    """A command line that names something that does not exist (exit status 2, as for a bad option)."""
+
+
 def _backbone_options(args: EvalArgs) -> dict:
     opts = dict(model=args.model, base_url=args.base_url, api_key_env=args.api_key_env,
-                max_new_tokens=args.max_new_tokens)
+                max_new_tokens=args.max_new_tokens, timeout_s=args.timeout, max_retries=args.max_retries)
     if BACKBONES[args.backbone].backend == "openai-compatible":  # --concurrency N = N requests in flight
         opts["max_concurrency"] = args.concurrency
+        if args.sample_deadline is not None and (args.timeout is None or args.timeout > args.sample_deadline):
+            # a request still waiting when its sample is given up holds its place among the N until it ends
+            opts["timeout_s"] = args.sample_deadline
     return {k: v for k, v in opts.items() if v is not None}
 
 
@@ -106,6 +120,8 @@ def make_detector(weights: Path | None):
 
 
 def run(args: EvalArgs) -> int:
+    if args.backbone not in BACKBONES:
+        raise UsageError(f"unknown backbone {args.backbone!r}; choose one of: {', '.join(BACKBONES)}")
     ds = open_dataset(args.dataroot, args.version)
     prompts = PromptSet.load(args.prompts) if args.prompts else PromptSet.default()
     scenes = select_scenes(ds, args.split, args.scenes)
@@ -118,7 +134,7 @@ def run(args: EvalArgs) -> int:
         planner = Planner(backbone, prompts, args.method, retries=args.retries, **run_settings.planner_options())
         settings = run_settings.identity()
         detect = make_detector(args.detector_weights) if args.detections == "detector" else None
-        results = ResultsFile(args.out / RESULTS)
+        results, errors = ResultsFile(args.out / RESULTS), ResultsFile(args.out / ERRORS)
         ident = identity({"backbone": backbone.name, "method": args.method, "prompt_hash": prompts.hash,
                           "settings": settings})
         print(f"{len(scenes)} scenes, {elig.n_keyframes} keyframes, {len(elig.samples)} eligible "
@@ -128,14 +144,14 @@ def run(args: EvalArgs) -> int:
         def plan_group(group: list[tuple[str, str]]) -> list[dict]:
             built = [run_settings.plan_item(ds, token, backbone.uses_images, detect) for _, token in group]
             if not args.carry_intent:
-                plans = planner.plan_batch([it for it, _ in built])
+                plans = plan_within(planner, [it for it, _ in built], args.sample_deadline)
                 return [plan_record(token, scene, it.motion, plan, settings, **extra)
                         for (scene, token), (it, extra), plan in zip(group, built, plans)]
             records = []  # one scene in time order: each keyframe gets the previous one's intent
             prev = carried_intent(ds, results, ident, group[0][1])
             for (scene, token), (it, extra) in zip(group, built):
                 it.prev_intent = prev
-                plan = planner.plan_batch([it])[0]
+                plan = plan_within(planner, [it], args.sample_deadline)[0]
                 records.append(plan_record(token, scene, it.motion, plan, settings, previous_intent=prev, **extra))
                 prev = plan.intent
             return records
@@ -144,19 +160,20 @@ def run(args: EvalArgs) -> int:
         group = args.batch_size or (8 if local else 1)
         workers = 1 if local else args.concurrency  # one model, one batch at a time
         totals = run_samples(samples, plan_group, results, ident, workers, group, args.progress,
-                             by_scene=args.carry_intent)
+                             by_scene=args.carry_intent, errors=errors)
         results.close()
+        errors.close()
     finally:
         backbone.close()
-    rows = write_summary(args.out, results.records)
-    print(summary_markdown(rows))
+    rows = write_summary(args.out, results.records, errors.records)
+    print(summary_markdown(rows, unresolved_errors(results.records, errors.records)))
     stage = ", ".join(f"{k} {v:.1f} s" for k, v in totals.stage_seconds.items()) or "–"
     print(f"planned {totals.n_planned}, already done {totals.n_skipped_done}, errors {totals.n_errors}, "
           f"in {totals.wall_seconds:.1f} s; time per stage (summed): {stage}; "
           f"{totals.completion_tokens} tokens generated ({totals.tokens_per_s:.1f} tokens/s)")
     for line in totals.errors[:5]:
         print(f"  error: {line}", file=sys.stderr)
-    print(f"wrote {args.out / RESULTS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}")
+    print(f"wrote {args.out / RESULTS}, {args.out / ERRORS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}")
     return 1 if totals.n_errors else 0
 
 
@@ -186,6 +203,9 @@ def main(argv: list[str] | None = None) -> None:
             code = compare_main(tyro.cli(CompareArgs, args=argv[1:], prog="openemma-eval compare"))
         else:
             code = run(tyro.cli(EvalArgs, args=argv, prog="openemma-eval"))
+    except UsageError as exc:
+        print(f"openemma-eval: {exc}", file=sys.stderr)
+        sys.exit(2)
     except (DatasetError, BackboneError, PromptError, FileNotFoundError, ValueError) as exc:
         sys.exit(f"openemma-eval: {exc}")
     sys.exit(code)

@@ -4,7 +4,9 @@
 the samples in flight; a line cut by a kill is dropped when the file is reopened. Running again
 skips every sample already in the file for the same run identity (backbone, method, prompt
 hash, settings), so one output folder can hold several backbones or settings side by side.
-The summary is always recomputed from the file, never from memory.
+A sample whose planning raised (server down, a deadline passed) gets a line in `errors.jsonl`
+instead: it is counted and listed in the summary, and retried by the next run, whose results
+line then supersedes the error. The summary is always recomputed from the files, never from memory.
 """
 from __future__ import annotations
 
@@ -21,11 +23,13 @@ from typing import Callable, Iterable, Mapping
 
 from nuscenes.utils.splits import create_splits_scenes
 
+from .backbones import Cancelled
 from .data import Dataset, DatasetError
 from .metrics import CONVENTIONS, summarize
 from .records import dumps, json_safe, read_jsonl
 
 RESULTS = "results.jsonl"
+ERRORS = "errors.jsonl"
 SUMMARY_JSON = "summary.json"
 SUMMARY_MD = "summary.md"
 IDENTITY = ("backbone", "method", "prompt_hash", "settings")
@@ -78,7 +82,7 @@ def eligible_samples(ds: Dataset, scene_names: list[str], min_past: int = 10, mi
 
 # --- the results file ---------------------------------------------------------------------------------------
 class ResultsFile:
-    """Append-only, resumable results.jsonl; thread-safe `write`."""
+    """Append-only, resumable per-sample JSON lines (results.jsonl, errors.jsonl); thread-safe `write`."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
@@ -117,11 +121,25 @@ class ResultsFile:
 
 
 # --- Table 1 ---------------------------------------------------------------------------------------------------
-def summary_rows(records: list[dict]) -> list[dict]:
-    """One row per (experiment, convention) with the Table 1 columns and every count."""
+def unresolved_errors(records: list[dict], errors: Iterable[dict]) -> dict[tuple, dict[str, dict]]:
+    """Per experiment, the samples with an error line and no results line: sample token -> latest error line."""
+    done = {(identity(r), r["sample_token"]) for r in records}
+    failed: dict[tuple, dict[str, dict]] = defaultdict(dict)
+    for e in errors:
+        if (identity(e), e["sample_token"]) not in done:
+            failed[identity(e)][e["sample_token"]] = e
+    return dict(failed)
+
+
+def summary_rows(records: list[dict], errors: Iterable[dict] = ()) -> list[dict]:
+    """One row per (experiment, convention) with the Table 1 columns and every count; an experiment
+    whose samples all failed with errors still gets its rows."""
+    failed = unresolved_errors(records, errors)
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in records:
         groups[identity(r)].append(r)
+    for ident in failed:
+        groups.setdefault(ident, [])
     rows = []
     for (backbone, method, prompt_hash, settings), recs in sorted(groups.items()):
         for conv in CONVENTIONS:
@@ -131,7 +149,8 @@ def summary_rows(records: list[dict]) -> list[dict]:
                          "settings": json.loads(settings), "convention": conv,
                          "l2_1s": s.l2_1s, "l2_2s": s.l2_2s, "l2_3s": s.l2_3s, "l2_avg": s.l2_avg,
                          "failure_rate": s.failure_rate, "n_samples": s.n_samples, "n_scored": s.n_scored,
-                         "n_failed": s.n_failed, "n_unparsed": s.n_unparsed, "n_unparsable_status": unparsable})
+                         "n_failed": s.n_failed, "n_unparsed": s.n_unparsed, "n_unparsable_status": unparsable,
+                         "n_errors": len(failed.get((backbone, method, prompt_hash, settings), {}))})
     return rows
 
 
@@ -141,33 +160,52 @@ def _cell(v: float, pct: bool = False) -> str:
     return f"{100 * v:.1f}%" if pct else f"{v:.2f}"
 
 
-def summary_markdown(rows: list[dict]) -> str:
-    """Table 1's layout, one table per metric convention."""
+def _experiment(backbone: str, method: str, prompt_hash: str, settings: Mapping) -> list[str]:
+    """The cells that name an experiment in summary.md."""
+    return [method, backbone, prompt_hash[:8], ", ".join(f"{k}={v}" for k, v in settings.items()) or "–"]
+
+
+MAX_ERRORS_LISTED = 20  # per experiment in summary.md; errors.jsonl has them all
+
+
+def summary_markdown(rows: list[dict], errors: Mapping[tuple, Mapping[str, dict]] | None = None) -> str:
+    """Table 1's layout, one table per metric convention; then the samples that failed with an error
+    (`errors` as `unresolved_errors` gives them)."""
     out = []
     for conv, title in (("stp3", "ST-P3 convention (the paper's: mean L2 up to t)"),
                         ("uniad", "UniAD convention (L2 at t)")):
         out += [f"### {title}", "",
                 "| Method | Backbone | Prompts | Settings | L2 1 s (m) | L2 2 s (m) | L2 3 s (m) | L2 avg (m) "
-                "| Failure rate | Samples | Failed | Unparsed |",
-                "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                "| Failure rate | Samples | Failed | Unparsed | Errors |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
             if r["convention"] != conv:
                 continue
-            settings = ", ".join(f"{k}={v}" for k, v in r["settings"].items()) or "–"
-            out.append(f"| {r['method']} | {r['backbone']} | {r['prompt_hash'][:8]} | {settings} | {_cell(r['l2_1s'])} "
+            names = _experiment(r["backbone"], r["method"], r["prompt_hash"], r["settings"])
+            out.append(f"| {' | '.join(names)} | {_cell(r['l2_1s'])} "
                        f"| {_cell(r['l2_2s'])} | {_cell(r['l2_3s'])} | {_cell(r['l2_avg'])} "
-                       f"| {_cell(r['failure_rate'], True)} | {r['n_samples']} | {r['n_failed']} | {r['n_unparsed']} |")
+                       f"| {_cell(r['failure_rate'], True)} | {r['n_samples']} | {r['n_failed']} | {r['n_unparsed']} "
+                       f"| {r['n_errors']} |")
         out.append("")
     out.append("L2 is averaged over samples that were parsed, reach 3 s and did not fail; a sample fails when its "
                "L2 at 1 s exceeds 10 m; failure rate = failed / scored; unparsed samples (no or invalid answer, "
-               "or shorter than 3 s) are counted on their own and enter no average.")
+               "or shorter than 3 s) are counted on their own and enter no average. Errors: samples whose planning "
+               "failed with an error (listed below; they are not among the samples, and the next run retries them).")
+    for (backbone, method, prompt_hash, settings), failed in sorted((errors or {}).items()):
+        names = _experiment(backbone, method, prompt_hash, json.loads(settings))
+        out += ["", f"### Samples that failed with an error: {' / '.join(names)}", ""]
+        out += [f"- `{token}` ({e.get('scene_name')}): {' '.join(e['error'].split())}" for token, e in
+                list(failed.items())[:MAX_ERRORS_LISTED]]
+        if len(failed) > MAX_ERRORS_LISTED:
+            out.append(f"- ... and {len(failed) - MAX_ERRORS_LISTED} more in {ERRORS}")
     return "\n".join(out) + "\n"
 
 
-def write_summary(out_dir: Path, records: list[dict]) -> list[dict]:
-    rows = summary_rows(records)
+def write_summary(out_dir: Path, records: list[dict], errors: Iterable[dict] = ()) -> list[dict]:
+    errors = list(errors)
+    rows = summary_rows(records, errors)
     (out_dir / SUMMARY_JSON).write_text(json.dumps(json_safe(rows), indent=1, allow_nan=False) + "\n")
-    (out_dir / SUMMARY_MD).write_text(summary_markdown(rows))
+    (out_dir / SUMMARY_MD).write_text(summary_markdown(rows, unresolved_errors(records, errors)))
     return rows
 
 
@@ -200,18 +238,40 @@ def _account(totals: RunTotals, record: dict, lock: threading.Lock) -> None:
                 totals.generate_seconds += st.get("seconds") or 0.0
 
 
+class DeadlineExceeded(RuntimeError):
+    """Planning that took longer than its deadline (the sample is recorded as an error; the run goes on)."""
+
+
+def plan_within(planner, items: list, deadline_s: float | None) -> list:
+    """`planner.plan_batch(items)`, cancelled after `deadline_s` seconds (None: no deadline), so that a
+    hanging server costs a sample at most that long whatever the request timeout and retries."""
+    if deadline_s is None:
+        return planner.plan_batch(items)
+    cancel = threading.Event()
+    timer = threading.Timer(deadline_s, cancel.set)
+    timer.daemon = True
+    timer.start()
+    try:
+        return planner.plan_batch(items, cancel=cancel)
+    except Cancelled:
+        raise DeadlineExceeded(f"no plan within the sample deadline of {deadline_s:g} s "
+                               f"(all stages and retries)") from None
+    finally:
+        timer.cancel()
+
+
 def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple[str, str]]], list[dict]],
                 results: ResultsFile, ident: tuple, concurrency: int = 1, group_size: int = 1, progress: bool = True,
                 max_consecutive_errors: int = 10, on_record: Callable[[dict], None] | None = None,
-                by_scene: bool = False) -> RunTotals:
+                by_scene: bool = False, errors: ResultsFile | None = None) -> RunTotals:
     """Plan every sample not yet in `results`; write each record as soon as its group is done.
 
     `plan_group([(scene_name, sample_token), ...])` returns one results record per sample, in order:
     groups of `group_size` samples let a local model batch across samples, `concurrency` workers
     keep an API server busy; `by_scene` makes each scene one group, in time order (for the intent
     carried from keyframe to keyframe). An exception in a group is counted and reported for each of its
-    samples (they are retried by the next run); after `max_consecutive_errors` in a row the run
-    stops, since the backbone is then most likely unreachable.
+    samples, and written to `errors` (they are retried by the next run); after `max_consecutive_errors`
+    in a row the run stops, since the backbone is then most likely unreachable.
     """
     from tqdm.auto import tqdm
 
@@ -229,6 +289,7 @@ def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple
         groups = [todo[i:i + max(1, group_size)] for i in range(0, len(todo), max(1, group_size))]
     lock, stop = threading.Lock(), threading.Event()
     consecutive = [0]
+    experiment = {**dict(zip(IDENTITY, ident)), "settings": json.loads(ident[3])}  # an error line's identity
     bar = tqdm(total=len(todo), disable=not progress, unit="sample", dynamic_ncols=True, desc="planning")
     t0 = time.perf_counter()
 
@@ -238,10 +299,15 @@ def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple
         try:
             records = plan_group(group)
         except Exception as exc:  # noqa: BLE001 - counted, reported, retried by the next run
+            error = f"{type(exc).__name__}: {exc}"
+            if errors is not None:
+                for scene, tok in group:
+                    errors.write({"sample_token": tok, "scene_name": scene, **experiment, "error": error,
+                                  "created_unix": time.time()})
             with lock:
                 totals.n_errors += len(group)
                 consecutive[0] += len(group)
-                totals.errors += [f"{tok}: {type(exc).__name__}: {exc}" for _, tok in group]
+                totals.errors += [f"{tok}: {error}" for _, tok in group]
                 if consecutive[0] >= max_consecutive_errors:
                     stop.set()
             bar.update(len(group))

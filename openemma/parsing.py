@@ -13,15 +13,24 @@ starting with "Answer:") when there is one, else the whole text, and:
 
 Status: "complete" (n_future pairs), "partial" (fewer), "none" (no answer found), "invalid"
 (an answer with values outside SPEED_RANGE_MPS / MAX_ABS_CURVATURE_PER_M, or not finite).
+
+Time is linear in the text, and only the first MAX_OUTPUT_CHARS characters are read, so that any
+text at all parses in milliseconds.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
 from typing import Sequence
 
 N_FUTURE = 10
+# No answer is near this long (ten pairs and their reasoning are a few kB); longer model output is a
+# runaway generation. The planner cuts every answer here before it is parsed, stored or shown, and the
+# parser reads no further either: even linear, the regex passes cost up to ~0.7 us per character on
+# some texts (0.3-0.7 s for a megabyte of pairs or brackets), so bounding the text bounds the time.
+MAX_OUTPUT_CHARS = 65536
 # 60 m/s is 216 km/h, far above any nuScenes drive; a car cannot reverse in this planner's output.
 SPEED_RANGE_MPS = (0.0, 60.0)
 # 0.5 1/m is a 2 m turning radius, well inside what any road car can steer (about 0.2 1/m).
@@ -60,7 +69,9 @@ _LIST = r"\[\s*((?:" + _NUM + ")(?:" + _SEP + "(?:" + _NUM + r"))*)\s*\]"
 _SPEED_LIST = re.compile(r"\bspeeds?\b[^\[\n]{0,40}" + _LIST, re.IGNORECASE)
 _CURV_LIST = re.compile(r"\bcurvatures?\b[^\[\n]{0,40}" + _LIST, re.IGNORECASE)
 _NUM_RE = re.compile(_NUM, re.IGNORECASE)
-_MARKER = re.compile(r"final\s+(?:answer|prediction|output|trajectory)|^[\W_]*answer\s*[:：]",
+# The line-start prefix must not cross a newline: `[\W_]*` did, so every blank line rescanned all
+# the blank lines after it (quadratic: 80k blank lines took a minute).
+_MARKER = re.compile(r"final\s+(?:answer|prediction|output|trajectory)|^(?:[^\w\n]|_)*answer\s*[:：]",
                      re.IGNORECASE | re.MULTILINE)
 # What may stand between two pairs of one block: separators, brackets, bullets, list numbers.
 _GAP = re.compile(r"(?:[\s,;\[\](){}|*\-•·\\]|\d{1,2}[.):](?!\d)|\band\b)*")
@@ -181,9 +192,14 @@ def parse_speed_curvature(text: str, history: Sequence[Sequence[float]] | None =
                           n_future: int = N_FUTURE) -> ParseResult:
     """Read up to `n_future` (speed m/s, curvature 1/m) pairs from model output.
 
-    `history`: the (speed, curvature) pairs the prompt showed the model, oldest first; pairs that
-    only repeat them are not taken as the answer.
+    `history`: the (speed, curvature) pairs the prompt showed the model, oldest first (any array-like:
+    a list of pairs, an (N, 2) numpy array); pairs that only repeat them are not taken as the answer.
+    Whatever the text, the result has a status; only a non-positive `n_future` raises (ValueError),
+    since that is the caller's mistake, not the model's. Text past MAX_OUTPUT_CHARS is not read (the
+    message says so).
     """
+    if n_future < 1:
+        raise ValueError(f"n_future must be at least 1, got {n_future!r}")
     if text is None:
         return ParseResult([], "none", "no text")
     if isinstance(text, bytes):
@@ -191,11 +207,16 @@ def parse_speed_curvature(text: str, history: Sequence[Sequence[float]] | None =
     if not isinstance(text, str):
         return ParseResult([], "invalid", f"expected text, got {type(text).__name__}")
     try:
-        hist = [(float(s), float(k)) for s, k in (history or [])]
+        hist = [] if history is None else [(float(s), float(k)) for s, k in history]
     except (TypeError, ValueError):
         return ParseResult([], "invalid", "history must be (speed, curvature) pairs")
-    norm = _normalize(text)
+    if len(text) <= MAX_OUTPUT_CHARS:
+        return _parse(_normalize(text), hist, n_future)
+    r = _parse(_normalize(text[:MAX_OUTPUT_CHARS]), hist, n_future)
+    return dataclasses.replace(r, message=f"{r.message}; read the first {MAX_OUTPUT_CHARS:,} of {len(text):,} chars")
 
+
+def _parse(norm: str, hist: list[tuple[float, float]], n_future: int) -> ParseResult:
     found, where, markers = [], "in the text", list(_MARKER.finditer(norm))
     for m in reversed(markers[-3:]):  # the last marker that any pair follows
         found = _pairs_in(norm, m.end())

@@ -4,7 +4,9 @@ Stage 1 asks three questions that do not depend on each other (scene, critical o
 so they go to the backbone as ONE batched `generate` (a batch of 3 for transformers, concurrent
 requests for APIs). Stage 2 sends the motion history and the stage-1 answers and parses
 [speed, curvature] pairs; it is retried, with sampling, only while the answer does not parse
-completely. Every prompt sent and every output received is kept in the result.
+completely. Every prompt sent and every output received is kept in the result; an output longer
+than MAX_OUTPUT_CHARS (a runaway generation) is cut there on arrival, before it is parsed, stored or
+shown, and the result's notes say so.
 
 The kinematic backbone and any other backbone that ignores images are never handed the image,
 so planning with them does not decode it.
@@ -21,7 +23,7 @@ import numpy as np
 from .backbones import Backbone, BackboneError, GenerationRequest
 from .backbones.base import check_cancel
 from .kinematics import METHODS as INTEGRATION_METHODS, integrate
-from .parsing import ParseResult, parse_speed_curvature
+from .parsing import MAX_OUTPUT_CHARS, ParseResult, parse_speed_curvature
 from .prompts import STAGE1_KEYS, PromptSet
 
 METHODS = ("openemma", "zero-shot")
@@ -46,6 +48,7 @@ class StageOutput:
     edited: bool = False  # a stage-1 text the user supplied instead of the model's
     status: str | None = None  # stage 2 only: the parse status of this output
     message: str = ""
+    cut_from_chars: int | None = None  # the output's length before it was cut to MAX_OUTPUT_CHARS
 
 
 @dataclass
@@ -231,8 +234,12 @@ class Planner:
 
     @staticmethod
     def _stage(request: GenerationRequest, gen) -> StageOutput:
-        return StageOutput(request.user, gen.text, gen.seconds, request.system, gen.prompt_tokens,
-                           gen.completion_tokens, gen.finish_reason)
+        """The one place a backbone's answer enters a result, so the one place it is cut to size."""
+        text, cut_from = gen.text, None
+        if len(text) > MAX_OUTPUT_CHARS:
+            text, cut_from = text[:MAX_OUTPUT_CHARS], len(text)
+        return StageOutput(request.user, text, gen.seconds, request.system, gen.prompt_tokens,
+                           gen.completion_tokens, gen.finish_reason, cut_from_chars=cut_from)
 
     # --- stages -----------------------------------------------------------------------------------
     def _stage1_requests(self, item: "PlanItem", values: dict, temperature: float = 0.0) -> list[GenerationRequest]:
@@ -318,8 +325,8 @@ class Planner:
                 wanted = [(i, 0, self.temperature if attempt == 0 else self.retry_temperature) for i in pending]
             requests = [self._request(key, TRAJECTORY, items[i], values(i, k), temp) for i, k, temp in wanted]
             for (i, _, _), request, gen in zip(wanted, requests, self._generate(requests, cancel)):
-                parsed = parse_speed_curvature(gen.text, history=histories[i], n_future=self.n_future)
                 out = self._stage(request, gen)
+                parsed = parse_speed_curvature(out.output, history=histories[i], n_future=self.n_future)
                 out.status, out.message = parsed.status, parsed.message
                 attempts[i].append((out, parsed))
             pending = [i for i in pending if not any(p.status == "complete" for _, p in attempts[i])]
@@ -351,8 +358,19 @@ class Planner:
             trajectory = np.zeros((0, 2))
         intent = chains[0]["driving_intent"].output.strip() if "driving_intent" in chains[0] else None
         _, note = self.images_for(item)
+        notes = ([note] if note else []) + _cut_notes(chains, attempts)
         return PlanResult(self.method, self.backbone.name, self.prompts.hash, stages, pairs, status, message,
                           trajectory, intent, max(0, len(attempts) - self.n_samples), [a for a, _ in attempts],
                           time.perf_counter() - t0, samples=[list(map(tuple, c)) for c in complete],
-                          samples_xy=samples_xy, spread=spread, notes=[note] if note else [],
+                          samples_xy=samples_xy, spread=spread, notes=notes,
                           stage1_chains=chains[1:], n_images=len(self.images_for(item)[0]))
+
+
+def _cut_notes(chains: list[dict[str, StageOutput]], attempts: list[tuple[StageOutput, ParseResult]]) -> list[str]:
+    """A note for every answer of a plan that arrived longer than MAX_OUTPUT_CHARS and was cut."""
+    named = [(name if k == 0 else f"{name} (chain {k + 1})", out)
+             for k, chain in enumerate(chains) for name, out in chain.items()]
+    named += [(TRAJECTORY if len(attempts) == 1 else f"{TRAJECTORY} (answer {j} of {len(attempts)})", out)
+              for j, (out, _) in enumerate(attempts, 1)]
+    return [f"stage {name} answer cut from {out.cut_from_chars:,} to {MAX_OUTPUT_CHARS:,} characters"
+            for name, out in named if out.cut_from_chars]

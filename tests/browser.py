@@ -17,6 +17,16 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.fixture(scope="module")
+def browser(app):
+    """One headless Chromium per test module, started once the module's `app` fixture serves."""
+    from playwright.sync_api import sync_playwright
+    with sync_playwright() as p:
+        chromium = launch_chromium(p)
+        yield chromium
+        chromium.close()
+
+
 def launch_chromium(playwright):
     exe = shutil.which("chromium") or shutil.which("chromium-browser")
     if exe is None:

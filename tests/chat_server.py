@@ -1,7 +1,8 @@
 """A real HTTP server on 127.0.0.1 speaking the OpenAI chat-completions protocol, for tests.
 
 It records every request (lower-cased headers and JSON body), can play scripted failures first (status,
-body, headers), answers the rest with `reply(body) -> text`, and counts concurrent requests.
+body, headers; a str body goes out as it is, see `raw`), answers the rest with `reply(body) -> text` after
+`delay_s` (a hanging server: a long delay, ended by `close`), and counts concurrent requests.
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ class ChatServer:
         self.script: list[tuple[int, dict, dict]] = []  # played first, one per request
         self.reply = lambda body: "Final answer: " + ", ".join("[5.0, 0.01]" for _ in range(10))
         self.delay_s = 0.0
+        self.closed = threading.Event()
         self.in_flight = self.max_in_flight = 0
         self._lock = threading.Lock()
         server = self
@@ -37,7 +39,7 @@ class ChatServer:
                     scripted = server.script.pop(0) if server.script else None
                 counted = True
                 try:
-                    time.sleep(server.delay_s)
+                    server.closed.wait(server.delay_s)
                     if scripted:
                         status, payload, headers = scripted
                     else:
@@ -49,12 +51,12 @@ class ChatServer:
                                                 "message": {"role": "assistant", "content": text}}],
                                    "usage": {"prompt_tokens": 11, "completion_tokens": len(text.split()),
                                              "total_tokens": 11 + len(text.split())}}
-                    data = json.dumps(payload).encode()
+                    headers = {"content-type": "application/json", **headers}
+                    data = (payload if isinstance(payload, str) else json.dumps(payload)).encode()
                     with server._lock:  # done before the answer leaves, so the count never overlaps the next request
                         server.in_flight -= 1
                         counted = False
                     self.send_response(status)
-                    self.send_header("content-type", "application/json")
                     self.send_header("content-length", str(len(data)))
                     for k, v in headers.items():
                         self.send_header(k, v)
@@ -77,6 +79,7 @@ class ChatServer:
         return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
 
     def close(self):
+        self.closed.set()
         self.httpd.shutdown()
         self.httpd.server_close()
 
@@ -85,8 +88,21 @@ def error(status: int, message: str, headers: dict | None = None) -> tuple[int, 
     return status, {"error": {"message": message, "type": "test", "code": status}}, headers or {}
 
 
+def raw(status: int, body: str, content_type: str = "text/html") -> tuple[int, str, dict]:
+    """A scripted answer whose body is sent as it is (not a chat completion, not an OpenAI error)."""
+    return status, body, {"content-type": content_type}
+
+
 @pytest.fixture
 def chat_server():
+    server = ChatServer()
+    yield server
+    server.close()
+
+
+@pytest.fixture(scope="module")
+def chat():
+    """One server for a whole test module (the browser tests start their app with it)."""
     server = ChatServer()
     yield server
     server.close()

@@ -21,7 +21,7 @@ from openemma.backbones import (BACKBONES, BackboneError, Cancelled, GenerationR
                                 load_backbone)
 from openemma.parsing import parse_speed_curvature
 
-from .chat_server import chat_server, error  # noqa: F401  (fixture)
+from .chat_server import chat_server, error, raw  # noqa: F401  (fixture)
 from .plan_frames import road_image
 from .tiny_vlms import build_tiny_vlm, tiny_vlm, tiny_vlm_root  # noqa: F401  (fixtures)
 
@@ -278,6 +278,34 @@ def test_errors_are_clear_and_never_show_the_key(chat_server, api_key, caplog):
     assert KEY_ENV in repr(bb)
     assert not any(api_key in s for s in shown)
     assert len(caplog.records) > 0  # the openai/httpx debug logs were captured, and hold no key
+
+
+@pytest.mark.parametrize("body, content_type", [
+    ("<html><body><h1>Welcome to nginx!</h1></body></html>", "text/html"),  # a proxy's page
+    ("garbage, not JSON", "application/json"),  # the client library: JSONDecodeError
+    ('{"hello": "world"}', "application/json"),  # JSON, but no chat completion
+    ("[" + "1, " * 500 + "1]", "application/json"),
+])
+def test_a_body_that_is_not_a_chat_completion_names_the_server_and_quotes_it(chat_server, api_key, body,
+                                                                           content_type):
+    chat_server.script = [raw(200, body, content_type)]
+    with pytest.raises(BackboneError) as err:
+        _api(chat_server).generate([GenerationRequest("plan")])
+    quoted = repr(body[:200]) + ("..." if len(body) > 200 else "")
+    assert str(err.value) == (f"served-model: {chat_server.url} answered HTTP 200 with a body that is not an "
+                              f"OpenAI chat completion: {quoted}")
+
+
+def test_an_http_error_quotes_what_the_server_said(chat_server, api_key):
+    chat_server.script = [raw(400, "prompt is 9000 tokens; this model takes 4096", "text/plain")]
+    with pytest.raises(BackboneError, match=r"at http://127.0.0.1:\d+/v1 answered HTTP 400 .*: "
+                                            r"'prompt is 9000 tokens; this model takes 4096'$"):
+        _api(chat_server).generate([GenerationRequest("plan")])
+    page = "<html><body>" + "upstream timed out " * 100 + "</body></html>"
+    chat_server.script = [raw(504, page)]
+    with pytest.raises(BackboneError) as err:
+        _api(chat_server, max_retries=0).generate([GenerationRequest("plan")])
+    assert str(err.value).endswith(f"answered HTTP 504 (1 tries at most): {page[:200]!r}...")
 
 
 def test_connection_refused_and_timeouts(chat_server, api_key):

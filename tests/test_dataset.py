@@ -127,3 +127,17 @@ def test_missing_and_truncated_sensor_files_name_the_file(tmp_path):
     np.zeros((3, 5), np.float32).tofile(tmp_path / "samples/LIDAR_TOP/002.pcd.bin")
     assert ds.frame(tokens[2]).points_ego.shape == (3, 4)
     assert ds.ego_motion(tokens[1]).n_future == 3
+
+
+@pytest.mark.parametrize("extra", range(1, 20))
+def test_a_lidar_file_cut_inside_a_point_is_an_error_that_counts_the_missing_bytes(tmp_path, extra):
+    from openemma.data.files import read_lidar_bin
+    path = tmp_path / "cut.pcd.bin"
+    data = np.arange(50 * 5, dtype=np.float32).tobytes()  # 50 whole points of 20 bytes
+    path.write_bytes(data[: 49 * 20 + extra])  # 1-3 extra bytes hold no whole float: numpy alone drops them
+    size = 49 * 20 + extra
+    with pytest.raises(DataFileError, match=rf"cut.pcd.bin \({size:,} bytes: not a whole number of 20-byte points, "
+                                            rf"{20 - extra} bytes missing from the last point\)"):
+        read_lidar_bin(str(path))
+    path.write_bytes(data[: 49 * 20])
+    assert read_lidar_bin(str(path)).shape == (49, 5)

@@ -1,4 +1,5 @@
 """openemma-eval: every sample accounted for, Table 1 recomputed independently, resumable, concurrent."""
+import itertools
 import json
 import math
 import os
@@ -12,8 +13,9 @@ import pytest
 from PIL import Image
 
 from openemma.compare import compare, load_results
-from openemma.eval_cli import EvalArgs, run
-from openemma.evaluate import RESULTS, ResultsFile, eligible_samples, select_scenes
+from openemma.backbones import BACKBONES
+from openemma.eval_cli import EvalArgs, main, run
+from openemma.evaluate import ERRORS, RESULTS, ResultsFile, eligible_samples, select_scenes
 from openemma.data import DatasetError, open_dataset
 
 from .browser import wait_until
@@ -236,3 +238,59 @@ def test_detector_boxes_fill_the_prompt_and_their_quality_is_recorded(demo_root,
         q = l["detection_quality"]
         assert q["n_pred"] > 0 and q["n_gt"] > 0 and 0 <= q["n_tp"] <= min(q["n_pred"], q["n_gt"])
         assert "Objects detected around the car (nearest first)" in l["stages"]["critical_objects"]["prompt"]
+
+
+def _lines(path):
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_an_unknown_backbone_is_one_clear_line_and_exit_status_2(capsys):
+    with pytest.raises(SystemExit) as exited:
+        main(["--backbone", "nope"])
+    assert exited.value.code == 2
+    assert capsys.readouterr().err == f"openemma-eval: unknown backbone 'nope'; choose one of: {', '.join(BACKBONES)}\n"
+
+
+def test_a_hanging_server_costs_a_sample_its_request_timeout_and_the_error_is_in_the_summary(root, tmp_path,
+                                                                                            chat_server):
+    chat_server.delay_s = 600  # never answers (until the test ends)
+    out = tmp_path / "hang"
+    t0 = time.perf_counter()
+    assert run(_api_args(root, out, chat_server, timeout=0.2, max_retries=1, limit=2)) == 1
+    assert time.perf_counter() - t0 < 60  # the defaults wait 120 s x 5 tries per request
+    assert (out / RESULTS).read_text() == ""
+    errors = _lines(out / ERRORS)
+    assert len(errors) == 2 and len({e["sample_token"] for e in errors}) == 2
+    assert all("did not answer within 0.2 s (2 tries)" in e["error"] and e["backbone"] == "test-model" for e in errors)
+    rows = json.loads((out / "summary.json").read_text())
+    assert [(r["n_samples"], r["n_errors"]) for r in rows] == [(0, 2), (0, 2)]
+    md = (out / "summary.md").read_text()
+    assert "| Errors |" in md and "| 0 | 0 | 0 | 2 |" in md
+    for e in errors:
+        assert f"- `{e['sample_token']}` (scene-test): BackboneError: test-model: {chat_server.url} did not answer" in md
+
+
+def test_the_sample_deadline_covers_every_stage_and_retry_and_the_run_goes_on(root, tmp_path, chat_server):
+    answer, calls = chat_server.reply, itertools.count()
+
+    def first_request_hangs(body):
+        if next(calls) == 0:
+            chat_server.closed.wait(600)
+        return answer(body)
+    chat_server.reply = first_request_hangs
+    out = tmp_path / "deadline"
+    t0 = time.perf_counter()
+    assert run(_api_args(root, out, chat_server, max_retries=10, sample_deadline=1.0, limit=3)) == 1
+    assert time.perf_counter() - t0 < 60
+    (error,) = _lines(out / ERRORS)
+    assert error["error"] == "DeadlineExceeded: no plan within the sample deadline of 1 s (all stages and retries)"
+    done = _lines(out / RESULTS)
+    assert len(done) == 2 and all(r["status"] == "complete" for r in done)  # the next samples were planned
+    (row, _) = json.loads((out / "summary.json").read_text())
+    assert (row["n_samples"], row["n_errors"]) == (2, 1)
+    assert f"`{error['sample_token']}` (scene-test): DeadlineExceeded" in (out / "summary.md").read_text()
+    # the next run retries the failed sample; its results line supersedes the error
+    assert run(_api_args(root, out, chat_server, sample_deadline=5.0, limit=3)) == 0
+    (row, _) = json.loads((out / "summary.json").read_text())
+    assert (row["n_samples"], row["n_errors"]) == (3, 0)
+    assert "### Samples that failed with an error" not in (out / "summary.md").read_text()

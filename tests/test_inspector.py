@@ -8,28 +8,26 @@ import pytest
 
 from inspector.app import InspectorArgs, serve
 
-from .browser import free_port, launch_chromium, text_input, wait_until
-from .chat_server import ChatServer
+from .browser import browser, free_port, text_input, wait_until  # noqa: F401  (fixture)
+from .chat_server import chat  # noqa: F401  (fixture)
 from .tiny_vlms import build_tiny_vlm, tiny_vlm_root  # noqa: F401  (fixture)
 
 pytest.importorskip("playwright")
-from playwright.sync_api import sync_playwright  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def app(demo_root, tmp_path_factory):
+def results_root(tmp_path_factory):
+    return tmp_path_factory.mktemp("runs")
+
+
+@pytest.fixture(scope="module")
+def app(demo_root, tmp_path_factory, tiny_vlm_root, chat, results_root):
     server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(),
-                                      cache_dir=tmp_path_factory.mktemp("inspector-cache")))
+                                      cache_dir=tmp_path_factory.mktemp("inspector-cache"),
+                                      api_server=(f"test-server={chat.url}",), model_dir=(tiny_vlm_root,),
+                                      results_dir=(results_root,)))
     yield app
     server.stop()
-
-
-@pytest.fixture(scope="module")
-def browser(app):
-    with sync_playwright() as p:
-        browser = launch_chromium(p)
-        yield browser
-        browser.close()
 
 
 @pytest.fixture(scope="module")
@@ -204,14 +202,17 @@ def test_screenshot_of_the_3d_view(page, app):
     page.get_by_role("tab", name="Scene").click()
 
 
-def test_open_a_results_file_and_jump_to_the_worst_sample(page, app, demo_root, tmp_path):
+def test_open_a_results_file_and_jump_to_the_worst_sample(page, app, demo_root, results_root):
     from openemma.eval_cli import EvalArgs, run
-    run(EvalArgs(out=tmp_path / "eval", dataroot=demo_root, scenes=("scene-0003",), progress=False))
+    run(EvalArgs(out=results_root / "eval", dataroot=demo_root, scenes=("scene-0003",), progress=False))
     s = session(app)
     page.get_by_role("tab", name="Runs").click()
-    text_input(page, "Results file").fill(str(tmp_path / "eval"))
-    text_input(page, "Results file").blur()
-    time.sleep(0.5)
+    page.get_by_role("button", name="Refresh list").click()
+    label = f"{results_root.name}/eval"
+    wait_until(lambda: label in s.results_file.file.options, what="the results file in the list")
+    page.get_by_label("Results file").click()
+    page.get_by_role("option", name=label).click()
+    wait_until(lambda: s.results_file.file.value == label, what="the pick")
     page.get_by_role("button", name="Open results").click()
     page.get_by_text("20 samples").first.wait_for(timeout=30_000)
     labels = list(s.results_file._runs)
@@ -222,29 +223,39 @@ def test_open_a_results_file_and_jump_to_the_worst_sample(page, app, demo_root, 
     page.get_by_role("option", name=labels[0]).click()
     wait_until(lambda: s.view.frame.sample_token == worst.record["sample_token"] and s.shown is worst,
                what="the jump to the worst sample")
-    assert s.shown.source.endswith("results.jsonl") and s.job is None  # the stored run; nothing ran
+    assert s.shown.source == label and s.job is None  # the stored run; nothing ran
     page.get_by_text(f"{worst.record['l2']['1s']:.2f}").first.wait_for(timeout=30_000)
     page.get_by_role("tab", name="Scene").click()
 
 
-def _load_backbone(page, display_name: str, model: str | None = None, base_url: str | None = None):
+def _load_backbone(page, display_name: str, model: str | None = None, server: str | None = None,
+                   served_model: str | None = None):
     page.get_by_role("tab", name="Model").click()
     page.get_by_label("Backbone").click()
     page.get_by_role("option", name=display_name).click()
     if model is not None:
-        text_input(page, "Model (hub id or dir)").fill(model)
-        text_input(page, "Model (hub id or dir)").blur()
-    if base_url is not None:
-        text_input(page, "Base URL").fill(base_url)
-        text_input(page, "Base URL").blur()
+        page.get_by_role("button", name="Rescan models").click()
+        time.sleep(0.5)
+        page.get_by_label("Model", exact=True).click()
+        page.get_by_role("option", name=model).click()
+    if server is not None:
+        page.get_by_label("Server").click()
+        page.get_by_role("option", name=server).click()
+    if served_model is not None:
+        text_input(page, "Served model name").fill(served_model)
+        text_input(page, "Served model name").blur()
     time.sleep(0.5)
     page.get_by_role("button", name="Load backbone").click()
 
 
-def test_missing_weights_show_a_notification_and_the_app_keeps_working(page, app, tmp_path):
-    _load_backbone(page, "Any transformers image-text-to-text model", model=str(tmp_path / "no-such-model"))
+def test_missing_weights_show_a_notification_and_the_app_keeps_working(page, app, tiny_vlm_root):
+    broken = tiny_vlm_root / "broken-model"  # offered (it has a config.json) but holds no weights
+    broken.mkdir(parents=True, exist_ok=True)
+    (broken / "config.json").write_text('{"model_type": "qwen2_vl"}')
+    _load_backbone(page, "Any transformers image-text-to-text model", model=str(broken))
     page.get_by_text("Could not load").first.wait_for(timeout=60_000)  # the notification
     assert app.backbones.current.key == "kinematic"
+    page.get_by_text("failed:").first.wait_for(timeout=30_000)  # the Model tab says the load failed
     s = session(app)
     page.get_by_role("tab", name="Scene").click()
     page.get_by_role("button", name="Next ▶").click()
@@ -266,11 +277,12 @@ def test_run_with_a_tiny_transformers_model(page, app, tiny_vlm_root):
     assert rec["status"] in ("complete", "partial", "none", "invalid")  # random weights: any status, never a crash
 
 
-def test_cancel_stops_a_run(page, app):
-    server = ChatServer()
+def test_cancel_stops_a_run(page, app, chat):
+    server = chat
     server.delay_s = 30.0
     try:
-        _load_backbone(page, "Any OpenAI-compatible server (vLLM, SGLang, Ollama)", model="slow", base_url=server.url)
+        _load_backbone(page, "Any OpenAI-compatible server (vLLM, SGLang, Ollama)",
+                       server=f"test-server ({chat.url})", served_model="slow")
         wait_until(lambda: app.backbones.current.key == "openai-compatible", timeout_s=60, what="the API backbone")
         s = session(app)
         before = len(app.runs.history(s.view.frame.sample_token))
@@ -282,4 +294,4 @@ def test_cancel_stops_a_run(page, app):
         assert len(app.runs.history(s.view.frame.sample_token)) == before
         page.get_by_text("Run cancelled").first.wait_for(timeout=30_000)
     finally:
-        server.close()
+        server.delay_s = 0.0

@@ -1,13 +1,13 @@
 """parse_speed_curvature: every answer shape models write, the history echo, limits, and any string at all."""
 import json
 import math
-import time
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from openemma.parsing import (MAX_ABS_CURVATURE_PER_M, SPEED_RANGE_MPS, STATUSES, ParseResult,
+from openemma.parsing import (MAX_ABS_CURVATURE_PER_M, MAX_OUTPUT_CHARS, SPEED_RANGE_MPS, STATUSES, ParseResult,
                               parse_speed_curvature)
 
 PAIRS = [(5.0 + 0.25 * i, round(0.002 * i - 0.006, 4)) for i in range(10)]
@@ -130,14 +130,69 @@ def test_non_text_input_gives_a_status():
     assert parse_speed_curvature("[1, 0]", history=[("x", None)]).status == "invalid"
 
 
-def test_long_adversarial_text_is_fast():
+def test_long_adversarial_text_gets_a_status():
+    """benchmarks/parser_bench.py times these shapes; here they only have to come back with a status."""
     texts = ["[" + "1" * 50_000, "[1" + " " * 50_000 + "x", "speed: [" + "1, " * 20_000 + "x",
              "final answer " * 5_000 + "[1, 2" * 5_000, "(" * 30_000 + "1, 2", "speed = 1 " + " " * 50_000 + ",x"]
     for text in texts:
-        t0 = time.perf_counter()
-        r = parse_speed_curvature(text)
-        assert r.status in STATUSES
-        assert time.perf_counter() - t0 < 2.0, text[:30]
+        assert parse_speed_curvature(text).status in STATUSES, text[:30]
+
+
+MB = 1_000_000
+ANSWER = "Final answer: " + ", ".join(_fmt(s, k) for s, k in PAIRS)
+READ_NOTE = f"read the first {MAX_OUTPUT_CHARS:,} of {MB:,} chars"
+
+
+def _fill(unit: str, n: int = MB) -> str:
+    return (unit * (n // len(unit) + 1))[:n]
+
+
+# A megabyte of each shape that made a regex backtrack or rescan (runs of blank lines took minutes)
+JUNK = {"blank lines": "\n" * MB, "spaces": " " * MB, "blank lines with spaces": _fill(" \n\t"),
+        "bullet lines": _fill("*\n"), "brackets": "[" * MB, "empty brackets": _fill("[]"), "digits": "1" * MB,
+        "bracket then digits": "[" + "1" * (MB - 1), "final final": _fill("final "),
+        "final answer": _fill("final answer "), "answer lines": _fill("Answer:\n"), "speed keys": _fill("speed: 1 "),
+        "open speed list": "speeds: [" + _fill("1, ", MB - 9), "latex": _fill("\\left( "), "open tuples": _fill("(1 1 ")}
+
+
+@pytest.mark.parametrize("name", JUNK)
+def test_a_megabyte_without_an_answer_is_none_and_says_how_much_was_read(name):
+    r = parse_speed_curvature(JUNK[name])
+    assert r.status == "none" and r.pairs == [] and READ_NOTE in r.message, r.message
+
+
+def test_a_megabyte_with_an_answer_in_front_gives_the_answer():
+    r = parse_speed_curvature(ANSWER + "\n" * (MB - len(ANSWER)))  # 80k blank lines after an answer took 55 s
+    assert r.status == "complete" and r.pairs == PAIRS and READ_NOTE in r.message
+    r = parse_speed_curvature(_fill("[5.0, 0.01], "), history=[(5.0, 0.01)] * 5)
+    assert r.status == "complete" and r.pairs == [(5.0, 0.01)] * 10 and "kept the first 10 of" in r.message
+    # blank lines before the answer, within the text read
+    r = parse_speed_curvature("\n" * (MAX_OUTPUT_CHARS - len(ANSWER)) + ANSWER)
+    assert r.status == "complete" and r.pairs == PAIRS and "read the first" not in r.message
+
+
+def test_text_past_the_read_limit_is_not_read():
+    r = parse_speed_curvature("\n" * MAX_OUTPUT_CHARS + ANSWER)
+    assert r.status == "none"
+    assert f"read the first {MAX_OUTPUT_CHARS:,} of {MAX_OUTPUT_CHARS + len(ANSWER):,} chars" in r.message
+
+
+@pytest.mark.parametrize("kind", ["numpy", "float32 numpy", "lists", "tuple of tuples"])
+def test_history_may_be_any_array_like(kind):
+    history = {"numpy": np.array(HISTORY), "float32 numpy": np.array(HISTORY, np.float32),
+               "lists": [list(p) for p in HISTORY], "tuple of tuples": tuple(HISTORY)}[kind]
+    hist_text, answer = (", ".join(_fmt(s, k) for s, k in pairs) for pairs in (HISTORY, PAIRS))
+    r = parse_speed_curvature(f"You drove {hist_text}. So next: {answer}", history=history)
+    assert r.status == "complete" and r.pairs == PAIRS and "history" in r.message
+    r = parse_speed_curvature(f"The car drove {hist_text}.", history=history)
+    assert r.status == "none" and "repeat the given history" in r.message
+    assert parse_speed_curvature(ANSWER, history=np.zeros((0, 2))).status == "complete"
+
+
+@pytest.mark.parametrize("n_future", [0, -3])
+def test_a_non_positive_n_future_is_the_callers_mistake(n_future):
+    with pytest.raises(ValueError, match=f"n_future must be at least 1, got {n_future}"):
+        parse_speed_curvature("[[1, 0]]", n_future=n_future)
 
 
 def _check_invariants(r: ParseResult):

@@ -7,11 +7,11 @@ import threading
 import numpy as np
 import pytest
 
-from openemma.backbones import Cancelled, load_backbone
+from openemma.backbones import Cancelled, Generation, load_backbone
 from openemma.backbones.kinematic import KinematicBackbone
 from openemma.data import Box3D, open_dataset
 from openemma.kinematics import integrate
-from openemma.parsing import STATUSES
+from openemma.parsing import MAX_OUTPUT_CHARS, STATUSES
 from openemma.planner import PlanItem, Planner, StageOutput
 from openemma.records import dumps, plan_record
 from openemma.prompts import STAGE1_KEYS, PromptSet
@@ -338,3 +338,27 @@ def test_decoding_temperature_reaches_every_ordinary_request(ds, chat_server, mo
     frame, motion = _at(ds, 12)
     Planner(_api(chat_server, monkeypatch), temperature=0.3).plan(frame, motion)
     assert [q["body"]["temperature"] for q in chat_server.requests] == [0.3] * 4
+
+
+class RunawayBackbone(KinematicBackbone):
+    """Answers every request, then keeps generating: 10 MB per answer, as a model stuck in a loop does."""
+    SIZE = 10_000_000
+
+    def generate(self, requests, cancel=None):
+        return [Generation((ANSWER if r.context["stage"] == "trajectory" else "The road is clear.") + " again,"
+                           * (self.SIZE // 7), 0.1) for r in requests]
+
+
+def test_a_runaway_answer_is_cut_before_it_is_parsed_stored_or_shown(ds):
+    frame, motion = _at(ds, 12)
+    r = Planner(RunawayBackbone(), retries=0).plan(frame, motion)
+    assert r.status == "complete" and r.pairs[0] == (6.0, 0.01)
+    assert "read the first" not in r.message  # the parser got the cut text, not 10 MB
+    for name, out in r.stages.items():
+        assert len(out.output) == MAX_OUTPUT_CHARS and out.cut_from_chars > RunawayBackbone.SIZE
+        assert f"stage {name} answer cut from {out.cut_from_chars:,} to {MAX_OUTPUT_CHARS:,} characters" in r.notes
+    assert len(r.notes) == 4
+    assert len(r.stages["trajectory"].prompt) < 4 * MAX_OUTPUT_CHARS  # the stage-1 answers it quotes are cut too
+    line = dumps(plan_record(frame.sample_token, "scene-test", motion, r))
+    assert len(line) < 16 * MAX_OUTPUT_CHARS  # each answer and prompt kept at most once or twice, not 10 MB each
+    assert json.loads(line)["stages"]["trajectory"]["cut_from_chars"] == r.stages["trajectory"].cut_from_chars

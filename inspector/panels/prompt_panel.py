@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import html
+import re
 from pathlib import Path
 from typing import Callable
 
@@ -14,6 +15,17 @@ TITLES = {"system": "System", "scene_description": "Stage 1 · scene description
           "critical_objects": "Stage 1 · critical objects", "driving_intent": "Stage 1 · driving intent",
           "driving_intent_update": "Stage 1 · intent (with previous intent)", "trajectory": "Stage 2 · trajectory",
           "zero_shot": "Zero-shot"}
+# A saved set's name: a plain file name (no folders, no leading dot), so saving writes only in save_dir.
+FILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 ._-]{0,99}")
+
+
+def prompt_file_name(name: str) -> str:
+    """`name` as a .yaml file name inside the prompts folder; ValueError for anything else."""
+    name = name.strip()
+    if not FILE_NAME.fullmatch(name):
+        raise ValueError("use a plain file name: letters, digits, spaces, '.', '_' or '-', no folders "
+                         "(e.g. my_prompts.yaml)")
+    return name if name.lower().endswith((".yaml", ".yml")) else name + ".yaml"
 
 
 class PromptPanel:
@@ -21,6 +33,7 @@ class PromptPanel:
 
     def __init__(self, gui: viser.GuiApi, on_change: Callable[[], None], notify: Callable[[str, str, bool], None],
                  save_dir: Path):
+        self.gui = gui
         self.prompts = PromptSet.default()
         self._on_change, self.notify, self.save_dir = on_change, notify, save_dir
         self._suspend = False
@@ -38,7 +51,9 @@ class PromptPanel:
                 self.editors[key] = editor
                 self.errors[key] = gui.add_html("")
         with gui.add_folder("Prompt-set file", expand_by_default=False):
-            self.path = gui.add_text("Save as", str(save_dir / "my_prompts.yaml"))
+            gui.add_markdown(f"<small>Saved sets go to <code>{html.escape(str(save_dir))}</code> on the server "
+                             "and download to this browser.</small>")
+            self.file_name = gui.add_text("File name", "my_prompts.yaml")
             self.save = gui.add_button("Save", icon=viser.Icon.DEVICE_FLOPPY)
             self.upload = gui.add_upload_button("Load YAML file", icon=viser.Icon.UPLOAD, mime_type=".yaml,.yml")
             self.reset = gui.add_button("Reset to default", icon=viser.Icon.RESTORE, color="gray")
@@ -83,15 +98,40 @@ class PromptPanel:
                                  f" · hash <code>{self.prompts.hash}</code></div>")
 
     def _save(self, client) -> None:
-        path = Path(self.path.value).expanduser()
+        try:
+            name = prompt_file_name(self.file_name.value)
+        except ValueError as exc:
+            self.notify("Could not save prompts", str(exc), True)
+            return
+        if (self.save_dir / name).exists():
+            self._confirm_replace(name, client)
+        else:
+            self._write(name, client)
+
+    def _confirm_replace(self, name: str, client) -> None:
+        with self.gui.add_modal(f"Replace {name}?") as modal:
+            self.gui.add_markdown(f"A prompt set named <code>{html.escape(name)}</code> is saved already.")
+            replace = self.gui.add_button("Replace it", color="red")
+            keep = self.gui.add_button("Keep the saved one", color="gray")
+
+        def decide(write: bool) -> None:
+            modal.close()
+            if write:
+                self._write(name, client)
+
+        replace.on_click(lambda _: decide(True))
+        keep.on_click(lambda _: decide(False))
+
+    def _write(self, name: str, client) -> None:
+        path = self.save_dir / name
         try:
             self.prompts.save(path)
         except OSError as exc:
-            self.notify("Could not save prompts", f"{path}: {exc}", True)
+            self.notify("Could not save prompts", f"{name}: {exc.strerror or exc}", True)
             return
-        self.notify("Prompts saved", f"{path} (hash {self.prompts.hash})", False)
+        self.notify("Prompts saved", f"{name} in the prompts folder (hash {self.prompts.hash})", False)
         if client is not None:
-            client.send_file_download(path.name, self.prompts.dumps().encode("utf-8"))
+            client.send_file_download(name, self.prompts.dumps().encode("utf-8"))
 
     def _load(self, name: str, content: bytes) -> None:
         try:

@@ -1,5 +1,7 @@
 """Open an evaluation's results.jsonl: its samples worst L2 first; pick one to jump to its keyframe
-and see the stored run (prompts, outputs, trajectories, metrics) without running the model."""
+and see the stored run (prompts, outputs, trajectories, metrics) without running the model.
+
+Files are picked from the results folders the server offers, or uploaded from this browser."""
 from __future__ import annotations
 
 import math
@@ -7,10 +9,13 @@ from typing import Callable
 
 import viser
 
+from ..offers import Offers
 from ..runs import Run
+from ..untrusted import as_markdown
 
 MAX_LISTED = 300
 NONE = "(pick a sample)"
+NO_FILES = "(no results files found)"
 
 
 def badness(run: Run) -> float:
@@ -32,18 +37,29 @@ def row_label(run: Run, index_in_scene: int) -> str:
 
 
 class ResultsFilePanel:
-    def __init__(self, gui: viser.GuiApi, default_path: str, open_path: Callable[[str], None],
+    def __init__(self, gui: viser.GuiApi, offers: Offers, open_path: Callable[[str], None],
                  open_upload: Callable[[str, bytes], None], jump: Callable[[Run], None]):
         self._runs: dict[str, Run] = {}
-        self._jump = jump
-        self.path = gui.add_text("Results file", default_path, hint="results.jsonl or its folder, on the server")
+        self._jump, self.offers = jump, offers
+        roots = ", ".join(f"`{r}`" for r in offers.results_roots) or "none (start with --results-dir)"
+        gui.add_markdown(f"<small>Results folders of this server: {as_markdown(roots)}</small>")
+        self.file = gui.add_dropdown("Results file", [NO_FILES], initial_value=NO_FILES,
+                                     hint="results.jsonl files found in the results folders, newest first")
+        self.refresh = gui.add_button("Refresh list", icon=viser.Icon.REFRESH, color="gray")
         self.open = gui.add_button("Open results", icon=viser.Icon.FOLDER_OPEN)
         self.upload = gui.add_upload_button("Upload results.jsonl", icon=viser.Icon.UPLOAD, mime_type=".jsonl")
         self.summary = gui.add_markdown("")
         self.samples = gui.add_dropdown("Samples, worst first", [NONE], initial_value=NONE)
-        self.open.on_click(lambda _: open_path(self.path.value))
+        self.refresh.on_click(lambda _: self.list_files())
+        self.open.on_click(lambda _: open_path(self.file.value))
         self.upload.on_upload(lambda e: open_upload(e.target.value.name, e.target.value.content))
         self.samples.on_update(lambda _: self._picked())
+
+    def list_files(self) -> None:
+        labels = list(self.offers.results_files()) or [NO_FILES]
+        keep = self.file.value if self.file.value in labels else labels[0]
+        self.file.options = labels
+        self.file.value = keep
 
     def _picked(self) -> None:
         run = self._runs.get(self.samples.value)
@@ -57,4 +73,4 @@ class ResultsFilePanel:
         self.samples.value = NONE
         note = f"; {skipped} lines name samples not in this dataset" if skipped else ""
         more = f" (the worst {MAX_LISTED} listed)" if len(runs) > MAX_LISTED else ""
-        self.summary.content = f"<small>**{name}**: {len(runs)} samples{more}{note}</small>"
+        self.summary.content = f"<small>**{as_markdown(name)}**: {len(runs)} samples{more}{note}</small>"

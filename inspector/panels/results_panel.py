@@ -5,13 +5,13 @@ run and a run read from a results file look the same.
 """
 from __future__ import annotations
 
-import html
-
 import numpy as np
 import viser
 import viser.uplot as uplot
 
 from openemma.planner import past_steps
+
+from ..untrusted import as_html, as_markdown
 
 STAGE_TITLES = {"scene_description": "Scene description", "critical_objects": "Critical objects",
                 "driving_intent": "Driving intent", "trajectory": "Stage 2: speed and curvature"}
@@ -42,15 +42,15 @@ def metrics_html(runs: list[tuple[str, str, dict | None]]) -> str:
     for name, colour, rec in runs:
         if rec is None:
             continue
-        status_colour, status_text = STATUS_STYLE.get(rec.get("status"), ("#555", rec.get("status", "?")))
+        status_colour, status_text = STATUS_STYLE.get(rec.get("status"), ("#555", str(rec.get("status", "?"))))
         for conv, key in (("ST-P3", "l2"), ("UniAD", "l2_uniad")):
             l2 = rec.get(key) or {}
             failed = l2.get("failed")
             rows.append(
-                f"<tr><td style='color:{colour}'>■ {html.escape(name)}</td><td>{conv}</td>"
+                f"<tr><td style='color:{colour}'>■ {as_html(name)}</td><td>{conv}</td>"
                 + "".join(f"<td>{_fmt(l2.get(h))}</td>" for h in ("1s", "2s", "3s", "avg"))
                 + f"<td>{'<b style=color:#c62828>FAILED</b>' if failed else 'ok' if failed is not None else '–'}</td>"
-                + (f"<td rowspan=2 style='color:{status_colour}'>{html.escape(status_text)}"
+                + (f"<td rowspan=2 style='color:{status_colour}'>{as_html(status_text)}"
                    f"{' · %d retries' % rec['retries'] if rec.get('retries') else ''}</td>" if conv == "ST-P3" else "")
                 + "</tr>")
     if not rows:
@@ -159,7 +159,7 @@ class ResultsPanel:
             plot.scales = {**X_SCALE, "y": uplot.Scale(auto=False, range=_y_range(series, pad))}
         self.metrics.content = metrics_html([("prediction", "#1e8cff", rec), ("comparison", "#eb3cc8", compare)])
         if running:
-            self.header.content = f"<b style='color:#1e8cff'>⏳ {html.escape(running)}</b>"
+            self.header.content = f"<b style='color:#1e8cff'>⏳ {as_html(running)}</b>"
         elif rec is None:
             self.header.content = "<i>No run for this keyframe with the current backbone, prompts and method.</i>"
         else:
@@ -174,25 +174,26 @@ class ResultsPanel:
             note = " · _edited by hand_" if st.get("edited") else ""
             warn = ""
             if key == "trajectory" and st.get("status") not in (None, "complete"):
-                warn = f"\n\n> ⚠️ **{st.get('status')}**: {st.get('message', '')}"
-            md.content = f"**{st.get('seconds', 0.0):.2f} s**{note}{warn}\n\n{st.get('output') or '_(empty)_'}"
+                warn = f"\n\n> ⚠️ **{as_markdown(st.get('status'))}**: {as_markdown(st.get('message', ''))}"
+            output = as_markdown(st["output"]) if st.get("output") else "_(empty)_"
+            md.content = f"**{st.get('seconds', 0.0):.2f} s**{note}{warn}\n\n{output}"
         self.pairs.content = pairs_markdown(rec) if rec else "–"
         self.spread.content = spread_html(rec)
         self.detection.content = detection_html(detection_quality)
 
     @staticmethod
     def _header(rec: dict) -> str:
-        colour, text = STATUS_STYLE.get(rec.get("status"), ("#555", rec.get("status", "?")))
+        colour, text = STATUS_STYLE.get(rec.get("status"), ("#555", str(rec.get("status", "?"))))
         msg = rec.get("message") or ""
         intent = rec.get("intent")
         prev = rec.get("previous_intent")
         intent_html = ""
         if intent:
-            arrow = f"<i>{html.escape(prev[:200])}</i> → " if prev else ""
-            intent_html = f"<div style='font-size:0.85em'><b>Intent:</b> {arrow}{html.escape(intent[:300])}</div>"
-        return (f"<div style='font-size:0.9em'><b>{html.escape(rec['backbone'])}</b> · {html.escape(rec['method'])} · "
-                f"prompts {html.escape(rec['prompt_hash'][:8])} · {rec.get('seconds', 0.0):.1f} s · "
-                f"<span style='color:{colour}'><b>{html.escape(text)}</b></span>"
-                + (f"<div style='color:{colour};font-size:0.85em'>{html.escape(msg)}</div>"
+            arrow = f"<i>{as_html(str(prev)[:200])}</i> → " if prev else ""
+            intent_html = f"<div style='font-size:0.85em'><b>Intent:</b> {arrow}{as_html(str(intent)[:300])}</div>"
+        return (f"<div style='font-size:0.9em'><b>{as_html(rec['backbone'])}</b> · {as_html(rec['method'])} · "
+                f"prompts {as_html(str(rec['prompt_hash'])[:8])} · {rec.get('seconds', 0.0):.1f} s · "
+                f"<span style='color:{colour}'><b>{as_html(text)}</b></span>"
+                + (f"<div style='color:{colour};font-size:0.85em'>{as_html(msg)}</div>"
                    if rec.get("status") != "complete" else "")
                 + f"</div>{intent_html}")

@@ -5,7 +5,9 @@ sent and lives only in that batch's client: it is never kept on the backbone, lo
 errors or written to results. Images go as base64 JPEG data URLs. Requests run concurrently, at
 most `max_concurrency` in flight per backbone across all threads and batches (so an evaluation
 with N workers never has more than N requests at the server); 429 and 5xx answers and timeouts are retried
-with exponential backoff (honouring Retry-After), other failures raise a BackboneError at once.
+with exponential backoff (honouring Retry-After), other failures raise a BackboneError at once. An
+error names the server and quotes what it answered (HTTP status, the start of the body), since a
+proxy's HTML page or a server's own error text says more than the client library's exception.
 """
 from __future__ import annotations
 
@@ -25,6 +27,11 @@ OPENAI_URL = "https://api.openai.com/v1"
 NO_KEY = "EMPTY"  # what local servers started without --api-key accept
 
 
+def _excerpt(body: str, n: int = 200) -> str:
+    """The start of a response body for an error message: quoted, on one line."""
+    return repr(body[:n]) + ("..." if len(body) > n else "")
+
+
 def image_data_url(image, quality: int = 90) -> str:
     buf = io.BytesIO()
     to_pil(image).save(buf, format="JPEG", quality=quality)
@@ -33,7 +40,7 @@ def image_data_url(image, quality: int = 90) -> str:
 
 class OpenAICompatibleBackbone(Backbone):
     max_images = 16  # GPT-4o and vLLM's Qwen2-VL take several images per message
-    def __init__(self, model: str = "gpt-4o", base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY",
+    def __init__(self, model: str = "gpt-4o", base_url: str | None = None, api_key_env: str | None = "OPENAI_API_KEY",
                  name: str | None = None, timeout_s: float = 120.0, max_retries: int = 4, backoff_s: float = 1.0,
                  max_backoff_s: float = 30.0, max_concurrency: int = 8, max_new_tokens: int = 1024,
                  jpeg_quality: int = 90):
@@ -53,7 +60,8 @@ class OpenAICompatibleBackbone(Backbone):
         self._api_key()  # fail at load, not at the first frame
 
     def _api_key(self) -> str:
-        key = os.environ.get(self.api_key_env, "")
+        """The key of `api_key_env`; None sends none (a local server must never get another's key)."""
+        key = os.environ.get(self.api_key_env, "") if self.api_key_env else ""
         if key:
             return key
         if self.base_url is None:
@@ -83,6 +91,8 @@ class OpenAICompatibleBackbone(Backbone):
     def _fail(self, exc: Exception, key: str) -> BackboneError:
         status = getattr(exc, "status_code", None)
         detail = str(getattr(exc, "message", exc))[:300]
+        if isinstance(exc, openai.APIStatusError):  # str(exc) is often just "Error code: 400"
+            detail = _excerpt(exc.response.text)
         if isinstance(exc, (openai.AuthenticationError, openai.PermissionDeniedError)):
             text = (f"the server at {self.url} refused the API key from ${self.api_key_env} (HTTP {status}): "
                     f"check that variable")
@@ -98,9 +108,31 @@ class OpenAICompatibleBackbone(Backbone):
             text = f"the server at {self.url} answered HTTP {status} ({self.max_retries + 1} tries at most): {detail}"
         else:
             text = f"request to {self.url} failed: {type(exc).__name__}: {detail}"
+        return self._error(text, key)
+
+    def _error(self, text: str, key: str) -> BackboneError:
+        """The error to raise, never showing the key (a server may echo it back)."""
         if key and key != NO_KEY:
             text = text.replace(key, "***")
         return BackboneError(f"{self.name}: {text}")
+
+    def _answer(self, raw, key: str, seconds: float) -> Generation:
+        """The Generation in a raw response, or an error quoting the body when it is not a chat completion
+        (the client library would raise JSONDecodeError or hand back the body as a str)."""
+        http = raw.http_response
+        try:
+            resp = raw.parse()
+            if resp.choices == []:
+                raise self._error(f"{self.url} returned no choices", key)
+            choice, usage = resp.choices[0], resp.usage
+            text = choice.message.content or ""
+            if not isinstance(text, str):
+                raise TypeError(text)
+            return Generation(text, seconds, usage.prompt_tokens if usage else None,
+                              usage.completion_tokens if usage else None, choice.finish_reason)
+        except (ValueError, TypeError, AttributeError, IndexError, KeyError):
+            raise self._error(f"{self.url} answered HTTP {http.status_code} with a body that is not an OpenAI chat "
+                              f"completion: {_excerpt(http.text)}", key) from None
 
     def _one(self, client: openai.OpenAI, key: str, messages: list[dict], request: GenerationRequest,
              cancel: threading.Event | None) -> Generation:
@@ -110,7 +142,7 @@ class OpenAICompatibleBackbone(Backbone):
                 check_cancel(cancel)
             try:
                 check_cancel(cancel)
-                resp = client.chat.completions.create(
+                raw = client.chat.completions.with_raw_response.create(
                     model=self.model, messages=messages, temperature=float(request.temperature),
                     max_tokens=int(request.max_new_tokens or self.max_new_tokens))
                 break
@@ -123,12 +155,7 @@ class OpenAICompatibleBackbone(Backbone):
                 raise self._fail(exc, key) from None
             finally:
                 self._slots.release()
-        if not resp.choices:
-            raise BackboneError(f"{self.name}: {self.url} returned no choices")
-        choice, usage = resp.choices[0], resp.usage
-        return Generation(choice.message.content or "", time.perf_counter() - t0,
-                          usage.prompt_tokens if usage else None, usage.completion_tokens if usage else None,
-                          choice.finish_reason)
+        return self._answer(raw, key, time.perf_counter() - t0)
 
     def generate(self, requests: Sequence[GenerationRequest],
                  cancel: threading.Event | None = None) -> list[Generation]:

@@ -9,20 +9,29 @@ from PIL import Image
 from .errors import DataFileError
 
 LIDAR_FIELDS = 5  # x, y, z, intensity, ring index (float32 each), as in nuScenes .pcd.bin
+POINT_BYTES = 4 * LIDAR_FIELDS
 
 
 def read_lidar_bin(path: str) -> np.ndarray:
-    """(N, 5) float32 points of a nuScenes `.pcd.bin` file."""
+    """(N, 5) float32 points of a nuScenes `.pcd.bin` file.
+
+    The size is checked in bytes: numpy reads whole floats only, so a file cut 1-3 bytes into a float
+    would pass a check that counts the floats read.
+    """
     try:
-        raw = np.fromfile(path, dtype=np.float32)
+        with open(path, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size == 0:
+                raise DataFileError(f"LiDAR file truncated or damaged: {path} (0 bytes)")
+            if size % POINT_BYTES:
+                raise DataFileError(f"LiDAR file truncated or damaged: {path} ({size:,} bytes: not a whole number of "
+                                    f"{POINT_BYTES}-byte points, {POINT_BYTES - size % POINT_BYTES} bytes missing "
+                                    f"from the last point)")
+            raw = np.fromfile(fh, dtype=np.float32)
     except FileNotFoundError:
         raise DataFileError(f"LiDAR file not found: {path}") from None
     except OSError as exc:
         raise DataFileError(f"LiDAR file unreadable: {path}: {exc}") from None
-    if raw.size == 0 or raw.size % LIDAR_FIELDS:
-        size = os.path.getsize(path)
-        raise DataFileError(f"LiDAR file truncated or not a nuScenes .pcd.bin: {path} "
-                            f"({size} bytes is not a multiple of {4 * LIDAR_FIELDS} bytes per point)")
     return raw.reshape(-1, LIDAR_FIELDS)
 
 

@@ -1,0 +1,276 @@
+"""The inspector against a hostile or clumsy page user: what a page may write, read, send and run.
+
+Each test plays one attack of the security audit on the real app (Chromium where the page matters,
+the session's own handlers where the attack is a hand-made websocket message, which reaches the
+same handlers with any value it likes).
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+import urllib.error
+import urllib.request
+
+import pytest
+
+from inspector.app import InspectorArgs, serve
+from inspector.offers import NotOffered
+from inspector.panels.prompt_panel import prompt_file_name
+
+from .browser import browser, free_port, text_input, wait_until  # noqa: F401  (fixture)
+from .chat_server import chat  # noqa: F401  (fixture)
+
+pytest.importorskip("playwright")
+
+SCRIPT = ('<iframe srcdoc="<script>parent.window.__pwned = 1</script>"></iframe>'
+          '<img src=x onerror="window.__pwned = 2"> ![tracker](http://127.0.0.1:9/pixel.png) **bold stays**')
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("security-cache")
+
+
+@pytest.fixture(scope="module")
+def app(demo_root, cache, chat, tmp_path_factory):
+    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(), cache_dir=cache,
+                                      api_server=(f"local={chat.url}",),
+                                      results_dir=(tmp_path_factory.mktemp("runs"),)))
+    yield app
+    server.stop()
+
+
+def open_page(browser, app, url: str | None = None):
+    before = set(app.sessions)
+    page = browser.new_page(viewport={"width": 1600, "height": 1000})
+    page.goto(url or f"http://127.0.0.1:{app.server.get_port()}")
+    page.get_by_role("button", name="Run", exact=True).wait_for(timeout=60_000)
+    new = wait_until(lambda: [s for k, s in app.sessions.items() if k not in before], what="the new session")
+    wait_until(lambda: new[0].view is not None, what="the first keyframe")
+    return page, new[0]
+
+
+@pytest.fixture(scope="module")
+def page_and_session(app, browser):
+    page, session = open_page(browser, app)
+    yield page, session
+    page.close()
+
+
+def recorded_notifications(session) -> list[tuple[str, str, bool]]:
+    seen = []
+    original = session.notify
+
+    def notify(title, body, error=False):
+        seen.append((title, body, error))
+        original(title, body, error)
+
+    session.notify = notify
+    session.prompt_panel.notify = notify
+    return seen
+
+
+# --- 1. saving prompts writes only inside the prompts folder --------------------------------------
+@pytest.mark.parametrize("name", ["../../evil.yaml", "/tmp/evil.yaml", "~/.bashrc", "a/b.yaml", ".bashrc",
+                                  "/proc/self/comm", "..", "", "x" * 200, "evil\n.yaml"])
+def test_prompt_file_names_are_plain_names(name):
+    with pytest.raises(ValueError, match="plain file name"):
+        prompt_file_name(name)
+
+
+def test_prompt_file_names_get_the_yaml_suffix():
+    assert prompt_file_name("my set") == "my set.yaml"
+    assert prompt_file_name(" night-v2.yml ") == "night-v2.yml"
+
+
+def test_save_writes_in_the_prompts_folder_and_asks_before_replacing(page_and_session, cache, tmp_path):
+    page, s = page_and_session
+    notes = recorded_notifications(s)
+    page.get_by_role("tab", name="Prompts").click()
+    page.get_by_text("Prompt-set file").click()
+    field = text_input(page, "File name")
+    outside = tmp_path / "evil.yaml"
+    field.fill(str(outside))
+    field.blur()
+    time.sleep(0.5)
+    page.get_by_role("button", name="Save", exact=True).click()
+    wait_until(lambda: any(t == "Could not save prompts" for t, _, _ in notes), what="the refusal")
+    assert not outside.exists() and not (cache / "prompts").exists()
+
+    field.fill("lab set")
+    field.blur()
+    time.sleep(0.5)
+    page.get_by_role("button", name="Save", exact=True).click()
+    saved = cache / "prompts" / "lab set.yaml"
+    wait_until(saved.is_file, what="the saved set")
+    first = saved.read_text()
+    s.prompt_panel.set_prompts(s.prompt_panel.prompts.replace(system="A different system prompt."))
+    page.get_by_role("button", name="Save", exact=True).click()
+    page.get_by_text("Replace lab set.yaml?").wait_for(timeout=30_000)
+    page.get_by_role("button", name="Keep the saved one").click()
+    time.sleep(1.0)
+    assert saved.read_text() == first  # kept: nothing replaced
+    page.get_by_role("button", name="Save", exact=True).click()
+    page.get_by_role("button", name="Replace it").click()
+    wait_until(lambda: "A different system prompt." in saved.read_text(), what="the confirmed replacement")
+    assert sorted(p.name for p in (cache / "prompts").iterdir()) == ["lab set.yaml"]
+    s.prompt_panel.set_prompts(type(s.prompt_panel.prompts).default())
+
+
+# --- 2. a page cannot send a server's environment to a URL of its choice --------------------------
+def test_the_model_tab_offers_servers_not_urls_or_variables(page_and_session, app, chat, monkeypatch):
+    page, s = page_and_session
+    page.get_by_role("tab", name="Model").click()
+    for label in ("Base URL", "API key env var", "Model (hub id or dir)"):
+        assert page.get_by_text(label, exact=True).count() == 0
+    panel = s.backbone_panel
+    panel.choice.value = "Any OpenAI-compatible server (vLLM, SGLang, Ollama)"
+    for forged in ("http://127.0.0.1:9/v1", "attacker (http://127.0.0.1:9/v1)", "HOME"):
+        panel.server.value = forged  # what a hand-made websocket message can set
+        panel.served_model.value = "m"
+        with pytest.raises(NotOffered):
+            panel.options()
+    # the offered server gets no key: the server's OPENAI_API_KEY is not sent to it
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-must-not-leave")
+    panel.server.value = f"local ({chat.url})"
+    loaded = app.backbones.load("openai-compatible", by=s.client.client_id, **panel.options())
+    n = len(chat.requests)
+    s.start_run(stage2_only=False)
+    wait_until(lambda: s.job is None, timeout_s=60, what="the run")
+    sent = chat.requests[n:]
+    assert sent and all("sk-must-not-leave" not in json.dumps(r["headers"]) for r in sent)
+    assert "sk-must-not-leave" not in json.dumps(s.shown.record)
+    assert loaded is app.backbones.current
+    app.backbones.load("kinematic", by=s.client.client_id)
+
+
+# --- 3. model text is shown as text; uploads stay in the tab that uploaded them ------------------
+def test_script_in_a_model_answer_never_runs_and_an_upload_stays_in_its_tab(page_and_session, app, browser):
+    page, s = page_and_session
+    token = s.view.frame.sample_token
+    forged = {"sample_token": token, "scene_name": s.view.frame.scene_name, "backbone": "kinematic",
+              "method": "openemma", "prompt_hash": s.prompt_panel.prompts.hash, "settings": {},
+              "status": "complete", "pairs": [], "trajectory_xy": [], "intent": SCRIPT,
+              "stages": {"driving_intent": {"prompt": "", "output": SCRIPT, "seconds": 0.1}}}
+    other_page, other = open_page(browser, app)
+    try:
+        s.open_results_upload("forged.jsonl", (json.dumps(forged) + "\n").encode())
+        run = next(r for r in s._history(token) if r.source == "forged.jsonl")
+        s.jump_to_run(run)
+        wait_until(lambda: s.shown is run, what="the uploaded run on screen")
+        page.get_by_text("bold stays").first.wait_for(timeout=30_000)
+        time.sleep(2.0)  # time for any script to run
+        assert page.evaluate("window.__pwned") is None
+        assert page.locator("iframe[srcdoc]").count() == 0 and page.locator("img[src='x']").count() == 0
+        assert page.locator("img[src*='pixel.png']").count() == 0
+        page.get_by_text("<iframe srcdoc=").first.wait_for(timeout=30_000)  # shown as the text it is
+        # the other tab neither lists the upload nor takes it for its cached run
+        assert all(r.source != "forged.jsonl" for r in other._history(token))
+        assert app.runs.lookup(token, "kinematic", forged["prompt_hash"], "openemma", {}) is None
+        other.request_keyframe(s.view.frame.scene_name, s.view.frame.index_in_scene)
+        wait_until(lambda: other.view.frame.sample_token == token, what="the other tab on the same keyframe")
+        assert other.shown is None or other.shown.source != "forged.jsonl"
+        assert other_page.evaluate("window.__pwned") is None
+    finally:
+        other_page.close()
+
+
+# --- 5. scrubbing with detections on keeps at most one detection job per session ------------------
+def test_scrubbing_queues_at_most_one_detection_job(page_and_session, app):
+    _, s = page_and_session
+    assert app.detector.available and s.settings.detections
+    scene = s.view.frame.scene_name
+    tokens = app.dataset.sample_tokens(scene)
+    queued = []
+    for i in range(60):
+        s.show_keyframe(scene, i % len(tokens))
+        queued.append(app.detection_pool._work_queue.qsize())
+    assert max(queued) <= 1
+    last = s.view
+    wait_until(lambda: s.detected is not None and not s._detect_busy, timeout_s=120, what="the last boxes")
+    assert s.view is last and s._detect_wanted is None
+    assert app.detector.get(last.frame) is s.detected  # the boxes shown are the last keyframe's
+
+
+# --- 6. typed paths reveal nothing about the server's disk ----------------------------------------
+def test_opening_results_by_path_is_refused_the_same_way_for_any_path(page_and_session, tmp_path):
+    _, s = page_and_session
+    notes = recorded_notifications(s)
+    real = tmp_path / "results.jsonl"
+    real.write_text("{}\n")
+    for path in ("/etc/shadow", "/no/such/file", str(real), str(tmp_path), "../../etc/passwd"):
+        s.open_results_path(path)
+    bodies = [b.replace(p, "PATH") for (_, b, _), p in zip(notes, ("/etc/shadow", "/no/such/file", str(real),
+                                                                  str(tmp_path), "../../etc/passwd"))]
+    assert len(bodies) == 5 and len(set(bodies)) == 1, bodies
+    assert "0 samples" not in bodies[0]
+
+
+def test_model_folders_are_refused_the_same_way_whether_or_not_they_exist(app, tmp_path):
+    (tmp_path / "config.json").write_text("{}")
+    messages = set()
+    for label in (str(tmp_path), "/etc", "/no/such/dir"):
+        with pytest.raises(NotOffered) as info:
+            app.offers.model(label)
+        messages.add(str(info.value).replace(label, "X"))
+    assert len(messages) == 1
+
+
+# --- 11. a backbone loaded in one tab is announced in the others, never used unseen --------------
+def test_a_load_in_one_tab_is_announced_in_another_and_never_used_unseen(page_and_session, app, browser):
+    from inspector.backbone_manager import BackboneChanged
+    page, s = page_and_session
+    other_page, other = open_page(browser, app)
+    try:
+        seen_by_other = app.backbones.current
+        notes = recorded_notifications(other)
+        app.backbones.load("kinematic", by=s.client.client_id)
+        wait_until(lambda: any(t == "Backbone changed" for t, _, _ in notes), what="the announcement")
+        other_page.get_by_role("tab", name="Model").click()
+        other_page.get_by_text("loaded from another browser tab").first.wait_for(timeout=30_000)
+        before = len(app.runs.history(other.view.frame.sample_token))
+        with pytest.raises(BackboneChanged, match="Press Run again"):
+            other._plan(other.view, other.prompt_panel.prompts, "openemma", other._settings(), None,
+                        threading.Event(), expected=seen_by_other)
+        assert len(app.runs.history(other.view.frame.sample_token)) == before  # nothing ran, nothing stored
+    finally:
+        other_page.close()
+
+
+# --- beyond loopback: the link's token --------------------------------------------------------------
+@pytest.fixture(scope="module")
+def gated(demo_root, tmp_path_factory):
+    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(), require_token=True,
+                                      cache_dir=tmp_path_factory.mktemp("gated-cache")))
+    yield app
+    app.gate.stop()
+    server.stop()
+
+
+def test_without_the_token_the_page_and_its_websocket_are_refused(gated):
+    import websockets.sync.client
+    base = f"http://127.0.0.1:{gated.gate.port}"
+    for url in (base + "/", base + "/?token=wrong", base + "/index.html"):
+        with pytest.raises(urllib.error.HTTPError) as info:
+            urllib.request.urlopen(url, timeout=10)
+        assert info.value.code == 403 and b"access token" in info.value.read()
+    with pytest.raises(Exception) as info:
+        websockets.sync.client.connect(f"ws://127.0.0.1:{gated.gate.port}", subprotocols=["viser-v1"],
+                                       open_timeout=10)
+    assert "403" in str(info.value)
+    assert not gated.sessions
+
+
+def test_the_link_with_the_token_opens_the_inspector(gated, browser):
+    assert gated.gate.url.startswith(f"http://127.0.0.1:{gated.gate.port}/?token=")
+    page, session = open_page(browser, gated, gated.gate.url)
+    try:
+        assert session.view.frame.scene_name == gated.scenes[0].name
+        stranger = browser.new_page()
+        stranger.goto(f"http://127.0.0.1:{gated.gate.port}/")
+        assert "access token" in stranger.content()
+        stranger.close()
+        assert len(gated.sessions) == 1
+    finally:
+        page.close()
