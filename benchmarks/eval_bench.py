@@ -21,7 +21,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from common import print_result  # noqa: E402
 
-from openemma.eval_cli import EvalArgs, run  # noqa: E402
+from openemma.cli.eval import EvalArgs, run  # noqa: E402
 from tests.chat_server import ChatServer  # noqa: E402
 from tests.plan_frames import write_planning_dataroot  # noqa: E402
 

@@ -22,9 +22,9 @@ from pathlib import Path
 import tyro
 import viser
 
-from openemma.cache import cache_root, inspector_runs_path
+from openemma.paths import cache_root, inspector_runs_path
 from openemma.data import Dataset, DatasetError, open_dataset
-from openemma.records import read_jsonl
+from openemma.evaluation.records import read_jsonl
 
 from .access import TokenGate, new_token
 from .backbone_manager import BackboneManager

@@ -17,7 +17,7 @@ import matplotlib
 import numpy as np
 
 from openemma.data import Dataset, EgoMotion, Frame
-from openemma.drawing import scale_intrinsics
+from openemma.render.drawing import scale_intrinsics
 
 IMAGE_WIDTH_PX = 1280  # the image panel and overlays; K is scaled to match
 COLOR_MODES = ("height", "intensity", "distance")

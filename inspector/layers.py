@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import trimesh
 import viser
-import viser.transforms as vtf
 
 from openemma.data import Box3D
-from openemma.drawing import (BOX_EDGES, COMPARE_RGB, DETECTION_RGB, EGO_WIDTH_M, GT_RGB, PAST_RGB, PRED_RGB,
+from openemma.geometry import wxyz_of
+from openemma.render.drawing import (BOX_EDGES, COMPARE_RGB, DETECTION_RGB, EGO_WIDTH_M, GT_RGB, PAST_RGB, PRED_RGB,
                               category_rgb, corridor_edges, path_with_origin)
 
 from .frames import FrameView
@@ -180,5 +180,5 @@ class SceneLayers:
         else:
             self.frustum.image = thumb
         self.frustum.position = f.T_ego_cam[:3, 3]
-        self.frustum.wxyz = vtf.SO3.from_matrix(f.T_ego_cam[:3, :3]).wxyz
+        self.frustum.wxyz = wxyz_of(f.T_ego_cam[:3, :3])
         self.frustum.visible = visible

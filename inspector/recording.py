@@ -16,9 +16,10 @@ from typing import Callable
 import numpy as np
 import viser
 
-from openemma.composition import l2_text
+from openemma.render.composition import l2_text
 from openemma.data import Dataset
-from openemma.video import VideoWriter
+from openemma.geometry import wxyz_of
+from openemma.render.video import VideoWriter
 
 from .frames import build_view
 from .layers import LayerSettings, SceneLayers
@@ -105,14 +106,13 @@ def camera_path_video(client: viser.ClientHandle, show_keyframe: Callable[[int],
 
 def _look_at_wxyz() -> np.ndarray:
     """Camera orientation (OpenCV convention: +z forward, +y down) looking from CHASE's position at its target."""
-    import viser.transforms as vtf
     eye, target = np.array(CHASE["position"]), np.array(CHASE["look_at"])
     z = target - eye
     z /= np.linalg.norm(z)
     x = np.cross(z, [0.0, 0.0, 1.0])
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
-    return vtf.SO3.from_matrix(np.stack([x, y, z], axis=1)).wxyz
+    return wxyz_of(np.stack([x, y, z], axis=1))
 
 
 def _free_port() -> int:
@@ -141,10 +141,10 @@ def main() -> None:
 
     import tyro
 
-    from openemma.cache import inspector_runs_path
-    from openemma.compare import load_results
+    from openemma.paths import inspector_runs_path
+    from openemma.evaluation.compare import load_results
     from openemma.data import DatasetError, open_dataset
-    from openemma.records import read_jsonl
+    from openemma.evaluation.records import read_jsonl
 
     args = tyro.cli(Record3DArgs)
     try:

@@ -1,6 +1,6 @@
 """Runs the inspector has made or opened, keyed so that a revisit shows the last result at once.
 
-A run is a results record (`openemma.records`). The key is (sample, backbone, prompt hash,
+A run is a results record (`openemma.evaluation.records`). The key is (sample, backbone, prompt hash,
 method, settings): the same inputs give the same cached run. Every run is also kept in a
 per-sample history, for the comparison view, and appended to a JSONL file in the user cache so
 that runs survive a restart and the recorder can draw from them. Results files a browser tab
@@ -15,7 +15,7 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from openemma.records import dumps, read_jsonl
+from openemma.evaluation.records import dumps, read_jsonl
 
 _run_ids = itertools.count(1)  # shared by every store, so labels never collide
 

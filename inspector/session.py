@@ -17,7 +17,7 @@ import viser
 
 from openemma.backbones import Cancelled
 from openemma.planner import Planner
-from openemma.records import plan_record, read_jsonl
+from openemma.evaluation.records import plan_record, read_jsonl
 
 from .backbone_manager import BackboneChanged, LoadedBackbone
 from .frames import FrameView
@@ -449,8 +449,8 @@ class Session:
         return records
 
     def _record(self, kind: str, scene_name: str) -> None:
-        from openemma.composition import Layout, compose
-        from openemma.video import VideoWriter
+        from openemma.render.composition import Layout, compose
+        from openemma.render.video import VideoWriter
 
         from .recording import camera_path_video, export_html, record_viser
         panel = self.record_panel

@@ -16,6 +16,16 @@ def T_from_pose(translation, rotation_wxyz) -> np.ndarray:
     return transform_matrix(np.asarray(translation, dtype=float), Quaternion(rotation_wxyz))
 
 
+def rotation_matrices(rotations_wxyz) -> np.ndarray:
+    """(N, 3, 3) rotation matrices of (N, 4) unit quaternions w, x, y, z (pyquaternion, as the devkit)."""
+    return np.array([Quaternion(q).rotation_matrix for q in np.asarray(rotations_wxyz, dtype=float)]).reshape(-1, 3, 3)
+
+
+def wxyz_of(R: np.ndarray) -> np.ndarray:
+    """The unit quaternion (w, x, y, z) of a 3x3 rotation matrix."""
+    return Quaternion(matrix=np.asarray(R, dtype=float), atol=1e-6).normalised.elements
+
+
 def invert(T: np.ndarray) -> np.ndarray:
     """Inverse of a rigid 4x4 transform without a general matrix inverse."""
     R, t = T[:3, :3], T[:3, 3]

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 from pyquaternion import Quaternion
 
-from openemma.data.writer import NuScenesWriter
+from openemma.demo.writer import NuScenesWriter
 from openemma.kinematics import integrate
 
 CAM_K = [[1266.4, 0.0, 816.3], [0.0, 1266.4, 491.5], [0.0, 0.0, 1.0]]

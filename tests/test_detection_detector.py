@@ -48,7 +48,7 @@ def test_missing_weights_say_what_to_pass(tmp_path, no_network):
 def demo_frames(step: int = 4):
     """Every `step`-th keyframe of the bundled demo dataset (seed 0; the demo weights trained on seeds 1 and 2)."""
     from openemma.data import open_dataset
-    from openemma.data.synthetic import demo_dataroot
+    from openemma.demo import demo_dataroot
     ds = open_dataset(demo_dataroot())
     for scene in ds.scenes():
         for token in ds.sample_tokens(scene.name)[::step]:

@@ -97,7 +97,7 @@ def test_class_mapping():
 
 
 def test_class_average_sizes():
-    from openemma.data.writer import CATEGORIES
+    from openemma.categories import CATEGORIES
     for category in CATEGORIES:  # every nuScenes category has a size
         assert builtin_wlh(category).shape == (3,)
     np.testing.assert_allclose(builtin_wlh("vehicle.car"), [1.95, 4.61, 1.72])

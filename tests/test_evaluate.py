@@ -1,7 +1,6 @@
 """openemma-eval: every sample accounted for, Table 1 recomputed independently, resumable, concurrent."""
 import itertools
 import json
-import math
 import os
 import signal
 import subprocess
@@ -12,10 +11,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from openemma.compare import compare, load_results
+from openemma.evaluation.compare import compare, load_results
 from openemma.backbones import BACKBONES
-from openemma.eval_cli import EvalArgs, main, run
-from openemma.evaluate import ERRORS, RESULTS, ResultsFile, eligible_samples, select_scenes
+from openemma.cli.eval import EvalArgs, main, run
+from openemma.evaluation.runner import ERRORS, RESULTS, ResultsFile, eligible_samples, select_scenes
 from openemma.data import DatasetError, open_dataset
 
 from .browser import wait_until
@@ -148,7 +147,7 @@ def test_concurrency_caps_requests_in_flight_and_plans_every_sample_once(root, t
 def test_killed_run_resumes_with_every_sample_exactly_once(root, tmp_path, chat_server):
     chat_server.delay_s = 0.2
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "openemma.eval_cli", "--out", str(out), "--dataroot", str(root), "--no-progress",
+    cmd = [sys.executable, "-m", "openemma.cli.eval", "--out", str(out), "--dataroot", str(root), "--no-progress",
            "--backbone", "openai-compatible", "--model", "test-model", "--base-url", chat_server.url, "--concurrency", "2",
            "--min-past", "0", "--min-future", "0"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,

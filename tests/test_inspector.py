@@ -203,7 +203,7 @@ def test_screenshot_of_the_3d_view(page, app):
 
 
 def test_open_a_results_file_and_jump_to_the_worst_sample(page, app, demo_root, results_root):
-    from openemma.eval_cli import EvalArgs, run
+    from openemma.cli.eval import EvalArgs, run
     run(EvalArgs(out=results_root / "eval", dataroot=demo_root, scenes=("scene-0003",), progress=False))
     s = session(app)
     page.get_by_role("tab", name="Runs").click()

@@ -13,7 +13,7 @@ from openemma.data import Box3D, open_dataset
 from openemma.kinematics import integrate
 from openemma.parsing import MAX_OUTPUT_CHARS, STATUSES
 from openemma.planner import PlanItem, Planner, StageOutput
-from openemma.records import dumps, plan_record
+from openemma.evaluation.records import dumps, plan_record
 from openemma.prompts import STAGE1_KEYS, PromptSet
 
 from .chat_server import chat_server  # noqa: F401  (fixture)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from openemma.eval_cli import EvalArgs, run as run_eval
-from openemma.record_cli import RecordArgs, run
+from openemma.cli.eval import EvalArgs, run as run_eval
+from openemma.cli.record import RecordArgs, run
 
 
 def test_video_of_a_scene_decodes_with_the_expected_frames(demo_root, tmp_path):

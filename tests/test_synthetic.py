@@ -19,11 +19,11 @@ from nuscenes.utils.data_classes import LidarPointCloud
 from nuscenes.utils.geometry_utils import points_in_box
 
 from openemma.data import demo_dataroot, open_dataset
-from openemma.data.synthetic import DEMO_SEED, generate, rig
-from openemma.data.synthetic.build import T_local_ego, make_camera
-from openemma.data.synthetic.cache import MANIFEST, problems
-from openemma.data.synthetic.scenarios import build_scenarios
-from openemma.data.synthetic.world import World
+from openemma.demo import DEMO_SEED, generate, rig
+from openemma.demo.build import T_local_ego, make_camera
+from openemma.demo.cache import MANIFEST, problems
+from openemma.demo.scenarios import build_scenarios
+from openemma.demo.world import World
 from openemma.geometry import T_from_pose, project_points, transform_points
 from openemma.kinematics import integrate
 from openemma.metrics import l2_errors

@@ -7,7 +7,7 @@ from typing import Callable
 import numpy as np
 import viser
 
-from openemma.drawing import draw_front_overlays
+from openemma.render.drawing import draw_front_overlays
 
 from ..frames import FrameView
 

@@ -10,7 +10,7 @@ from typing import Callable
 
 import viser
 
-from openemma.run_settings import RunSettings
+from openemma.planner.settings import RunSettings
 
 DETECTION_LABELS = {"none": "none", "ground truth (upper bound)": "gt", "detector": "detector"}
 

@@ -1,6 +1,6 @@
 """What the model thought and how well it did: stage outputs, parsed pairs, L2s, speed/curvature plot.
 
-Everything here is drawn from a results record (`openemma.records`), so a fresh run, a cached
+Everything here is drawn from a results record (`openemma.evaluation.records`), so a fresh run, a cached
 run and a run read from a results file look the same.
 """
 from __future__ import annotations

@@ -11,7 +11,7 @@ import threading
 import time
 from typing import Sequence
 
-from .base import Backbone, Generation, GenerationRequest, check_cancel
+from openemma.backbones.base import Backbone, Generation, GenerationRequest, check_cancel
 
 TRAJECTORY_STAGE = "trajectory"
 

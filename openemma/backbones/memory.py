@@ -5,7 +5,7 @@ import json
 import struct
 from pathlib import Path
 
-from .base import BackboneError
+from openemma.backbones.base import BackboneError
 
 BYTES_PER_PARAM = {"float32": 4.0, "bfloat16": 2.0, "float16": 2.0, "8bit": 1.0, "4bit": 0.5}
 OVERHEAD = 1.2  # activations, vision features and the KV cache of a few thousand tokens at batch 3

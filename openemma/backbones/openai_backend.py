@@ -21,7 +21,7 @@ from typing import Sequence
 
 import openai
 
-from .base import Backbone, BackboneError, Cancelled, Generation, GenerationRequest, check_cancel, to_pil
+from openemma.backbones.base import Backbone, BackboneError, Cancelled, Generation, GenerationRequest, check_cancel, to_pil
 
 OPENAI_URL = "https://api.openai.com/v1"
 NO_KEY = "EMPTY"  # what local servers started without --api-key accept

@@ -8,8 +8,8 @@ import inspect
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from .base import Backbone, BackboneError
-from .memory import GB, needed_bytes
+from openemma.backbones.base import Backbone, BackboneError
+from openemma.backbones.memory import GB, needed_bytes
 
 
 @dataclass(frozen=True)
@@ -58,12 +58,12 @@ def list_backbones() -> list[BackboneInfo]:
 
 def _backend_class(backend: str) -> type[Backbone]:
     if backend == "kinematic":
-        from .kinematic import KinematicBackbone
+        from openemma.backbones.kinematic import KinematicBackbone
         return KinematicBackbone
     if backend == "transformers":
-        from .transformers_backend import TransformersBackbone
+        from openemma.backbones.transformers_backend import TransformersBackbone
         return TransformersBackbone
-    from .openai_backend import OpenAICompatibleBackbone
+    from openemma.backbones.openai_backend import OpenAICompatibleBackbone
     return OpenAICompatibleBackbone
 
 

@@ -17,8 +17,8 @@ from typing import Any, Mapping, Sequence
 import torch
 from transformers import AutoModelForImageTextToText, AutoProcessor, StoppingCriteria, StoppingCriteriaList
 
-from .base import Backbone, BackboneError, Cancelled, Generation, GenerationRequest, check_cancel, to_pil
-from .memory import check_fits, count_parameters
+from openemma.backbones.base import Backbone, BackboneError, Cancelled, Generation, GenerationRequest, check_cancel, to_pil
+from openemma.backbones.memory import check_fits, count_parameters
 
 _HUB_ID = re.compile(r"[\w.\-]+/[\w.\-]+")
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}

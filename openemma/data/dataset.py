@@ -12,13 +12,12 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-import viser.transforms as vtf
 from nuscenes.nuscenes import NuScenes
 
-from ..geometry import T_from_pose, invert, yaw_of
-from .ego_motion import EgoMotion, ego_motion_at
-from .errors import DatasetError
-from .frame import Box3D, Frame, LidarSweep
+from openemma.geometry import T_from_pose, invert, rotation_matrices, yaw_of
+from openemma.data.ego_motion import EgoMotion, ego_motion_at
+from openemma.data.errors import DatasetError
+from openemma.data.frame import Box3D, Frame, LidarSweep
 
 TABLES = ("category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose",
           "log", "scene", "sample", "sample_data", "sample_annotation", "map")
@@ -58,7 +57,7 @@ def open_dataset(dataroot: str | None, version: str = "v1.0-mini") -> "Dataset":
     """Open a nuScenes dataroot (the folder holding `version/`, `samples/`, `sweeps/`, `maps/`);
     None opens the bundled demo dataset (built on first use)."""
     if dataroot is None:
-        from .synthetic import VERSION, demo_dataroot
+        from openemma.demo import VERSION, demo_dataroot
         dataroot, version = demo_dataroot(), VERSION
     dataroot = os.path.abspath(os.path.expanduser(str(dataroot)))
     _check_dataroot(dataroot, version)
@@ -149,7 +148,7 @@ class Dataset:
         if not anns:
             return []
         center_world = np.array([a["translation"] for a in anns], dtype=float)
-        R_world_box = vtf.SO3(np.array([a["rotation"] for a in anns], dtype=float)).as_matrix()
+        R_world_box = rotation_matrices([a["rotation"] for a in anns])
         R_ego_world = T_ego_world[:3, :3]
         center_ego = center_world @ R_ego_world.T + T_ego_world[:3, 3]
         R_ego_box = R_ego_world[None] @ R_world_box

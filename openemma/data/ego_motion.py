@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import invert, yaw_of
+from openemma.geometry import invert, yaw_of
 
 PAST_KEYFRAMES = 10  # 5 s at 2 Hz
 FUTURE_KEYFRAMES = 10

@@ -6,7 +6,7 @@ import os
 import numpy as np
 from PIL import Image
 
-from .errors import DataFileError
+from openemma.data.errors import DataFileError
 
 LIDAR_FIELDS = 5  # x, y, z, intensity, ring index (float32 each), as in nuScenes .pcd.bin
 POINT_BYTES = 4 * LIDAR_FIELDS

@@ -10,8 +10,8 @@ from functools import cached_property
 
 import numpy as np
 
-from ..geometry import box_corners, invert, transform_points
-from .files import read_image_rgb, read_lidar_bin
+from openemma.geometry import box_corners, invert, transform_points
+from openemma.data.files import read_image_rgb, read_lidar_bin
 
 
 @dataclass

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data.frame import Box3D
-from ..geometry import box_corners, invert, transform_points
+from openemma.data.frame import Box3D
+from openemma.geometry import box_corners, invert, transform_points
 
 # the 12 edges of a box as corner index pairs (devkit corner order)
 _EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4],

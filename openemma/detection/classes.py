@@ -7,7 +7,7 @@ of nuScenes (COCO's 'chair', nuImages' 'vehicle.ego' or 'flat.driveable_surface'
 """
 from __future__ import annotations
 
-from ..data.writer import CATEGORIES
+from openemma.categories import CATEGORIES
 
 COCO_TO_NUSCENES = {
     "person": "human.pedestrian.adult",

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .classes import to_nuscenes_category
+from openemma.detection.classes import to_nuscenes_category
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEMO_WEIGHTS = REPO_ROOT / "assets" / "detector" / "yolo11n_synthetic.pt"

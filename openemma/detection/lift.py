@@ -15,16 +15,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..data.frame import Box3D, Frame
-from ..geometry import box_corners, rot_z, transform_points
-from .detector2d import Detection2D
-from .dimensions import ClassDimensions
-from .orientation import (LidarInCamera, R_cam_box_from_yaw, alpha_from_yaw, fit_yaw_lidar, wrap_angle,
+from openemma.data.frame import Box3D, Frame
+from openemma.geometry import box_corners, rot_z, transform_points
+from openemma.detection.detector2d import Detection2D
+from openemma.detection.dimensions import ClassDimensions
+from openemma.detection.orientation import (LidarInCamera, R_cam_box_from_yaw, alpha_from_yaw, fit_yaw_lidar, wrap_angle,
                           yaw_from_alpha)
-from .solver import TranslationFit, border_edges, fit_translation
+from openemma.detection.solver import TranslationFit, border_edges, fit_translation
 
 if TYPE_CHECKING:  # torch loads only when a regressor is used
-    from .multibin import MultiBin
+    from openemma.detection.multibin import MultiBin
 
 log = logging.getLogger(__name__)
 

@@ -27,9 +27,9 @@ import torch.nn.functional as F
 from torch import nn
 from torchvision.models import resnet18
 
-from .detector2d import DEMO_WEIGHTS
-from .dimensions import ClassDimensions
-from .orientation import wrap_angle
+from openemma.detection.detector2d import DEMO_WEIGHTS
+from openemma.detection.dimensions import ClassDimensions
+from openemma.detection.orientation import wrap_angle
 
 INPUT_SIZE = 224
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)

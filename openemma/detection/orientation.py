@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import invert, project_points, rot_z, transform_points
+from openemma.geometry import invert, project_points, rot_z, transform_points
 
 
 def wrap_angle(angle_rad):

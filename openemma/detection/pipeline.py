@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import os
 
-from ..data import Frame
-from .detector2d import DEMO_WEIGHTS, Detector2D
-from .lift import LiftedBox, lift_boxes
-from .quality import DetectionQuality, frame_quality
+from openemma.data import Frame
+from openemma.detection.detector2d import DEMO_WEIGHTS, Detector2D
+from openemma.detection.lift import LiftedBox, lift_boxes
+from openemma.detection.quality import DetectionQuality, frame_quality
 
 
 def load_detector(weights: str | os.PathLike | None = None) -> Detector2D:

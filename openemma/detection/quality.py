@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from nuscenes.eval.detection.utils import category_to_detection_name
 
-from ..data.frame import Box3D
-from .boxes2d import gt_in_image
+from openemma.data.frame import Box3D
+from openemma.detection.boxes2d import gt_in_image
 
 
 @dataclass

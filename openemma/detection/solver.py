@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import box_corners
+from openemma.geometry import box_corners
 
 EDGE_NAMES = ("xmin", "ymin", "xmax", "ymax")
 _EDGE_ROW = (0, 1, 0, 1)  # row of K giving the edge's image coordinate (u for x edges, v for y edges)

@@ -28,12 +28,12 @@ import numpy as np
 import yaml
 from nuscenes.eval.detection.utils import category_to_detection_name
 
-from ..data import open_dataset
-from .boxes2d import gt_in_image
-from .classes import to_nuscenes_category
-from .detector2d import resolve_weights, ultralytics_offline
-from .dimensions import ClassDimensions
-from .orientation import alpha_from_yaw
+from openemma.data import open_dataset
+from openemma.detection.boxes2d import gt_in_image
+from openemma.detection.classes import to_nuscenes_category
+from openemma.detection.detector2d import resolve_weights, ultralytics_offline
+from openemma.detection.dimensions import ClassDimensions
+from openemma.detection.orientation import alpha_from_yaw
 
 # YOLO class list: the nuScenes detection classes (names map back through classes.SHORT_TO_NUSCENES)
 YOLO_CLASSES = ("car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle", "bicycle",
@@ -134,7 +134,7 @@ def write_data_yaml(out_dir: str | Path) -> Path:
 
 def synthetic_dataroots(seeds: list[int], workdir: str | Path) -> list[str]:
     """Generate one synthetic dataroot per seed under workdir (reused when already there)."""
-    from ..data import synthetic
+    from openemma.data import synthetic
 
     roots = []
     for seed in seeds:
@@ -209,7 +209,7 @@ def prepare_detector_data(args: DetectorTrainArgs) -> Path:
 
 
 def _synthetic_version() -> str:
-    from ..data import synthetic
+    from openemma.data import synthetic
 
     return synthetic.VERSION
 
@@ -309,7 +309,7 @@ class RegressorTrainArgs:
 def regressor_crops(dataroots: list[tuple[str, str]], filters: LabelFilter, size: int, keyframe_step: int = 1,
                     max_crops: int | None = None):
     """(crops uint8 (N, size, size, 3) RGB, categories, wlh (N, 3), alpha (N,)) from nuScenes-format dataroots."""
-    from .multibin import crop_boxes
+    from openemma.detection.multibin import crop_boxes
 
     crops, categories, wlh, alpha = [], [], [], []
     for root, version in dataroots:
@@ -339,7 +339,7 @@ def train_regressor(args: RegressorTrainArgs) -> dict:
     """Train and save a MultiBin checkpoint in our format; returns {"weights", "final_loss", ...}."""
     import torch
 
-    from .multibin import MultiBin, MultiBinConfig, MultiBinRegressor, encode_alpha, multibin_loss, normalise
+    from openemma.detection.multibin import MultiBin, MultiBinConfig, MultiBinRegressor, encode_alpha, multibin_loss, normalise
 
     t0 = time.time()
     torch.manual_seed(args.seed)

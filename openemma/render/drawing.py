@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 from nuscenes.utils.color_map import get_colormap
 
-from .geometry import box_corners, transform_points
+from openemma.geometry import transform_points
 
 RGB = tuple[int, int, int]
 PAST_RGB: RGB = (190, 190, 190)

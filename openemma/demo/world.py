@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .profiles import Motion
-from .shapes import Shape
+from openemma.demo.profiles import Motion
+from openemma.demo.shapes import Shape
 
 # name -> (sRGB albedo in [0, 1], LiDAR intensity of a head-on return, 0-255)
 MATERIALS = {

@@ -5,7 +5,7 @@ and curvature), `bev.png` (LiDAR from above in the ego frame, ground-truth boxes
 and future path) and `lidar_on_image.png` (the motion-compensated LiDAR projected into the
 image with the ground-truth box wireframes: points and boxes should sit on the rendered objects).
 
-    python -m openemma.data.synthetic.preview OUT_DIR [--dataroot DIR] [--keyframes 0 12 24 36]
+    python -m openemma.demo.preview OUT_DIR [--dataroot DIR] [--keyframes 0 12 24 36]
 """
 from __future__ import annotations
 
@@ -15,10 +15,10 @@ import cv2
 import numpy as np
 import tyro
 
-from ...geometry import invert, project_points, transform_points
-from .. import open_dataset
-from . import rig
-from .cache import demo_dataroot
+from openemma.geometry import invert, project_points, transform_points
+from openemma.data import open_dataset
+from openemma.demo import rig
+from openemma.demo.cache import demo_dataroot
 
 BOX_EDGES = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
 CATEGORY_BGR = {"vehicle.car": (60, 200, 60), "vehicle.truck": (40, 160, 255), "vehicle.bus.rigid": (255, 160, 40),

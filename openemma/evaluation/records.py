@@ -14,8 +14,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .data import EgoMotion
-from .metrics import CONVENTIONS, l2_errors
+from openemma.data import EgoMotion
+from openemma.metrics import CONVENTIONS, l2_errors
 
 
 def json_safe(value: Any) -> Any:

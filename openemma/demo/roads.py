@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import shapes
-from .profiles import Path
-from .world import GroundPolygon, Prop
+from openemma.demo import shapes
+from openemma.demo.profiles import Path
+from openemma.demo.world import GroundPolygon, Prop
 
 LINE_M = 0.15  # width of painted lines
 DASH_M, DASH_PERIOD_M = 3.0, 12.0

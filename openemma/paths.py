@@ -1,16 +1,24 @@
 """Where the project keeps what it builds or remembers: the demo dataset, inspector runs, prompts.
 
-The root is the demo dataset's (`cache_root`: $OPENEMMA_CACHE, else $XDG_CACHE_HOME/openemma,
-else ~/.cache/openemma); `data` defines it because `data` depends on nothing else of ours.
+The root is $OPENEMMA_CACHE, else $XDG_CACHE_HOME/openemma, else ~/.cache/openemma. A leaf
+module: everything that writes into the cache asks it, and it imports nothing of ours.
 """
 from __future__ import annotations
 
 import hashlib
+import os
 from pathlib import Path
 
-from .data.synthetic.cache import cache_root
+CACHE_ENV = "OPENEMMA_CACHE"
 
-__all__ = ["cache_root", "dataset_id", "inspector_runs_path"]
+__all__ = ["CACHE_ENV", "cache_root", "dataset_id", "inspector_runs_path"]
+
+
+def cache_root() -> Path:
+    if os.environ.get(CACHE_ENV):
+        return Path(os.environ[CACHE_ENV]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "openemma"
 
 
 def dataset_id(dataroot, version: str) -> str:

@@ -20,19 +20,12 @@ import sys
 import time
 from pathlib import Path
 
-from .build import DEMO_SEED, VERSION, generate
+from openemma.demo.build import DEMO_SEED, VERSION, generate
+from openemma.paths import cache_root
 
-CACHE_ENV = "OPENEMMA_CACHE"
 MANIFEST = "manifest.json"
 _FORMAT = 1
 _NOT_CONTENT = {"__init__.py", "cache.py", "preview.py"}  # modules that do not shape the bytes
-
-
-def cache_root() -> Path:
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV]).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "openemma"
 
 
 def content_key(seed: int = DEMO_SEED) -> str:
@@ -42,7 +35,6 @@ def content_key(seed: int = DEMO_SEED) -> str:
     for path in sorted(here.glob("*.py")):
         if path.name not in _NOT_CONTENT:
             h.update(path.name.encode() + path.read_bytes())
-    h.update((here.parent / "writer.py").read_bytes())
     return h.hexdigest()[:12]
 
 

@@ -11,8 +11,8 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from .evaluate import RESULTS, identity
-from .records import read_jsonl
+from openemma.evaluation.runner import RESULTS, identity
+from openemma.evaluation.records import read_jsonl
 
 TIE_M = 0.05  # differences below 5 cm count as unchanged
 

@@ -15,139 +15,22 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import asdict, dataclass, field
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from .backbones import Backbone, BackboneError, GenerationRequest
-from .backbones.base import check_cancel
-from .kinematics import METHODS as INTEGRATION_METHODS, integrate
-from .parsing import MAX_OUTPUT_CHARS, ParseResult, parse_speed_curvature
-from .prompts import STAGE1_KEYS, PromptSet
+from openemma.backbones import Backbone, BackboneError, GenerationRequest
+from openemma.backbones.base import check_cancel
+from openemma.kinematics import METHODS as INTEGRATION_METHODS, integrate
+from openemma.parsing import MAX_OUTPUT_CHARS, ParseResult, parse_speed_curvature
+from openemma.planner.images import MAX_IMAGES, MULTI_IMAGE_LONG_SIDE_PX, MULTI_IMAGE_NOTE, cap_long_side
+from openemma.planner.types import PlanItem, PlanResult, StageOutput
+from openemma.planner.values import detections_text, history_pairs, history_text, past_steps
+from openemma.prompts import STAGE1_KEYS, PromptSet
 
 METHODS = ("openemma", "zero-shot")
-MAX_IMAGES = 10  # 5 s of keyframes
-MULTI_IMAGE_LONG_SIDE_PX = 640  # ten 640x360 frames fit the context of a 7B model with room to spare
-MULTI_IMAGE_NOTE = ("The {n} images are the front camera at the last {n} keyframes, {dt_s} s apart, oldest first; "
-                    "the last image is now.")
 TRAJECTORY = "trajectory"
 _RANK = {"complete": 3, "partial": 2, "invalid": 1, "none": 0}
-MAX_DETECTIONS_LISTED = 20
-
-
-@dataclass
-class StageOutput:
-    prompt: str  # the user text sent (the image goes with it)
-    output: str  # the raw text received
-    seconds: float
-    system: str = ""
-    prompt_tokens: int | None = None
-    completion_tokens: int | None = None
-    finish_reason: str | None = None
-    edited: bool = False  # a stage-1 text the user supplied instead of the model's
-    status: str | None = None  # stage 2 only: the parse status of this output
-    message: str = ""
-    cut_from_chars: int | None = None  # the output's length before it was cut to MAX_OUTPUT_CHARS
-
-
-@dataclass
-class PlanResult:
-    method: str
-    backbone: str
-    prompt_hash: str
-    stages: dict[str, StageOutput]
-    pairs: list[tuple[float, float]]
-    status: str
-    message: str
-    trajectory_xy: np.ndarray  # (<= n_future, 2) ego frame at t = dt .. ; empty when nothing parsed
-    intent: str | None  # the stated driving intent, to carry to the next keyframe
-    retries: int  # stage-2 tries beyond the first
-    attempts: list[StageOutput] = field(default_factory=list)  # every stage-2 try, in order
-    seconds: float = 0.0
-    samples: list[list[tuple[float, float]]] = field(default_factory=list)  # self-consistency: complete answers
-    samples_xy: list[np.ndarray] = field(default_factory=list)  # their trajectories
-    spread: dict = field(default_factory=dict)  # per-step std of speed_mps, curvature_per_m and position (xy_m)
-    notes: list[str] = field(default_factory=list)  # what was sent differently from what was asked
-    stage1_chains: list[dict[str, StageOutput]] = field(default_factory=list)  # sampled stage-1 chains after the first
-    n_images: int = 1  # images sent with each request
-
-
-
-def _cap_long_side(image, long_side_px: int):
-    """The image shrunk so that its longer side is at most `long_side_px` (never enlarged)."""
-    import cv2
-    arr = np.asarray(image)
-    scale = long_side_px / max(arr.shape[:2])
-    if scale >= 1.0:
-        return arr
-    return cv2.resize(arr, (round(arr.shape[1] * scale), round(arr.shape[0] * scale)), interpolation=cv2.INTER_AREA)
-
-
-def past_steps(motion) -> tuple[list[float], list[float]]:
-    """Speeds and curvatures of the measured past steps, oldest first (EgoMotion's [0] only repeats [1])."""
-    n = int(motion.n_past)
-    if n == 0:
-        return [], []
-    return [float(v) for v in motion.past_speed_mps[-n:]], [float(k) for k in motion.past_curvature_per_m[-n:]]
-
-
-def history_pairs(motion) -> list[tuple[float, float]]:
-    """The past steps rounded as the prompt shows them (and as the parser compares them)."""
-    return [(round(v, 2), round(k, 4)) for v, k in zip(*past_steps(motion))]
-
-
-def history_text(pairs: Sequence[tuple[float, float]]) -> str:
-    if not pairs:
-        return "not available (this is the first keyframe of the scene)"
-    return "[" + ", ".join(f"[{v:.2f}, {k:.4f}]" for v, k in pairs) + "]"
-
-
-def _short_category(category: str) -> str:
-    name = category.split(".")[-1]
-    return "pedestrian" if category.startswith("human.pedestrian") and name == "adult" else name
-
-
-def detections_text(detections, ego_speed_mps: float | None = None) -> str:
-    """The {detections} text: ego-frame boxes (nearest first) with distance, bearing, offsets and,
-    when a box has a velocity, its speed relative to the ego car. None (no source) gives "" so that
-    a prompt reads the same as one without the placeholder; text passes through."""
-    if detections is None:
-        return ""
-    if isinstance(detections, str):
-        return detections
-    boxes = sorted(detections, key=lambda b: float(np.hypot(b.center[0], b.center[1])))
-    if not boxes:
-        return "Objects detected around the car: none."
-    lines = ["Objects detected around the car (nearest first):"]
-    ego_v = np.array([ego_speed_mps or 0.0, 0.0])
-    for b in boxes[:MAX_DETECTIONS_LISTED]:
-        x, y = float(b.center[0]), float(b.center[1])
-        dist = float(np.hypot(x, y))
-        bearing = float(np.degrees(np.arctan2(y, x)))
-        side = "left" if bearing >= 0 else "right"
-        line = (f"- {_short_category(b.category)}: {dist:.1f} m away, {abs(bearing):.0f} deg to the {side} "
-                f"({x:.1f} m {'ahead' if x >= 0 else 'behind'}, {abs(y):.1f} m to the {'left' if y >= 0 else 'right'})")
-        v = np.asarray(getattr(b, "velocity_xy_mps", (np.nan, np.nan)), float)
-        if ego_speed_mps is not None and np.all(np.isfinite(v)) and dist > 0.1:
-            closing = -float((v - ego_v) @ np.array([x, y]) / dist)
-            if abs(closing) >= 0.3:
-                line += f", {'closing in' if closing > 0 else 'moving away'} at {abs(closing):.1f} m/s"
-            else:
-                line += ", keeping its distance"
-        lines.append(line)
-    return "\n".join(lines)
-
-
-@dataclass
-class PlanItem:
-    """One keyframe to plan: its Frame, EgoMotion and the optional inputs of `Planner.plan`."""
-    frame: object
-    motion: object
-    prev_intent: str | None = None
-    detections: object = None
-    stage1: Mapping[str, str] | None = None
-    history_images: Sequence = ()  # images of past keyframes, oldest first (for n_images > 1)
 
 
 class Planner:
@@ -208,7 +91,7 @@ class Planner:
             return (current,), (f"{self.backbone.name} takes {cap} image per request: sent the current frame only "
                                 f"instead of {want}")
         images = [*item.history_images[len(item.history_images) - (want - 1):], current]
-        return tuple(_cap_long_side(im, MULTI_IMAGE_LONG_SIDE_PX) for im in images), None
+        return tuple(cap_long_side(im, MULTI_IMAGE_LONG_SIDE_PX) for im in images), None
 
     def _request(self, key: str, stage: str, item: "PlanItem", values: dict,
                  temperature: float = 0.0) -> GenerationRequest:

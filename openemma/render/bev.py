@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .drawing import COMPARE_RGB, GT_RGB, PAST_RGB, PRED_RGB, DETECTION_RGB, category_rgb, path_with_origin, put_label
+from openemma.render.drawing import COMPARE_RGB, GT_RGB, PAST_RGB, PRED_RGB, DETECTION_RGB, category_rgb, path_with_origin, put_label
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ import numpy as np
 from matplotlib import font_manager
 from PIL import Image, ImageDraw, ImageFont
 
-from .bev import BevWindow, render_bev
-from .drawing import COMPARE_RGB, GT_RGB, PAST_RGB, PRED_RGB, draw_front_overlays, scale_intrinsics
+from openemma.render.bev import BevWindow, render_bev
+from openemma.render.drawing import COMPARE_RGB, GT_RGB, PAST_RGB, PRED_RGB, draw_front_overlays, scale_intrinsics
 
 BACKGROUND = (16, 18, 22)
 TEXT = (235, 235, 235)

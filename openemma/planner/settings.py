@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from .data import Dataset
-from .planner import PlanItem
+from openemma.data import Dataset
+from openemma.planner.types import PlanItem
 
 DETECTION_SOURCES = ("none", "gt", "detector")
 

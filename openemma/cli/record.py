@@ -14,18 +14,17 @@ import dataclasses
 import sys
 from pathlib import Path
 
-import numpy as np
 import tyro
 
-from .backbones import BackboneError, load_backbone
-from .cache import inspector_runs_path
-from .compare import load_results
-from .composition import Layout, compose
-from .data import Dataset, DatasetError, open_dataset
-from .planner import Planner
-from .prompts import PromptError, PromptSet
-from .records import plan_record, read_jsonl
-from .video import VideoWriter
+from openemma.backbones import BackboneError, load_backbone
+from openemma.paths import inspector_runs_path
+from openemma.evaluation.compare import load_results
+from openemma.render.composition import Layout, compose
+from openemma.data import Dataset, DatasetError, open_dataset
+from openemma.planner import Planner
+from openemma.prompts import PromptError, PromptSet
+from openemma.evaluation.records import plan_record, read_jsonl
+from openemma.render.video import VideoWriter
 
 
 @dataclasses.dataclass

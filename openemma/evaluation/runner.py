@@ -23,10 +23,10 @@ from typing import Callable, Iterable, Mapping
 
 from nuscenes.utils.splits import create_splits_scenes
 
-from .backbones import Cancelled
-from .data import Dataset, DatasetError
-from .metrics import CONVENTIONS, summarize
-from .records import dumps, json_safe, read_jsonl
+from openemma.backbones import Cancelled
+from openemma.data import Dataset, DatasetError
+from openemma.metrics import CONVENTIONS, summarize
+from openemma.evaluation.records import dumps, json_safe, read_jsonl
 
 RESULTS = "results.jsonl"
 ERRORS = "errors.jsonl"

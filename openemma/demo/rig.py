@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...geometry import T_from_pose
+from openemma.geometry import T_from_pose
 
 CAM_FRONT_TRANSLATION = (1.70079118954, 0.0159456324149, 1.51095763913)
 CAM_FRONT_ROTATION_WXYZ = (0.4998015430569128, -0.5030316162024876, 0.4997798114386805, -0.49737083824542755)

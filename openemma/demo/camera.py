@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ...geometry import invert
-from .world import MATERIAL_NAMES, MATERIALS, PosedShape, World
+from openemma.geometry import invert
+from openemma.demo.world import MATERIAL_NAMES, MATERIALS, PosedShape, World
 
 NEAR_M = 0.3
 SUBPIXEL_BITS = 3  # cv2.fillPoly fixed-point vertices: 1/8 pixel

@@ -4,7 +4,7 @@
 it into the user cache on first use; `generate(dataroot, seed)` writes one anywhere.
 See `scenarios` for what the scenes show, `camera` and `lidar` for how the sensors see them.
 """
-from .build import DEMO_SEED, VERSION, generate
-from .cache import cache_root, demo_dataroot
+from openemma.demo.build import DEMO_SEED, VERSION, generate
+from openemma.demo.cache import demo_dataroot
 
-__all__ = ["DEMO_SEED", "VERSION", "cache_root", "demo_dataroot", "generate"]
+__all__ = ["DEMO_SEED", "VERSION", "demo_dataroot", "generate"]

@@ -14,15 +14,15 @@ from pathlib import Path
 
 import tyro
 
-from .backbones import BACKBONES, BackboneError, load_backbone
-from .compare import compare, load_results
-from .data import DatasetError, open_dataset
-from .evaluate import (ERRORS, RESULTS, ResultsFile, eligible_samples, identity, plan_within, run_samples,
+from openemma.backbones import BACKBONES, BackboneError, load_backbone
+from openemma.evaluation.compare import compare, load_results
+from openemma.data import DatasetError, open_dataset
+from openemma.evaluation.runner import (ERRORS, RESULTS, ResultsFile, eligible_samples, identity, plan_within, run_samples,
                        select_scenes, summary_markdown, unresolved_errors, write_summary)
-from .planner import Planner
-from .prompts import PromptError, PromptSet
-from .records import plan_record
-from .run_settings import RunSettings
+from openemma.planner import Planner
+from openemma.prompts import PromptError, PromptSet
+from openemma.evaluation.records import plan_record
+from openemma.planner.settings import RunSettings
 
 
 @dataclasses.dataclass
@@ -110,7 +110,7 @@ def carried_intent(ds, results: ResultsFile, ident: tuple, sample_token: str) ->
 
 def make_detector(weights: Path | None):
     """frame -> (ego-frame boxes, detection quality) with YOLO + 3D lifting (loaded once)."""
-    from .detection import detect_frame, load_detector
+    from openemma.detection import detect_frame, load_detector
     detector = load_detector(weights)
 
     def detect(frame):

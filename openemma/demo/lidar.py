@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .world import MATERIAL_NAMES, MATERIALS, PosedShape, World
+from openemma.demo.world import MATERIAL_NAMES, MATERIALS, PosedShape, World
 
 BEAM_ELEVATIONS_DEG = np.linspace(-30.67, 10.67, 32)
 MAX_RANGE_M = 80.0

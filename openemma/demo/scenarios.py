@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import roads, shapes
-from .profiles import Motion, Path, Piecewise, lane_change, turn
-from .roads import Road
-from .world import Agent, GroundPolygon, Lighting, Prop, World
+from openemma.demo import roads, shapes
+from openemma.demo.profiles import Motion, Path, Piecewise, lane_change, turn
+from openemma.demo.roads import Road
+from openemma.demo.world import Agent, GroundPolygon, Lighting, Prop, World
 
 DURATION_S = 20.5  # motions are integrated this long: 40 keyframes from t = 0.1 s
 N_KEYFRAMES = 40

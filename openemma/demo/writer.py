@@ -14,32 +14,8 @@ from collections import defaultdict
 import numpy as np
 from PIL import Image
 
-# nuScenes' 23 categories (names as the devkit writes them), with our own short descriptions.
-CATEGORIES = {
-    "human.pedestrian.adult": "adult pedestrian",
-    "human.pedestrian.child": "child pedestrian",
-    "human.pedestrian.wheelchair": "wheelchair",
-    "human.pedestrian.stroller": "stroller",
-    "human.pedestrian.personal_mobility": "scooter, segway or similar",
-    "human.pedestrian.police_officer": "police officer",
-    "human.pedestrian.construction_worker": "construction worker",
-    "animal": "animal",
-    "vehicle.car": "passenger car, van or SUV",
-    "vehicle.motorcycle": "motorcycle",
-    "vehicle.bicycle": "bicycle",
-    "vehicle.bus.bendy": "articulated bus",
-    "vehicle.bus.rigid": "rigid bus",
-    "vehicle.truck": "truck",
-    "vehicle.construction": "construction vehicle",
-    "vehicle.emergency.ambulance": "ambulance",
-    "vehicle.emergency.police": "police car",
-    "vehicle.trailer": "trailer",
-    "movable_object.barrier": "barrier",
-    "movable_object.trafficcone": "traffic cone",
-    "movable_object.pushable_pullable": "cart or similar",
-    "movable_object.debris": "debris",
-    "static_object.bicycle_rack": "bicycle rack",
-}
+from openemma.categories import CATEGORIES
+
 VISIBILITY = [("1", "v0-40", "0-40% visible"), ("2", "v40-60", "40-60% visible"),
               ("3", "v60-80", "60-80% visible"), ("4", "v80-100", "80-100% visible")]
 ATTRIBUTES = ["vehicle.moving", "vehicle.stopped", "vehicle.parked", "pedestrian.moving",

@@ -15,12 +15,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..writer import NuScenesWriter
-from . import rig
-from .camera import Camera
-from .lidar import Lidar, MaterialMap, points_in_boxes
-from .scenarios import FIRST_KEYFRAME_S, N_KEYFRAMES, SCENES, Scenario, build_scenarios
-from .world import pose_matrix
+from openemma.demo.writer import NuScenesWriter
+from openemma.demo import rig
+from openemma.demo.camera import Camera
+from openemma.demo.lidar import Lidar, MaterialMap, points_in_boxes
+from openemma.demo.scenarios import FIRST_KEYFRAME_S, N_KEYFRAMES, SCENES, Scenario, build_scenarios
+from openemma.demo.world import pose_matrix
 
 VERSION = "v1.0-mini"
 DEMO_SEED = 0

@@ -1,0 +1,27 @@
+"""nuScenes' object categories: the names the devkit writes, and what each is (a leaf module)."""
+
+CATEGORIES = {
+    "human.pedestrian.adult": "adult pedestrian",
+    "human.pedestrian.child": "child pedestrian",
+    "human.pedestrian.wheelchair": "wheelchair",
+    "human.pedestrian.stroller": "stroller",
+    "human.pedestrian.personal_mobility": "scooter, segway or similar",
+    "human.pedestrian.police_officer": "police officer",
+    "human.pedestrian.construction_worker": "construction worker",
+    "animal": "animal",
+    "vehicle.car": "passenger car, van or SUV",
+    "vehicle.motorcycle": "motorcycle",
+    "vehicle.bicycle": "bicycle",
+    "vehicle.bus.bendy": "articulated bus",
+    "vehicle.bus.rigid": "rigid bus",
+    "vehicle.truck": "truck",
+    "vehicle.construction": "construction vehicle",
+    "vehicle.emergency.ambulance": "ambulance",
+    "vehicle.emergency.police": "police car",
+    "vehicle.trailer": "trailer",
+    "movable_object.barrier": "barrier",
+    "movable_object.trafficcone": "traffic cone",
+    "movable_object.pushable_pullable": "cart or similar",
+    "movable_object.debris": "debris",
+    "static_object.bicycle_rack": "bicycle rack",
+}

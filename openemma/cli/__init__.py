@@ -1,0 +1,1 @@
+"""The command lines: `openemma-eval` (eval) and `openemma-record` (record)."""

@@ -1,0 +1,78 @@
+"""The import rules of DESIGN.md, checked on the source: who may import whom."""
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+# openemma's parts and the parts each may import (DESIGN.md, "Layout"). Leaves import nothing of ours.
+ALLOWED = {
+    "paths": set(), "categories": set(), "geometry": set(), "kinematics": set(), "metrics": set(),
+    "parsing": set(), "prompts": set(), "backbones": set(),
+    "data": {"geometry"},
+    "demo": {"categories", "data", "geometry", "paths"},
+    "detection": {"categories", "data", "geometry"},
+    "planner": {"backbones", "data", "kinematics", "parsing", "prompts"},
+    "evaluation": {"backbones", "data", "metrics", "planner", "detection", "paths"},
+    "render": {"data", "geometry", "evaluation"},
+    "cli": {"backbones", "data", "detection", "evaluation", "paths", "planner", "prompts", "render"},
+}
+LAZY_ONLY = {("data", "demo")}  # allowed inside a function only: `import openemma.data` never loads the generator
+UI = ("viser", "inspector")  # openemma is a library: no UI code
+
+
+def _imports(path: Path):
+    """(module name, inside a function) for every import of a file."""
+    tree = ast.parse(path.read_text())
+    in_function = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            in_function.update(id(n) for n in ast.walk(node) if n is not node)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level:
+            raise AssertionError(f"{path}: relative import; openemma imports by full name")
+        names = [node.module] if isinstance(node, ast.ImportFrom) else \
+            [a.name for a in node.names] if isinstance(node, ast.Import) else []
+        for name in names:
+            yield name, id(node) in in_function
+
+
+def test_every_part_of_openemma_imports_only_what_design_allows():
+    seen_parts = set()
+    problems = []
+    for path in sorted((REPO / "openemma").rglob("*.py")):
+        rel = path.relative_to(REPO / "openemma").parts
+        part = rel[0].removesuffix(".py")
+        if part == "__init__":
+            continue
+        seen_parts.add(part)
+        for name, lazy in _imports(path):
+            top = name.split(".")
+            if top[0] in UI:
+                problems.append(f"{path.relative_to(REPO)} imports {name} (UI code)")
+            if top[0] != "openemma" or len(top) < 2 or top[1] == part:
+                continue
+            target = top[1]
+            if target in ALLOWED.get(part, set()):
+                continue
+            if (part, target) in LAZY_ONLY and lazy:
+                continue
+            problems.append(f"{path.relative_to(REPO)} imports {name}")
+    assert not problems, "\n".join(problems)
+    assert seen_parts == set(ALLOWED), f"parts not in the rules: {seen_parts ^ set(ALLOWED)}"
+
+
+def test_nothing_outside_the_inspector_imports_it():
+    for path in (REPO / "openemma").rglob("*.py"):
+        assert all(not n.startswith("inspector") for n, _ in _imports(path)), path
+
+
+def test_importing_the_data_api_loads_no_ui_library_and_no_generator():
+    code = ("import sys, openemma.data; "
+            "print(sorted({m.split('.')[0] if m.startswith('viser') else m for m in sys.modules "
+            "if m.startswith(('viser', 'openemma.demo', 'torch', 'transformers'))}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
+    assert out.stdout.strip() == "[]"
