@@ -24,17 +24,16 @@ import viser
 
 from openemma.paths import cache_root, inspector_runs_path
 from openemma.data import Dataset, DatasetError, open_dataset
-from openemma.evaluation.records import read_jsonl
+from openemma.evaluation.records import RecordError, RunRecord
+from openemma.evaluation.results_file import read_records, results_path
 
 from .access import TokenGate, new_token
 from .backbone_manager import BackboneManager
 from .detections import DetectionService
 from .frames import FrameCache
 from .offers import ApiServer, Offers
-from .runs import Run, RunStore
+from .run_store import Run, RunStore
 from .session import Session
-
-RUN_FIELDS = ("sample_token", "scene_name", "backbone", "method", "prompt_hash")  # what a run must have
 
 
 @dataclasses.dataclass
@@ -70,7 +69,7 @@ class InspectorArgs:
     results: Path | None = None
     """An openemma-eval results.jsonl (or its folder) to open: its samples are listed worst L2 first."""
     detector_weights: Path | None = None
-    """YOLO weights for the detected-boxes layer; default: the synthetic demo weights in assets/detector."""
+    """YOLO weights for the detected-boxes layer; default: the synthetic demo weights in openemma/assets/detector."""
     cache_dir: Path | None = None
     """Where runs and saved prompts go (default: $OPENEMMA_CACHE or ~/.cache/openemma)."""
 
@@ -95,10 +94,9 @@ class InspectorApp:
         self.detection_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="detect")
         self.opened_results: list[tuple[str, list, int]] = []  # (name, runs, lines not in this dataset)
         if args.results is not None:  # named on the command line: shown to every session
-            path = args.results / "results.jsonl" if args.results.is_dir() else args.results
-            if not path.is_file():
-                raise FileNotFoundError(f"no results file at {path}")
-            self.opened_results.append(self.add_results(str(path), read_jsonl(path)[0], self.runs))
+            path = results_path(args.results)
+            records, skipped = read_records(path)
+            self.opened_results.append(self.add_results(str(path), records, self.runs, skipped))
         if args.backbone != "kinematic" or args.model:
             self._preload(args)
         self.sessions: dict[int, Session] = {}
@@ -106,28 +104,37 @@ class InspectorApp:
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
 
-    def add_results(self, name: str, records: list, store: RunStore) -> tuple[str, list[Run], int]:
+    def add_results(self, name: str, records: list[RunRecord], store: RunStore, n_not_records: int = 0
+                    ) -> tuple[str, list[Run], int]:
         """A results file's records as stored runs in `store` (never written to the inspector's own file).
 
         Returns (name, runs, lines skipped: not a run record, or a sample not in this dataset)."""
-        known = [r for r in records if isinstance(r, dict) and all(isinstance(r.get(k), str) for k in RUN_FIELDS)
-                 and r["sample_token"] in self._all_tokens]
-        if records and not known:
-            raise ValueError(f"{name}: none of its {len(records)} lines is a run on a sample of this dataset; "
-                             "start the inspector on the dataset it was made on (--dataroot, --version)")
+        known = [r for r in records if r.sample_token in self._all_tokens]
+        if (records or n_not_records) and not known:
+            raise ValueError(f"{name}: none of its {len(records) + n_not_records} lines is a run on a sample of "
+                             "this dataset; start the inspector on the dataset it was made on (--dataroot, --version)")
         runs = [store.add(r, source=name, persist=False) for r in known]
-        return name, runs, len(records) - len(known)
+        return name, runs, len(records) + n_not_records - len(known)
 
     def detect(self, frame) -> tuple[list, dict]:
         """Detected 3D boxes of a keyframe and their quality, for {detections} ([] without weights)."""
         found = self.detector.get(frame)
         return (found.boxes, found.quality) if found is not None else ([], {})
 
-    def read_results_upload(self, text: str) -> list:
-        try:
-            return [json.loads(line) for line in text.splitlines() if line.strip()]
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"not a results.jsonl file (line {exc.lineno}: {exc.msg})") from None
+    @staticmethod
+    def read_results_upload(text: str) -> tuple[list[RunRecord], int]:
+        """The run records of an uploaded results.jsonl and the number of lines that are not one."""
+        records, bad = [], 0
+        for n, line in enumerate(text.splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                records.append(RunRecord.from_json(json.loads(line)))
+            except (json.JSONDecodeError, RecordError, TypeError) as exc:
+                if not records and not bad and isinstance(exc, json.JSONDecodeError):
+                    raise ValueError(f"not a results.jsonl file (line {n}: {exc.msg})") from None
+                bad += 1
+        return records, bad
 
     def _preload(self, args: InspectorArgs) -> None:
         options = {k: v for k, v in dict(model=args.model, base_url=args.base_url, api_key_env=args.api_key_env,

@@ -49,7 +49,7 @@ class DetectionService:
             return ("No detector weights: start with --detector-weights PATH (e.g. OpenEMMA's yolo11n "
                     "fine-tuned on nuImages) to see detected boxes.")
         if self.weights.resolve() == DEMO_WEIGHTS.resolve():
-            return "Detected boxes: YOLO11n demo weights trained on synthetic frames only (assets/detector)."
+            return "Detected boxes: YOLO11n demo weights trained on synthetic frames only (openemma/assets/detector)."
         return f"Detected boxes: YOLO weights {self.weights.name}."
 
     def get(self, frame: Frame) -> FrameDetections | None:

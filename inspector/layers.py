@@ -21,7 +21,7 @@ from openemma.render.drawing import (BOX_EDGES, COMPARE_RGB, DETECTION_RGB, EGO_
 
 from .frames import FrameView
 
-ASSETS = Path(__file__).resolve().parents[1] / "assets"
+EGO_CAR_MESH = Path(__file__).resolve().parent / "assets" / "ego_car.glb"  # package data: ships in the wheel
 TRAJECTORY_Z_M = 0.06  # just above the ground grid
 LABELLED_BOXES = 24  # nearest boxes that get a text label
 TIME_LABELS_S = (1.0, 2.0, 3.0, 5.0)
@@ -113,7 +113,7 @@ class SceneLayers:
                                                   DETECTION_RGB, thickness=3.0, thickness_units="screen")
         self.box_labels = [scene.add_label(f"/boxes/labels/{i}", "", visible=False, font_screen_scale=0.7,
                                            anchor="bottom-left") for i in range(LABELLED_BOXES)]
-        mesh = trimesh.load(ASSETS / "ego_car.glb", force="mesh")
+        mesh = trimesh.load(EGO_CAR_MESH, force="mesh")
         self.ego = scene.add_mesh_trimesh("/ego_car", mesh)
         self.frustum: viser.CameraFrustumHandle | None = None
         self.past = TrajectoryLayer(scene, "past", PAST_RGB, with_origin=False)

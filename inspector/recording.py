@@ -18,6 +18,7 @@ import viser
 
 from openemma.render.composition import l2_text
 from openemma.data import Dataset
+from openemma.evaluation.records import RunRecord
 from openemma.geometry import wxyz_of
 from openemma.render.video import VideoWriter
 
@@ -28,15 +29,15 @@ CHASE = dict(position=(-18.0, -0.01, 14.0), look_at=(18.0, 0.0, 0.0), up=(0.0, 0
 _CLIENT_HTML = Path(viser.__file__).parent / "client" / "build" / "index.html"
 
 
-def run_label(record: dict | None, index: int) -> str:
+def run_label(record: RunRecord | None, index: int) -> str:
     """The in-scene text of one keyframe: its number, the intent and the L2s."""
     if not record:
         return f"keyframe {index} · no run"
-    intent = " ".join((record.get("intent") or "").split())[:120]
-    return f"keyframe {index} · {record.get('backbone')} · {l2_text(record)}" + (f"\n{intent}" if intent else "")
+    intent = " ".join((record.intent or "").split())[:120]
+    return f"keyframe {index} · {record.backbone} · {l2_text(record)}" + (f"\n{intent}" if intent else "")
 
 
-def record_viser(ds: Dataset, scene_name: str, records: dict[str, dict], out: Path, fps: float = 2.0,
+def record_viser(ds: Dataset, scene_name: str, records: dict[str, RunRecord], out: Path, fps: float = 2.0,
                  settings: LayerSettings | None = None,
                  on_progress: Callable[[int, int], None] | None = None) -> Path:
     """Write `out` (.viser): the scene's keyframes with LiDAR, boxes, trajectories and the reasoning label."""
@@ -53,9 +54,9 @@ def record_viser(ds: Dataset, scene_name: str, records: dict[str, dict], out: Pa
         for i, token in enumerate(tokens):
             view = build_view(ds, token)
             rec = records.get(token)
-            pred = np.asarray(rec["trajectory_xy"], float).reshape(-1, 2) if rec else None
+            pred = np.asarray(rec.trajectory_xy, float).reshape(-1, 2) if rec else None
             layers.show_frame(view, settings)
-            layers.show_runs(pred, None, settings, [np.asarray(x) for x in (rec or {}).get("samples_xy") or []])
+            layers.show_runs(pred, None, settings, [np.asarray(x) for x in rec.samples_xy] if rec else [])
             label.text = run_label(rec, i)
             serializer.insert_sleep(1.0 / fps)
             if on_progress:
@@ -144,7 +145,7 @@ def main() -> None:
     from openemma.paths import inspector_runs_path
     from openemma.evaluation.compare import load_results
     from openemma.data import DatasetError, open_dataset
-    from openemma.evaluation.records import read_jsonl
+    from openemma.evaluation.results_file import read_records
 
     args = tyro.cli(Record3DArgs)
     try:
@@ -153,8 +154,8 @@ def main() -> None:
             records, _ = load_results(args.results, args.select)
         else:
             path = inspector_runs_path(ds.dataroot, ds.version)
-            records = read_jsonl(path)[0] if path.is_file() else []
-        out = record_viser(ds, args.scene, {r["sample_token"]: r for r in records}, args.out, args.fps)
+            records = read_records(path)[0] if path.is_file() else []
+        out = record_viser(ds, args.scene, {r.sample_token: r for r in records}, args.out, args.fps)
     except (DatasetError, FileNotFoundError, ValueError) as exc:
         sys.exit(f"openemma-record-3d: {exc}")
     html = export_html(out, out.with_suffix(".html"))

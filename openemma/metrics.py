@@ -11,16 +11,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Iterable, Mapping
+from typing import Iterable, Literal, Mapping, get_args
 
 import numpy as np
 
-CONVENTIONS = ("stp3", "uniad")
+Convention = Literal["stp3", "uniad"]
+CONVENTIONS: tuple[Convention, ...] = get_args(Convention)
 HORIZONS_S = (1.0, 2.0, 3.0)
 FAILURE_THRESHOLD_M = 10.0
 
 
-def l2_errors(pred_xy, gt_xy, convention: str = "stp3", dt_s: float = 0.5) -> dict:
+def l2_errors(pred_xy, gt_xy, convention: Convention = "stp3", dt_s: float = 0.5) -> dict:
     """{"1s", "2s", "3s", "avg": metres (NaN where not covered), "failed": bool}."""
     if convention not in CONVENTIONS:
         raise ValueError(f"unknown convention {convention!r}; choose one of {CONVENTIONS}")
@@ -43,10 +44,23 @@ def l2_errors(pred_xy, gt_xy, convention: str = "stp3", dt_s: float = 0.5) -> di
     return out
 
 
+def finite(value) -> float | None:
+    """`value` as a float when it is a finite number (a score), else None (missing, null or NaN)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    return float(value) if math.isfinite(value) else None
+
+
+def format_m(value, signed: bool = False) -> str:
+    """A distance in metres for people: "1.23" (or "+1.23"), and "–" where there is none; never "nan"."""
+    v = finite(value)
+    return "–" if v is None else f"{v:+.2f}" if signed else f"{v:.2f}"
+
+
 @dataclass
 class SummaryRow:
     """One row of Table 1 (see README, 'Metrics')."""
-    convention: str
+    convention: Convention
     l2_1s: float
     l2_2s: float
     l2_3s: float
@@ -61,7 +75,7 @@ class SummaryRow:
         return dict(self.__dict__)
 
 
-def summarize(records: Iterable[Mapping], convention: str = "stp3") -> SummaryRow:
+def summarize(records: Iterable[Mapping], convention: Convention = "stp3") -> SummaryRow:
     """Aggregate per-sample records into a Table 1 row.
 
     Each record has `trajectory_xy` (the prediction, possibly empty) and `gt_future_xy`, as

@@ -23,7 +23,7 @@ import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Literal, Sequence, get_args
 
 N_FUTURE = 10
 # No answer is near this long (ten pairs and their reasoning are a few kB); longer model output is a
@@ -39,13 +39,14 @@ MAX_ABS_CURVATURE_PER_M = 0.5
 HISTORY_TOLERANCE = (0.06, 0.0006)  # m/s, 1/m
 MIN_HISTORY_FOR_ECHO = 3  # shorter histories match real predictions by chance
 
-STATUSES = ("complete", "partial", "none", "invalid")
+Status = Literal["complete", "partial", "none", "invalid"]
+STATUSES: tuple[Status, ...] = get_args(Status)
 
 
 @dataclass(frozen=True)
 class ParseResult:
     pairs: list[tuple[float, float]]
-    status: str  # one of STATUSES
+    status: Status
     message: str
     span: tuple[int, int] | None = field(default=None, compare=False)  # the answer's text[start:end]
 

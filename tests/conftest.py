@@ -1,7 +1,20 @@
-"""Shared fixtures: offline settings for every library, and the real nuScenes keyframe when present."""
+"""Shared fixtures: offline settings for every library, one cache for the whole test run, and the
+real nuScenes keyframe when present."""
+import hashlib
 import os
+import tempfile
 from pathlib import Path
 
+REPO = Path(__file__).resolve().parents[1]
+# Set at import, before anything reads it, so that every test, every subprocess a test starts (they
+# inherit the environment) and later runs build the demo dataset once and share it, and none writes
+# into the user's ~/.cache/openemma. Keyed by user and checkout: two checkouts never share a folder,
+# two runs of one checkout do (the builder locks and checks its manifest, so that is safe).
+_RUN_CACHE = Path(tempfile.gettempdir()) / (
+    "openemma-tests-" + hashlib.sha1(f"{Path.home()}|{REPO}".encode()).hexdigest()[:10])
+os.environ.setdefault("OPENEMMA_CACHE", str(_RUN_CACHE))
+os.environ.setdefault("YOLO_CONFIG_DIR", str(Path(os.environ["OPENEMMA_CACHE"]) / "ultralytics"))
+os.environ.setdefault("MPLCONFIGDIR", str(Path(os.environ["OPENEMMA_CACHE"]) / "matplotlib"))
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -11,7 +24,6 @@ os.environ.setdefault("YOLO_VERBOSE", "0")
 
 import pytest  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
 REAL_SAMPLE = Path(os.environ.get("OPENEMMA_REAL_SAMPLE", REPO.parent / "shared" / "nuscenes-real-sample"))
 
 
@@ -33,10 +45,7 @@ def _torch_threads():
 
 
 @pytest.fixture(scope="session")
-def demo_root(tmp_path_factory) -> Path:
-    """The demo dataset, built once per test session (into a temporary cache unless OPENEMMA_CACHE is set)."""
+def demo_root() -> Path:
+    """The demo dataset in the test run's cache (above), built by the first process that asks."""
     from openemma.data import demo_dataroot
-    with pytest.MonkeyPatch.context() as mp:
-        if not os.environ.get("OPENEMMA_CACHE"):
-            mp.setenv("OPENEMMA_CACHE", str(tmp_path_factory.mktemp("cache")))
-        return Path(demo_dataroot())
+    return Path(demo_dataroot())

@@ -258,6 +258,7 @@ def test_429_and_5xx_are_retried_with_backoff(chat_server, api_key):
     chat_server.script = [error(502, "down")] * 3
     with pytest.raises(BackboneError, match=r"answered HTTP 502 \(3 tries at most\)"):
         _api(chat_server, max_retries=2).generate([GenerationRequest("plan")])
+    assert len(chat_server.requests) == 4 + 3  # our retries only: the client itself retries nothing
 
 
 def test_errors_are_clear_and_never_show_the_key(chat_server, api_key, caplog):

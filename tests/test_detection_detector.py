@@ -84,7 +84,7 @@ def test_demo_weights_find_unoccluded_cars_within_40m():
     assert n_tp / n_gt > 0.35
 
 
-# measured on every 4th demo keyframe when the checkpoint was made (assets/detector/README.md):
+# measured on every 4th demo keyframe when the checkpoint was made (openemma/assets/detector/README.md):
 # 85 of 149 boxes within 2 m, mean heading error 0.62 rad; the floors leave room for generator changes
 REGRESSOR_MIN_TP_RATE = 0.45
 REGRESSOR_MAX_AOE_RAD = 0.8

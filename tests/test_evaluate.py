@@ -14,7 +14,9 @@ from PIL import Image
 from openemma.evaluation.compare import compare, load_results
 from openemma.backbones import BACKBONES
 from openemma.cli.eval import EvalArgs, main, run
-from openemma.evaluation.runner import ERRORS, RESULTS, ResultsFile, eligible_samples, select_scenes
+from openemma.evaluation.records import RunRecord
+from openemma.evaluation.results_file import ERRORS, RESULTS, ResultsFile
+from openemma.evaluation.samples import eligible_samples, select_scenes
 from openemma.data import DatasetError, open_dataset
 
 from .browser import wait_until
@@ -119,7 +121,8 @@ def test_results_file_is_whole_lines_under_threads(tmp_path):
     import threading
     rec = {"sample_token": "x", "scene_name": "s", "backbone": "b", "method": "m", "prompt_hash": "h", "settings": {},
            "payload": "y" * 10000}
-    threads = [threading.Thread(target=lambda i=i: rf.write({**rec, "sample_token": str(i)})) for i in range(20)]
+    threads = [threading.Thread(target=lambda i=i: rf.write(RunRecord.from_json({**rec, "sample_token": str(i)})))
+               for i in range(20)]
     [t.start() for t in threads]
     [t.join() for t in threads]
     rf.close()
@@ -248,6 +251,25 @@ def test_an_unknown_backbone_is_one_clear_line_and_exit_status_2(capsys):
         main(["--backbone", "nope"])
     assert exited.value.code == 2
     assert capsys.readouterr().err == f"openemma-eval: unknown backbone 'nope'; choose one of: {', '.join(BACKBONES)}\n"
+
+
+def test_flags_alone_run_and_compare_is_a_subcommand_listed_in_help(root, tmp_path, capsys):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for argv in (["--out", str(a)], ["run", "--out", str(b)]):  # today's lines, and the subcommand named
+        with pytest.raises(SystemExit) as exited:
+            main(argv + ["--dataroot", str(root), "--no-progress"])
+        assert exited.value.code == 0
+    assert _lines(a / RESULTS) and len(_lines(a / RESULTS)) == len(_lines(b / RESULTS))
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exited:
+        main(["compare", str(a), str(b), "--top", "2"])
+    assert exited.value.code == 0
+    assert f"paired samples: {len(_lines(a / RESULTS))} (only in A: 0, only in B: 0)" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exited:
+        main(["--help"])
+    assert exited.value.code == 0
+    shown = capsys.readouterr().out
+    assert "(default: run)" in shown and "compare" in shown
 
 
 def test_a_hanging_server_costs_a_sample_its_request_timeout_and_the_error_is_in_the_summary(root, tmp_path,

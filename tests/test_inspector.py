@@ -104,8 +104,8 @@ def test_run_with_the_kinematic_backbone_shows_reasoning_metrics_and_trajectory(
     page.get_by_role("button", name="Run", exact=True).click()
     wait_until(lambda: s.shown is not None and s.job is None, timeout_s=60, what="the kinematic run")
     rec = s.shown.record
-    assert rec["backbone"] == "kinematic" and rec["status"] == "complete"
-    assert len(rec["trajectory_xy"]) == 10 and rec["l2"]["1s"] is not None
+    assert rec.backbone == "kinematic" and rec.status == "complete"
+    assert len(rec.trajectory_xy) == 10 and rec.l2["1s"] is not None
     page.get_by_text("Kinematic baseline").first.wait_for(timeout=30_000)  # the reasoning text
     page.get_by_text("L2 1 s").first.wait_for(timeout=30_000)  # the metrics table
     assert s.layers.prediction.line.visible
@@ -178,10 +178,10 @@ def test_play_with_planning_carries_the_intent_from_keyframe_to_keyframe(page, a
     wait_until(lambda: not s.timeline._playing.is_set() and s.job is None, what="the pause")
     tokens = app.dataset.sample_tokens(s.view.frame.scene_name)
     chain = [max(app.runs.history(t), key=lambda r: r.run_id).record for t in tokens[start:start + 3]]
-    assert chain[0]["previous_intent"] is None
+    assert chain[0].previous_intent is None
     for before, after in zip(chain, chain[1:]):
-        assert after["previous_intent"] == before["intent"] and after["settings"] == {"carry_intent": True}
-        assert before["intent"] in after["stages"]["driving_intent"]["prompt"]
+        assert after.previous_intent == before.intent and after.settings == {"carry_intent": True}
+        assert before.intent in after.stages["driving_intent"].prompt
     page.get_by_role("tab", name="Prompts").click()
     page.get_by_text("Plan while playing").click()
     wait_until(lambda: not s.inputs.plan_while_playing.value, what="the checkbox off")
@@ -217,14 +217,14 @@ def test_open_a_results_file_and_jump_to_the_worst_sample(page, app, demo_root, 
     page.get_by_text("20 samples").first.wait_for(timeout=30_000)
     labels = list(s.results_file._runs)
     worst = s.results_file._runs[labels[0]]
-    averages = [r.record["l2"]["avg"] for r in s.results_file._runs.values()]
+    averages = [r.record.l2["avg"] for r in s.results_file._runs.values()]
     assert averages == sorted(averages, reverse=True)  # worst first (kinematic: all parsed, none failed)
     page.get_by_label("Samples, worst first").click()
     page.get_by_role("option", name=labels[0]).click()
-    wait_until(lambda: s.view.frame.sample_token == worst.record["sample_token"] and s.shown is worst,
+    wait_until(lambda: s.view.frame.sample_token == worst.record.sample_token and s.shown is worst,
                what="the jump to the worst sample")
     assert s.shown.source == label and s.job is None  # the stored run; nothing ran
-    page.get_by_text(f"{worst.record['l2']['1s']:.2f}").first.wait_for(timeout=30_000)
+    page.get_by_text(f"{worst.record.l2['1s']:.2f}").first.wait_for(timeout=30_000)
     page.get_by_role("tab", name="Scene").click()
 
 
@@ -265,16 +265,30 @@ def test_missing_weights_show_a_notification_and_the_app_keeps_working(page, app
 
 
 def test_run_with_a_tiny_transformers_model(page, app, tiny_vlm_root):
+    from openemma.parsing import parse_speed_curvature
+    from openemma.planner import history_pairs, history_text
     model_dir = build_tiny_vlm("qwen2_vl", tiny_vlm_root)
     _load_backbone(page, "Any transformers image-text-to-text model", model=str(model_dir))
     wait_until(lambda: app.backbones.current.key == "transformers", timeout_s=120, what="the tiny model")
     s = session(app)
     page.get_by_role("button", name="Run", exact=True).click()
-    wait_until(lambda: s.job is None and s.shown is not None and s.shown.record["backbone"] == str(model_dir),
+    wait_until(lambda: s.job is None and s.shown is not None and s.shown.record.backbone == str(model_dir),
                timeout_s=300, what="the tiny-model run")
     rec = s.shown.record
-    assert set(rec["stages"]) == {"scene_description", "critical_objects", "driving_intent", "trajectory"}
-    assert rec["status"] in ("complete", "partial", "none", "invalid")  # random weights: any status, never a crash
+    stages = rec.stages
+    assert set(stages) == {"scene_description", "critical_objects", "driving_intent", "trajectory"}
+    for name, stage in stages.items():  # the tiny model's own answers, not the kinematic baseline's
+        assert stage.output.strip() and stage.completion_tokens > 0 and stage.prompt_tokens > 50, name
+        assert "Kinematic baseline" not in stage.output, name
+    trajectory = stages["trajectory"]
+    history = history_pairs(app.dataset.ego_motion(rec.sample_token))
+    assert history_text(history) in trajectory.prompt
+    for name in ("scene_description", "critical_objects", "driving_intent"):  # stage 2 quotes stage 1
+        assert stages[name].output.strip() in trajectory.prompt, name
+    # random weights: any status, but the one the parser gives the stored answer
+    parsed = parse_speed_curvature(trajectory.output, history=history)
+    assert (rec.status, rec.message) == (trajectory.status, trajectory.message) == (parsed.status, parsed.message)
+    assert len(rec.pairs) == len(parsed.pairs) == len(rec.trajectory_xy)
 
 
 def test_cancel_stops_a_run(page, app, chat):
@@ -295,3 +309,33 @@ def test_cancel_stops_a_run(page, app, chat):
         page.get_by_text("Run cancelled").first.wait_for(timeout=30_000)
     finally:
         server.delay_s = 0.0
+
+
+def test_the_comparison_follows_to_the_next_keyframe(page, app):
+    """The compare run's experiment is looked up on every keyframe the user moves to."""
+    s = session(app)
+    page.get_by_role("tab", name="Model").click()
+    _load_backbone(page, "Kinematic baseline (constant speed and curvature)")
+    wait_until(lambda: app.backbones.current.key == "kinematic", timeout_s=60, what="the kinematic backbone")
+    page.get_by_role("tab", name="Scene").click()
+    here = s.view.frame.index_in_scene
+    for _ in range(2):  # a run here and on the next keyframe, both with the current inputs
+        page.get_by_role("button", name="Run", exact=True).click()
+        wait_until(lambda: s.job is None and s.shown is not None
+                   and s.shown.record.sample_token == s.view.frame.sample_token, timeout_s=60, what="the run")
+        page.get_by_role("button", name="Next ▶").click()
+        wait_until(lambda: s.view.frame.index_in_scene == here + 1 + _, what="the next keyframe")
+    page.get_by_role("button", name="◀ Prev").click()
+    page.get_by_role("button", name="◀ Prev").click()
+    wait_until(lambda: s.view.frame.index_in_scene == here and s.shown is not None, what="back to the first")
+    first = s.shown
+    page.get_by_role("tab", name="Runs").click()
+    page.get_by_label("Compare with").click()
+    page.get_by_role("option", name=first.label).click()
+    wait_until(lambda: s.compare is first, what="the comparison")
+    page.get_by_role("tab", name="Scene").click()
+    page.get_by_role("button", name="Next ▶").click()
+    wait_until(lambda: s.view.frame.index_in_scene == here + 1, what="the next keyframe")
+    wait_until(lambda: s.compare is not None and s.compare is not first, what="the comparison to follow")
+    assert s.compare.record.sample_token == s.view.frame.sample_token
+    assert s.compare.record.experiment == first.record.experiment

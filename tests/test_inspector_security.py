@@ -7,7 +7,6 @@ same handlers with any value it likes).
 from __future__ import annotations
 
 import json
-import threading
 import time
 import urllib.error
 import urllib.request
@@ -15,6 +14,7 @@ import urllib.request
 import pytest
 
 from inspector.app import InspectorArgs, serve
+from openemma.evaluation.records import RunRecord
 from inspector.offers import NotOffered
 from inspector.panels.prompt_panel import prompt_file_name
 
@@ -93,14 +93,14 @@ def test_save_writes_in_the_prompts_folder_and_asks_before_replacing(page_and_se
     outside = tmp_path / "evil.yaml"
     field.fill(str(outside))
     field.blur()
-    time.sleep(0.5)
+    wait_until(lambda: s.prompt_panel.file_name.value == str(outside), what="the typed name at the server")
     page.get_by_role("button", name="Save", exact=True).click()
     wait_until(lambda: any(t == "Could not save prompts" for t, _, _ in notes), what="the refusal")
     assert not outside.exists() and not (cache / "prompts").exists()
 
     field.fill("lab set")
     field.blur()
-    time.sleep(0.5)
+    wait_until(lambda: s.prompt_panel.file_name.value == "lab set", what="the typed name at the server")
     page.get_by_role("button", name="Save", exact=True).click()
     saved = cache / "prompts" / "lab set.yaml"
     wait_until(saved.is_file, what="the saved set")
@@ -136,11 +136,11 @@ def test_the_model_tab_offers_servers_not_urls_or_variables(page_and_session, ap
     panel.server.value = f"local ({chat.url})"
     loaded = app.backbones.load("openai-compatible", by=s.client.client_id, **panel.options())
     n = len(chat.requests)
-    s.start_run(stage2_only=False)
+    s.planning.start(stage2_only=False)
     wait_until(lambda: s.job is None, timeout_s=60, what="the run")
     sent = chat.requests[n:]
     assert sent and all("sk-must-not-leave" not in json.dumps(r["headers"]) for r in sent)
-    assert "sk-must-not-leave" not in json.dumps(s.shown.record)
+    assert "sk-must-not-leave" not in json.dumps(s.shown.record.to_json())
     assert loaded is app.backbones.current
     app.backbones.load("kinematic", by=s.client.client_id)
 
@@ -156,7 +156,7 @@ def test_script_in_a_model_answer_never_runs_and_an_upload_stays_in_its_tab(page
     other_page, other = open_page(browser, app)
     try:
         s.open_results_upload("forged.jsonl", (json.dumps(forged) + "\n").encode())
-        run = next(r for r in s._history(token) if r.source == "forged.jsonl")
+        run = next(r for r in s.history(token) if r.source == "forged.jsonl")
         s.jump_to_run(run)
         wait_until(lambda: s.shown is run, what="the uploaded run on screen")
         page.get_by_text("bold stays").first.wait_for(timeout=30_000)
@@ -166,8 +166,8 @@ def test_script_in_a_model_answer_never_runs_and_an_upload_stays_in_its_tab(page
         assert page.locator("img[src*='pixel.png']").count() == 0
         page.get_by_text("<iframe srcdoc=").first.wait_for(timeout=30_000)  # shown as the text it is
         # the other tab neither lists the upload nor takes it for its cached run
-        assert all(r.source != "forged.jsonl" for r in other._history(token))
-        assert app.runs.lookup(token, "kinematic", forged["prompt_hash"], "openemma", {}) is None
+        assert all(r.source != "forged.jsonl" for r in other.history(token))
+        assert app.runs.lookup(RunRecord.from_json(forged).key) is None
         other.request_keyframe(s.view.frame.scene_name, s.view.frame.index_in_scene)
         wait_until(lambda: other.view.frame.sample_token == token, what="the other tab on the same keyframe")
         assert other.shown is None or other.shown.source != "forged.jsonl"
@@ -188,8 +188,8 @@ def test_scrubbing_queues_at_most_one_detection_job(page_and_session, app):
         queued.append(app.detection_pool._work_queue.qsize())
     assert max(queued) <= 1
     last = s.view
-    wait_until(lambda: s.detected is not None and not s._detect_busy, timeout_s=120, what="the last boxes")
-    assert s.view is last and s._detect_wanted is None
+    wait_until(lambda: s.detected is not None and not s.detection.busy, timeout_s=120, what="the last boxes")
+    assert s.view is last and s.detection.wanted is None
     assert app.detector.get(last.frame) is s.detected  # the boxes shown are the last keyframe's
 
 
@@ -231,8 +231,8 @@ def test_a_load_in_one_tab_is_announced_in_another_and_never_used_unseen(page_an
         other_page.get_by_text("loaded from another browser tab").first.wait_for(timeout=30_000)
         before = len(app.runs.history(other.view.frame.sample_token))
         with pytest.raises(BackboneChanged, match="Press Run again"):
-            other._plan(other.view, other.prompt_panel.prompts, "openemma", other._settings(), None,
-                        threading.Event(), expected=seen_by_other)
+            other.planning.plan(other.view, other.prompt_panel.prompts, "openemma", other.run_settings(),
+                                expected=seen_by_other)
         assert len(app.runs.history(other.view.frame.sample_token)) == before  # nothing ran, nothing stored
     finally:
         other_page.close()

@@ -14,10 +14,10 @@ ALLOWED = {
     "parsing": set(), "prompts": set(), "backbones": set(),
     "data": {"geometry"},
     "demo": {"categories", "data", "geometry", "paths"},
-    "detection": {"categories", "data", "geometry"},
+    "detection": {"categories", "data", "geometry", "paths"},
     "planner": {"backbones", "data", "kinematics", "parsing", "prompts"},
-    "evaluation": {"backbones", "data", "metrics", "planner", "detection", "paths"},
-    "render": {"data", "geometry", "evaluation"},
+    "evaluation": {"backbones", "data", "metrics", "parsing", "planner", "detection", "paths"},
+    "render": {"data", "geometry", "metrics", "evaluation"},
     "cli": {"backbones", "data", "detection", "evaluation", "paths", "planner", "prompts", "render"},
 }
 LAZY_ONLY = {("data", "demo")}  # allowed inside a function only: `import openemma.data` never loads the generator

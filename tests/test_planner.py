@@ -97,9 +97,11 @@ def test_each_tiny_model_through_the_whole_planner(ds, tiny_vlm):
     assert "Half a second ago your intent was: Keep the lane at 7 m/s." in r.stages["driving_intent"].prompt
     for key in STAGE1_KEYS:  # stage 2 saw what stage 1 said
         assert r.stages[key].output.strip() in r.stages["trajectory"].prompt
-    assert r.status in STATUSES and len(r.trajectory_xy) == len(r.pairs)
-    if r.status != "complete":  # random weights: the answer does not parse, so it was retried once
-        assert r.retries == 1 and [a.status for a in r.attempts][0] != "complete"
+    # 8 tokens cannot hold ten pairs (the byte-level pre-tokenizer gives every number its own tokens), so
+    # the first answer is never complete and the one retry always happens
+    assert r.status in STATUSES and r.status != "complete" and len(r.trajectory_xy) == len(r.pairs)
+    assert r.retries == 1 and len(r.attempts) == 2 and all(a.status != "complete" for a in r.attempts)
+    assert r.attempts[1].completion_tokens == 8 and any(a is r.stages["trajectory"] for a in r.attempts)
     assert r.intent == r.stages["driving_intent"].output.strip()
     sequential = Planner(bb, retries=0, batch_stage1=False).run_stage1(frame, motion, "Keep the lane at 7 m/s.")
     assert {k: s.output for k, s in sequential.items()} == {k: r.stages[k].output for k in STAGE1_KEYS}

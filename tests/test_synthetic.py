@@ -1,8 +1,8 @@
 """The synthetic demo dataset: the devkit loads it, its sensors agree with its annotations and its
 designed motion, it is deterministic, and its cache is reused and repaired.
 
-One build (through `demo_dataroot`, into a temporary cache) serves the module; the damaged-cache
-test rebuilds a copy and compares every file's hash with the first build.
+The test run's one build (through `demo_dataroot`, into the cache conftest sets up) serves the
+module; the damaged-cache test rebuilds a copy and compares every file's hash with that build.
 """
 import json
 import os
@@ -27,18 +27,17 @@ from openemma.demo.world import World
 from openemma.geometry import T_from_pose, project_points, transform_points
 from openemma.kinematics import integrate
 from openemma.metrics import l2_errors
+from openemma.paths import cache_root
 
 SCENES = ("scene-0001", "scene-0002", "scene-0003", "scene-0004")
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    root = tmp_path_factory.mktemp("cache")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("OPENEMMA_CACHE", str(root))
-        start = time.perf_counter()
-        path = demo_dataroot()
-        yield {"root": root, "path": path, "build_s": time.perf_counter() - start}
+def cache():
+    """The shared build, timed: its build time where this process built it, else the time to reuse it."""
+    start = time.perf_counter()
+    path = demo_dataroot()
+    return {"root": cache_root(), "path": path, "build_s": time.perf_counter() - start}
 
 
 @pytest.fixture(scope="module")

@@ -63,6 +63,11 @@ class BackbonePanel:
         self.refresh()
 
     @property
+    def temperature_value(self) -> float:
+        """The decoding temperature of ordinary requests (0: greedy)."""
+        return float(self.temperature.value)
+
+    @property
     def info(self):
         return self.infos[self.choice.value]
 

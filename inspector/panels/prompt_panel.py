@@ -8,7 +8,8 @@ from typing import Callable
 
 import viser
 
-from openemma.planner import METHODS
+from openemma.evaluation.records import RunRecord
+from openemma.planner import METHODS, Method
 from openemma.prompts import PLACEHOLDER_HELP, PLACEHOLDERS, PROMPT_KEYS, STAGE1_KEYS, PromptError, PromptSet
 
 TITLES = {"system": "System", "scene_description": "Stage 1 · scene description",
@@ -61,6 +62,10 @@ class PromptPanel:
         self.upload.on_upload(lambda e: self._load(e.target.value.name, e.target.value.content))
         self.reset.on_click(lambda _: self.set_prompts(PromptSet.default()))
         self._update_mark()
+
+    @property
+    def method_name(self) -> Method:
+        return self.method.value
 
     def _edited(self, key: str) -> None:
         if self._suspend:
@@ -150,10 +155,10 @@ class Stage1Editor:
         gui.add_markdown("<small>Filled from the shown run; edit, then press **Run stage 2 only**.</small>")
         self.texts = {k: gui.add_text(TITLES[k].split("· ")[-1], "", multiline=True) for k in STAGE1_KEYS}
 
-    def fill(self, record: dict | None) -> None:
-        stages = (record or {}).get("stages") or {}
+    def fill(self, record: RunRecord | None) -> None:
+        stages = record.stages if record is not None else {}
         for key, text in self.texts.items():
-            text.value = (stages.get(key) or {}).get("output", "")
+            text.value = stages[key].output if key in stages else ""
 
     def values(self) -> dict[str, str]:
         return {k: t.value for k, t in self.texts.items()}

@@ -11,13 +11,15 @@ from typing import Callable
 
 import viser
 
+from ..controllers.recording import RecordingKind
+
 RESOLUTIONS = {"1280 x 720": (1280, 720), "1920 x 1080": (1920, 1080), "960 x 540": (960, 540)}
 
 
 class RecordPanel:
     """Buttons and options; `session` does the work (it knows the scene, runs and client)."""
 
-    def __init__(self, gui: viser.GuiApi, start: Callable[[str], None], out_dir: Path):
+    def __init__(self, gui: viser.GuiApi, start: Callable[[RecordingKind], None], out_dir: Path):
         self.out_dir = out_dir
         gui.add_markdown("<small>Outputs go to the recordings folder below and download to this browser.</small>")
         self.resolution = gui.add_dropdown("Resolution", list(RESOLUTIONS), initial_value="1280 x 720")
@@ -34,6 +36,10 @@ class RecordPanel:
         for button, kind in ((self.video, "video"), (self.screenshot, "screenshot"),
                              (self.camera_path, "camera_path"), (self.viser_file, "viser")):
             button.on_click(lambda _, kind=kind: start(kind))
+
+    @property
+    def fps_value(self) -> float:
+        return float(self.fps.value)
 
     @property
     def size_wh(self) -> tuple[int, int]:

@@ -9,8 +9,10 @@ from typing import Callable
 
 import viser
 
+from openemma.metrics import finite, format_m
+
 from ..offers import Offers
-from ..runs import Run
+from ..run_store import Run
 from ..untrusted import as_markdown
 
 MAX_LISTED = 300
@@ -20,20 +22,19 @@ NO_FILES = "(no results files found)"
 
 def badness(run: Run) -> float:
     """Sort key, worst first: unparsed and failed samples, then the highest L2 avg."""
-    r = run.record
-    l2 = r.get("l2") or {}
-    avg = l2.get("avg")
-    if avg is None or (isinstance(avg, float) and math.isnan(avg)):
+    l2 = run.record.l2
+    avg = finite(l2.get("avg"))
+    if avg is None:
         return math.inf
     return 1e6 + avg if l2.get("failed") else avg
 
 
 def row_label(run: Run, index_in_scene: int) -> str:
     r = run.record
-    l2 = r.get("l2") or {}
-    score = f"L2 {l2['avg']:.2f} m" if l2.get("avg") is not None else r.get("status", "?")
-    fail = " FAILED" if l2.get("failed") else ""
-    return f"{score}{fail} · {r['scene_name']} #{index_in_scene} · {r['backbone']} · {r['method']} · #{run.run_id}"
+    avg = format_m(r.l2.get("avg"))
+    score = r.status if avg == "–" else f"L2 {avg} m"
+    fail = " FAILED" if r.l2.get("failed") else ""
+    return f"{score}{fail} · {r.scene_name} #{index_in_scene} · {r.backbone} · {r.method} · #{run.run_id}"
 
 
 class ResultsFilePanel:

@@ -9,6 +9,8 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from openemma.evaluation.records import RunRecord
+from openemma.metrics import finite, format_m
 from openemma.planner import past_steps
 
 from ..untrusted import as_html, as_markdown
@@ -32,26 +34,22 @@ def _y_range(series, pad: float) -> tuple[float, float]:
     return (lo - margin, hi + margin)
 
 
-def _fmt(v) -> str:
-    return "–" if v is None else f"{v:.2f}"
-
-
-def metrics_html(runs: list[tuple[str, str, dict | None]]) -> str:
+def metrics_html(runs: list[tuple[str, str, RunRecord | None]]) -> str:
     """A table of L2 (both conventions) and failure flags for one or two (name, colour, record)."""
     rows = []
     for name, colour, rec in runs:
         if rec is None:
             continue
-        status_colour, status_text = STATUS_STYLE.get(rec.get("status"), ("#555", str(rec.get("status", "?"))))
-        for conv, key in (("ST-P3", "l2"), ("UniAD", "l2_uniad")):
-            l2 = rec.get(key) or {}
-            failed = l2.get("failed")
+        status_colour, status_text = STATUS_STYLE.get(rec.status, ("#555", str(rec.status)))
+        for conv, key in (("ST-P3", "stp3"), ("UniAD", "uniad")):
+            l2 = rec.l2_in(key)
+            failed = l2.get("failed") if finite(l2.get("1s")) is not None else None
             rows.append(
                 f"<tr><td style='color:{colour}'>■ {as_html(name)}</td><td>{conv}</td>"
-                + "".join(f"<td>{_fmt(l2.get(h))}</td>" for h in ("1s", "2s", "3s", "avg"))
+                + "".join(f"<td>{format_m(l2.get(h))}</td>" for h in ("1s", "2s", "3s", "avg"))
                 + f"<td>{'<b style=color:#c62828>FAILED</b>' if failed else 'ok' if failed is not None else '–'}</td>"
                 + (f"<td rowspan=2 style='color:{status_colour}'>{as_html(status_text)}"
-                   f"{' · %d retries' % rec['retries'] if rec.get('retries') else ''}</td>" if conv == "ST-P3" else "")
+                   f"{' · %d retries' % rec.retries if rec.retries else ''}</td>" if conv == "ST-P3" else "")
                 + "</tr>")
     if not rows:
         return ""
@@ -60,15 +58,15 @@ def metrics_html(runs: list[tuple[str, str, dict | None]]) -> str:
     return (f"<table style='font-size:0.8em;border-collapse:collapse;width:100%'>{head}{''.join(rows)}</table>")
 
 
-def spread_html(rec: dict | None) -> str:
+def spread_html(rec: RunRecord | None) -> str:
     """Self-consistency: how many samples parsed and how far apart their trajectories are."""
-    spread = (rec or {}).get("spread") or {}
+    spread = rec.spread if rec is not None else {}
     if not spread:
         return ""
     xy = spread.get("xy_m") or []
     at = {t: xy[i] for t, i in (("1 s", 1), ("3 s", 5), ("5 s", 9)) if i < len(xy)}
     cells = " · ".join(f"{t} {v:.2f} m" for t, v in at.items())
-    n = len((rec or {}).get("samples") or [])
+    n = len(rec.samples)
     return (f"<div style='font-size:0.8em'><b>Self-consistency:</b> median of {n} parsed samples "
             f"(faint lines); position spread (std) {cells}</div>")
 
@@ -88,9 +86,8 @@ def detection_html(q: dict | None) -> str:
             f"{f(q['mean_orientation_error_rad'], '{:.2f} rad')}</div>")
 
 
-def pairs_markdown(rec: dict) -> str:
-    pairs = rec.get("pairs") or []
-    gt_v, gt_k = rec.get("gt_future_speed_mps") or [], rec.get("gt_future_curvature_per_m") or []
+def pairs_markdown(rec: RunRecord) -> str:
+    pairs, gt_v, gt_k = rec.pairs, rec.gt_future_speed_mps, rec.gt_future_curvature_per_m
     if not pairs:
         return "_no pairs parsed_"
     lines = ["| t (s) | speed (m/s) | curvature (1/m) | GT speed | GT curvature |", "|---|---|---|---|---|"]
@@ -101,7 +98,7 @@ def pairs_markdown(rec: dict) -> str:
     return "\n".join(lines)
 
 
-def plot_series(rec: dict | None, motion_past_v, motion_past_k, gt_v, gt_k, compare: dict | None):
+def plot_series(rec: RunRecord | None, motion_past_v, motion_past_k, gt_v, gt_k, compare: RunRecord | None):
     """uPlot data over t = -5 .. 5 s: history, ground truth, prediction, comparison (NaN = no value)."""
     t = np.arange(-10, 11) * DT_S
     n_past = len(motion_past_v)
@@ -115,7 +112,7 @@ def plot_series(rec: dict | None, motion_past_v, motion_past_k, gt_v, gt_k, comp
     hist_v, hist_k = place(motion_past_v, 10 - n_past + 1), place(motion_past_k, 10 - n_past + 1)
     out = {"t": t, "hist_v": hist_v, "hist_k": hist_k, "gt_v": place(gt_v, 11), "gt_k": place(gt_k, 11)}
     for name, r in (("pred", rec), ("cmp", compare)):
-        pairs = np.asarray((r or {}).get("pairs") or np.zeros((0, 2)), float).reshape(-1, 2)
+        pairs = np.asarray(r.pairs if r is not None else [], float).reshape(-1, 2)
         out[f"{name}_v"], out[f"{name}_k"] = place(pairs[:, 0], 11), place(pairs[:, 1], 11)
     return out
 
@@ -148,7 +145,7 @@ class ResultsPanel:
                                   scales=X_SCALE,
                                   axes=(uplot.Axis(label="t (s)"), uplot.Axis()))
 
-    def show(self, view, rec: dict | None, compare: dict | None, running: str | None = None,
+    def show(self, view, rec: RunRecord | None, compare: RunRecord | None, running: str | None = None,
              detection_quality: dict | None = None) -> None:
         m = view.motion
         past_v, past_k = past_steps(m)
@@ -164,36 +161,34 @@ class ResultsPanel:
             self.header.content = "<i>No run for this keyframe with the current backbone, prompts and method.</i>"
         else:
             self.header.content = self._header(rec)
-        stages = (rec or {}).get("stages") or {}
+        stages = rec.stages if rec is not None else {}
         for key, md in self.stage_md.items():
             st = stages.get(key)
             if st is None:
-                md.content = "–" if rec is None or rec.get("method") != "zero-shot" or key == "trajectory" else \
+                md.content = "–" if rec is None or rec.method != "zero-shot" or key == "trajectory" else \
                     "_zero-shot: no stage 1_"
                 continue
-            note = " · _edited by hand_" if st.get("edited") else ""
+            note = " · _edited by hand_" if st.edited else ""
             warn = ""
-            if key == "trajectory" and st.get("status") not in (None, "complete"):
-                warn = f"\n\n> ⚠️ **{as_markdown(st.get('status'))}**: {as_markdown(st.get('message', ''))}"
-            output = as_markdown(st["output"]) if st.get("output") else "_(empty)_"
-            md.content = f"**{st.get('seconds', 0.0):.2f} s**{note}{warn}\n\n{output}"
+            if key == "trajectory" and st.status not in (None, "complete"):
+                warn = f"\n\n> ⚠️ **{as_markdown(st.status)}**: {as_markdown(st.message)}"
+            output = as_markdown(st.output) if st.output else "_(empty)_"
+            md.content = f"**{st.seconds:.2f} s**{note}{warn}\n\n{output}"
         self.pairs.content = pairs_markdown(rec) if rec else "–"
         self.spread.content = spread_html(rec)
         self.detection.content = detection_html(detection_quality)
 
     @staticmethod
-    def _header(rec: dict) -> str:
-        colour, text = STATUS_STYLE.get(rec.get("status"), ("#555", str(rec.get("status", "?"))))
-        msg = rec.get("message") or ""
-        intent = rec.get("intent")
-        prev = rec.get("previous_intent")
+    def _header(rec: RunRecord) -> str:
+        colour, text = STATUS_STYLE.get(rec.status, ("#555", str(rec.status)))
+        msg, intent, prev = rec.message, rec.intent, rec.previous_intent
         intent_html = ""
         if intent:
             arrow = f"<i>{as_html(str(prev)[:200])}</i> → " if prev else ""
             intent_html = f"<div style='font-size:0.85em'><b>Intent:</b> {arrow}{as_html(str(intent)[:300])}</div>"
-        return (f"<div style='font-size:0.9em'><b>{as_html(rec['backbone'])}</b> · {as_html(rec['method'])} · "
-                f"prompts {as_html(str(rec['prompt_hash'])[:8])} · {rec.get('seconds', 0.0):.1f} s · "
+        return (f"<div style='font-size:0.9em'><b>{as_html(rec.backbone)}</b> · {as_html(rec.method)} · "
+                f"prompts {as_html(rec.prompt_hash[:8])} · {rec.seconds:.1f} s · "
                 f"<span style='color:{colour}'><b>{as_html(text)}</b></span>"
                 + (f"<div style='color:{colour};font-size:0.85em'>{as_html(msg)}</div>"
-                   if rec.get("status") != "complete" else "")
+                   if rec.status != "complete" else "")
                 + f"</div>{intent_html}")

@@ -5,7 +5,7 @@ from typing import Callable
 
 import viser
 
-from ..runs import Run
+from ..run_store import Run
 
 NONE = "(none)"
 CURRENT = "(latest with current settings)"

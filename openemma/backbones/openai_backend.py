@@ -137,6 +137,10 @@ class OpenAICompatibleBackbone(Backbone):
     def _one(self, client: openai.OpenAI, key: str, messages: list[dict], request: GenerationRequest,
              cancel: threading.Event | None) -> Generation:
         t0 = time.perf_counter()
+        # Our retries, not the openai client's (built with max_retries=0, so they do not multiply): the client
+        # sleeps out its backoff and a Retry-After of up to 2 minutes in time.sleep, which neither the inspector's
+        # Cancel nor --sample-deadline can interrupt; here the wait is cancel.wait, honouring Retry-After up to
+        # max_backoff_s, and a waiting request gives its concurrency slot back to the others.
         for attempt in range(self.max_retries + 1):
             while not self._slots.acquire(timeout=0.1):
                 check_cancel(cancel)
@@ -164,6 +168,7 @@ class OpenAICompatibleBackbone(Backbone):
         key = self._api_key()
         urls: dict[int, str] = {}
         messages = [self._messages(r, urls) for r in requests]
+        # the client's own per-request timeout; its retries off, since _one retries
         with openai.OpenAI(api_key=key, base_url=self.url, timeout=self.timeout_s, max_retries=0) as client:
             pool = ThreadPoolExecutor(max_workers=min(self.max_concurrency, len(requests)))
             try:

@@ -1,4 +1,5 @@
-"""`openemma-eval`: Table 1 for any backbone over a nuScenes split, and `openemma-eval compare A B`.
+"""`openemma-eval`: Table 1 for any backbone over a nuScenes split (`run`, the default subcommand), and
+`openemma-eval compare A B`.
 
     openemma-eval --out runs/kinematic                                     # the demo dataset
     openemma-eval --dataroot /data/nuscenes --version v1.0-trainval --split val \\
@@ -11,18 +12,29 @@ from __future__ import annotations
 import dataclasses
 import sys
 from pathlib import Path
+from typing import Annotated, TypeVar
 
 import tyro
 
 from openemma.backbones import BACKBONES, BackboneError, load_backbone
 from openemma.evaluation.compare import compare, load_results
 from openemma.data import DatasetError, open_dataset
-from openemma.evaluation.runner import (ERRORS, RESULTS, ResultsFile, eligible_samples, identity, plan_within, run_samples,
-                       select_scenes, summary_markdown, unresolved_errors, write_summary)
+from openemma.evaluation.records import Experiment, RunKey, RunRecord
+from openemma.evaluation.results_file import ERRORS, RESULTS, ErrorsFile, ResultsFile
+from openemma.evaluation.runner import plan_within, run_samples
+from openemma.evaluation.samples import eligible_samples, select_scenes
+from openemma.evaluation.summary import summary_markdown, unresolved_errors, write_summary
 from openemma.planner import Planner
 from openemma.prompts import PromptError, PromptSet
 from openemma.evaluation.records import plan_record
 from openemma.planner.settings import RunSettings
+
+T = TypeVar("T")
+Flags = Annotated[T, tyro.conf.arg(name="")]  # a command's dataclass as its own flags: --out, not --args.out
+DESCRIPTION = ("Table 1 for any backbone over a nuScenes split (run, the default: openemma-eval --out DIR ...; "
+               "its flags: openemma-eval run --help), and the comparison of two runs (compare A B).")
+COMMANDS = tyro.extras.SubcommandApp()
+"""openemma-eval's subcommands: one more is one function taking `Flags[ItsArgs]`, under `@COMMANDS.command`."""
 
 
 @dataclasses.dataclass
@@ -63,7 +75,7 @@ class EvalArgs:
     detections: str = "none"
     """Fill {detections} from: none, gt (ground-truth boxes, an upper bound) or detector (YOLO + 3D lifting)."""
     detector_weights: Path | None = None
-    """YOLO weights for --detections detector (default: the synthetic demo weights in assets/detector)."""
+    """YOLO weights for --detections detector (default: the synthetic demo weights in openemma/assets/detector)."""
     n_samples: int = 1
     """Self-consistency: stage-2 answers per sample; the plan is their per-step median."""
     temperature: float = 0.7
@@ -95,16 +107,17 @@ def _backbone_options(args: EvalArgs) -> dict:
     return {k: v for k, v in opts.items() if v is not None}
 
 
-def carried_intent(ds, results: ResultsFile, ident: tuple, sample_token: str) -> str | None:
+def carried_intent(ds, results: ResultsFile, experiment: Experiment, sample_token: str) -> str | None:
     """The intent stored for the keyframe before this one (same experiment), to resume a carried chain."""
     scene = ds.sample_tokens(ds.scene_of(sample_token))
     i = scene.index(sample_token)
     if i == 0:
         return None
     prev = scene[i - 1]
+    key = RunKey(prev, experiment)
     for r in reversed(results.records):
-        if r["sample_token"] == prev and identity(r) == ident:
-            return r.get("intent")
+        if r.key == key:
+            return r.intent
     return None
 
 
@@ -119,7 +132,8 @@ def make_detector(weights: Path | None):
     return detect
 
 
-def run(args: EvalArgs) -> int:
+@COMMANDS.command(name="run", is_default=True, help=EvalArgs.__doc__)
+def run(args: Flags[EvalArgs]) -> int:
     if args.backbone not in BACKBONES:
         raise UsageError(f"unknown backbone {args.backbone!r}; choose one of: {', '.join(BACKBONES)}")
     ds = open_dataset(args.dataroot, args.version)
@@ -134,21 +148,20 @@ def run(args: EvalArgs) -> int:
         planner = Planner(backbone, prompts, args.method, retries=args.retries, **run_settings.planner_options())
         settings = run_settings.identity()
         detect = make_detector(args.detector_weights) if args.detections == "detector" else None
-        results, errors = ResultsFile(args.out / RESULTS), ResultsFile(args.out / ERRORS)
-        ident = identity({"backbone": backbone.name, "method": args.method, "prompt_hash": prompts.hash,
-                          "settings": settings})
+        results, errors = ResultsFile(args.out / RESULTS), ErrorsFile(args.out / ERRORS)
+        experiment = Experiment.of(backbone.name, args.method, prompts.hash, settings)
         print(f"{len(scenes)} scenes, {elig.n_keyframes} keyframes, {len(elig.samples)} eligible "
               f"(>= {args.min_past} past and >= {args.min_future} future keyframes), planning {len(samples)} "
               f"with {backbone.name} / {args.method} / prompts {prompts.hash}", flush=True)
 
-        def plan_group(group: list[tuple[str, str]]) -> list[dict]:
+        def plan_group(group: list[tuple[str, str]]) -> list[RunRecord]:
             built = [run_settings.plan_item(ds, token, backbone.uses_images, detect) for _, token in group]
             if not args.carry_intent:
                 plans = plan_within(planner, [it for it, _ in built], args.sample_deadline)
                 return [plan_record(token, scene, it.motion, plan, settings, **extra)
                         for (scene, token), (it, extra), plan in zip(group, built, plans)]
             records = []  # one scene in time order: each keyframe gets the previous one's intent
-            prev = carried_intent(ds, results, ident, group[0][1])
+            prev = carried_intent(ds, results, experiment, group[0][1])
             for (scene, token), (it, extra) in zip(group, built):
                 it.prev_intent = prev
                 plan = plan_within(planner, [it], args.sample_deadline)[0]
@@ -159,7 +172,7 @@ def run(args: EvalArgs) -> int:
         local = BACKBONES[args.backbone].backend == "transformers"
         group = args.batch_size or (8 if local else 1)
         workers = 1 if local else args.concurrency  # one model, one batch at a time
-        totals = run_samples(samples, plan_group, results, ident, workers, group, args.progress,
+        totals = run_samples(samples, plan_group, results, experiment, workers, group, args.progress,
                              by_scene=args.carry_intent, errors=errors)
         results.close()
         errors.close()
@@ -189,7 +202,8 @@ class CompareArgs:
     top: int = 10
 
 
-def compare_main(args: CompareArgs) -> int:
+@COMMANDS.command(name="compare", help=CompareArgs.__doc__)
+def compare_main(args: Flags[CompareArgs]) -> int:
     a, name_a = load_results(args.a, args.select_a)
     b, name_b = load_results(args.b, args.select_b)
     print(compare(a, b, name_a, name_b, args.convention).markdown(args.top))
@@ -197,12 +211,8 @@ def compare_main(args: CompareArgs) -> int:
 
 
 def main(argv: list[str] | None = None) -> None:
-    argv = sys.argv[1:] if argv is None else argv
-    try:
-        if argv[:1] == ["compare"]:
-            code = compare_main(tyro.cli(CompareArgs, args=argv[1:], prog="openemma-eval compare"))
-        else:
-            code = run(tyro.cli(EvalArgs, args=argv, prog="openemma-eval"))
+    try:  # no subcommand named: run (so today's `openemma-eval --out ...` lines keep working)
+        code = COMMANDS.cli(prog="openemma-eval", args=argv, description=DESCRIPTION)
     except UsageError as exc:
         print(f"openemma-eval: {exc}", file=sys.stderr)
         sys.exit(2)

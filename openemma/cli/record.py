@@ -23,7 +23,8 @@ from openemma.render.composition import Layout, compose
 from openemma.data import Dataset, DatasetError, open_dataset
 from openemma.planner import Planner
 from openemma.prompts import PromptError, PromptSet
-from openemma.evaluation.records import plan_record, read_jsonl
+from openemma.evaluation.records import RunRecord, plan_record
+from openemma.evaluation.results_file import read_records
 from openemma.render.video import VideoWriter
 
 
@@ -64,7 +65,7 @@ class RecordArgs:
     """Draw every annotated box on the camera image."""
 
 
-def stored_runs(args: RecordArgs, ds: Dataset) -> dict[str, dict]:
+def stored_runs(args: RecordArgs, ds: Dataset) -> dict[str, RunRecord]:
     """sample token -> record, from --results or the inspector's runs (latest wins)."""
     if args.results is not None:
         records, _ = load_results(args.results, args.select)
@@ -72,13 +73,13 @@ def stored_runs(args: RecordArgs, ds: Dataset) -> dict[str, dict]:
         path = inspector_runs_path(ds.dataroot, ds.version)
         if not path.is_file():
             raise FileNotFoundError(f"the inspector has stored no runs for this dataset yet ({path})")
-        records, _ = read_jsonl(path)
+        records, _ = read_records(path)
     else:
         return {}
-    return {r["sample_token"]: r for r in records}
+    return {r.sample_token: r for r in records}
 
 
-def records_for(ds: Dataset, tokens: list[str], runs: dict[str, dict], planner: Planner | None):
+def records_for(ds: Dataset, tokens: list[str], runs: dict[str, RunRecord], planner: Planner | None):
     for token in tokens:
         frame, motion = ds.frame(token), ds.ego_motion(token)
         record = runs.get(token)

@@ -11,7 +11,6 @@ any mismatch: a deleted or truncated file is noticed, not served.
 """
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
@@ -19,6 +18,8 @@ import shutil
 import sys
 import time
 from pathlib import Path
+
+from filelock import FileLock
 
 from openemma.demo.build import DEMO_SEED, VERSION, generate
 from openemma.paths import cache_root
@@ -81,33 +82,6 @@ def problems(root: Path, key: str) -> list[str]:
     return out
 
 
-@contextlib.contextmanager
-def _exclusive(lock_path: Path):
-    """An inter-process lock on a file, released when the process dies too."""
-    lock_path.parent.mkdir(parents=True, exist_ok=True)
-    with open(lock_path, "a+b") as fh:
-        if os.name == "nt":
-            import msvcrt
-            while True:
-                try:
-                    msvcrt.locking(fh.fileno(), msvcrt.LK_LOCK, 1)
-                    break
-                except OSError:  # LK_LOCK gives up after 10 s; keep waiting for the builder
-                    continue
-            try:
-                yield
-            finally:
-                fh.seek(0)
-                msvcrt.locking(fh.fileno(), msvcrt.LK_UNLCK, 1)
-        else:
-            import fcntl
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
-
-
 def demo_dataroot(seed: int = DEMO_SEED) -> str:
     """Path of the synthetic demo dataroot (nuScenes v1.0-mini), generated on first use (~30 s)."""
     root = cache_root()
@@ -115,7 +89,10 @@ def demo_dataroot(seed: int = DEMO_SEED) -> str:
     final = root / f"demo-{key}"
     if not problems(final, key):
         return str(final)
-    with _exclusive(root / f"demo-{key}.lock"):
+    root.mkdir(parents=True, exist_ok=True)  # filelock before 3.13 does not create the lock's folder
+    # the OS's lock (flock, msvcrt) through filelock: a builder that dies releases it; no timeout, as a
+    # waiting process is better off waiting for the build than starting its own
+    with FileLock(root / f"demo-{key}.lock"):
         found = problems(final, key)
         if not found:  # another process built it while we waited
             return str(final)

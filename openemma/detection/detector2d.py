@@ -16,10 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from openemma.detection.classes import to_nuscenes_category
+from openemma.paths import cache_root
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-DEMO_WEIGHTS = REPO_ROOT / "assets" / "detector" / "yolo11n_synthetic.pt"
-DEMO_CONF = 0.1  # chosen on the validation seed: >= 90% recall of unoccluded cars (assets/detector/README.md)
+# package data (openemma/assets/detector), a real file next to the code: ultralytics and torch need a path
+DEMO_WEIGHTS = Path(__file__).resolve().parents[1] / "assets" / "detector" / "yolo11n_synthetic.pt"
+DEMO_CONF = 0.1  # chosen on the validation seed: >= 90% recall of unoccluded cars (openemma/assets/detector/README.md)
 
 
 @dataclass
@@ -39,7 +40,7 @@ def ultralytics_offline():
     os.environ.setdefault("YOLO_OFFLINE", "1")
     os.environ.setdefault("YOLO_AUTOINSTALL", "0")
     os.environ.setdefault("YOLO_VERBOSE", "0")
-    os.environ.setdefault("YOLO_CONFIG_DIR", str(Path.home() / ".cache" / "openemma" / "ultralytics"))
+    os.environ.setdefault("YOLO_CONFIG_DIR", str(cache_root() / "ultralytics"))
     import matplotlib
     import ultralytics
     from ultralytics.utils import SETTINGS, USER_CONFIG_DIR
@@ -100,7 +101,7 @@ class Detector2D:
     def describe(self) -> str:
         """What the boxes come from, for labels in an app."""
         if Path(self.weights).resolve() == DEMO_WEIGHTS.resolve():
-            return "YOLO11n demo weights, trained on synthetic frames only (assets/detector)"
+            return "YOLO11n demo weights, trained on synthetic frames only (openemma/assets/detector)"
         return f"YOLO {Path(self.weights).name}"
 
     def detect(self, image_rgb: np.ndarray) -> list[Detection2D]:

@@ -14,9 +14,12 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+from nuscenes.utils.data_classes import Box
+from nuscenes.utils.geometry_utils import points_in_box
+from pyquaternion import Quaternion
 
 from openemma.data.frame import Box3D, Frame
-from openemma.geometry import box_corners, rot_z, transform_points
+from openemma.geometry import box_corners, transform_points
 from openemma.detection.detector2d import Detection2D
 from openemma.detection.dimensions import ClassDimensions
 from openemma.detection.orientation import (LidarInCamera, R_cam_box_from_yaw, alpha_from_yaw, fit_yaw_lidar, wrap_angle,
@@ -44,10 +47,13 @@ class LiftedBox:
 
 
 def points_inside(box: Box3D, points_ego: np.ndarray, margin_m: float = 0.3) -> int:
-    """How many points lie inside the box grown by margin_m on every side (LiDAR hits lie on its faces)."""
-    local = (np.asarray(points_ego)[:, :3] - box.center) @ rot_z(box.yaw)  # rows: R^T (p - c)
-    half = np.asarray(box.wlh)[[1, 0, 2]] / 2 + margin_m
-    return int((np.abs(local) <= half).all(axis=1).sum())
+    """How many points lie inside the box grown by margin_m on every side (LiDAR hits lie on its faces).
+
+    The devkit's `points_in_box` on a devkit Box of the grown size: its `wlh_factor` scales the size,
+    where a margin must be the same on every side whatever the box's size. Building the Box makes a call on
+    an object's few dozen points twice as slow as a hand-written test (0.06 vs 0.03 ms): 1% of `lift_boxes`."""
+    grown = Box(box.center, np.asarray(box.wlh, float) + 2 * margin_m, Quaternion(axis=(0.0, 0.0, 1.0), angle=box.yaw))
+    return int(points_in_box(grown, np.asarray(points_ego)[:, :3].T).sum())
 
 
 def prior_yaw(wlh) -> float:

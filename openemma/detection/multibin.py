@@ -35,7 +35,7 @@ INPUT_SIZE = 224
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 FORMAT = "openemma-multibin"
-DEMO_REGRESSOR = DEMO_WEIGHTS.parent / "multibin_synthetic.pt"  # trained on synthetic crops (assets/detector)
+DEMO_REGRESSOR = DEMO_WEIGHTS.parent / "multibin_synthetic.pt"  # trained on synthetic crops (openemma/assets/detector)
 
 
 def bin_centers(n_bins: int = 2) -> np.ndarray:

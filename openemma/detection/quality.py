@@ -11,8 +11,10 @@ traffic cones skipped, as nuScenes does).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
+from nuscenes.eval.common.utils import angle_diff, scale_iou
 from nuscenes.eval.detection.utils import category_to_detection_name
 
 from openemma.data.frame import Box3D
@@ -75,16 +77,15 @@ def _detection_class(category: str) -> str | None:
 
 
 def scale_error(wlh_a, wlh_b) -> float:
-    """1 - IoU of two sizes placed at the same centre with the same heading (nuScenes' ASE)."""
-    a, b = np.asarray(wlh_a, float), np.asarray(wlh_b, float)
-    inter = np.prod(np.minimum(a, b))
-    return float(1.0 - inter / (np.prod(a) + np.prod(b) - inter))
+    """1 - IoU of two sizes placed at the same centre with the same heading (nuScenes' ASE): the devkit's
+    `scale_iou`, which reads only the boxes' `.size` (so plain sizes need no EvalBox around them)."""
+    return float(1.0 - scale_iou(SimpleNamespace(size=wlh_a), SimpleNamespace(size=wlh_b)))
 
 
 def orientation_error(yaw_a: float, yaw_b: float, period: float = 2 * np.pi) -> float:
-    """Smallest absolute difference of two headings (rad) modulo `period`."""
-    d = (yaw_a - yaw_b) % period
-    return float(min(d, period - d))
+    """Smallest absolute difference of two headings (rad) modulo `period`: the devkit's `yaw_diff` on yaws we
+    already have (it takes quaternions only to get them)."""
+    return float(abs(angle_diff(yaw_a, yaw_b, period)))
 
 
 def match_detections(pred: list[Box3D], gt: list[Box3D], max_distance_m: float = 2.0) -> DetectionQuality:
@@ -97,7 +98,7 @@ def match_detections(pred: list[Box3D], gt: list[Box3D], max_distance_m: float =
     taken = np.zeros(len(gt), bool)
     for i in sorted(range(len(pred)), key=lambda k: -pred[k].score):
         p = pred[i]
-        dist = np.linalg.norm(gt_xy - p.center[:2], axis=1)
+        dist = np.linalg.norm(gt_xy - p.center[:2], axis=1)  # the devkit's center_distance, to every box at once
         pc = _detection_class(p.category)
         dist[taken | np.array([c != pc for c in gt_class])] = np.inf
         j = int(np.argmin(dist))

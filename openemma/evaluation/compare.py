@@ -9,25 +9,21 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
-from pathlib import Path
 
-from openemma.evaluation.runner import RESULTS, identity
-from openemma.evaluation.records import read_jsonl
+from openemma.evaluation.records import RunRecord
+from openemma.evaluation.results_file import read_records, results_path
+from openemma.metrics import Convention, finite
 
 TIE_M = 0.05  # differences below 5 cm count as unchanged
 
 
-def load_results(path, select: str | None = None) -> tuple[list[dict], str]:
+def load_results(path, select: str | None = None) -> tuple[list[RunRecord], str]:
     """Records of one experiment from a results file or folder; `select` picks among several by substring."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / RESULTS
-    if not path.is_file():
-        raise FileNotFoundError(f"no results file at {path}")
-    records, _ = read_jsonl(path)
-    groups: dict[str, list[dict]] = {}
+    path = results_path(path)
+    records, _ = read_records(path)
+    groups: dict[str, list[RunRecord]] = {}
     for r in records:
-        groups.setdefault(" · ".join(identity(r)), []).append(r)
+        groups.setdefault(r.experiment.label, []).append(r)
     names = [n for n in groups if select is None or select in n]
     if len(names) != 1:
         listing = "\n  ".join(f"{n} ({len(groups[n])} samples)" for n in groups)
@@ -36,12 +32,10 @@ def load_results(path, select: str | None = None) -> tuple[list[dict], str]:
     return groups[names[0]], names[0]
 
 
-def _score(rec: dict, key: str) -> float | None:
-    l2 = rec.get(key) or {}
-    v = l2.get("avg")
-    if v is None or (isinstance(v, float) and math.isnan(v)) or l2.get("failed"):
-        return None
-    return float(v)
+def _score(rec: RunRecord, convention: Convention) -> float | None:
+    """L2 avg of a sample that was scored and did not fail, else None."""
+    l2 = rec.l2_in(convention)
+    return None if l2.get("failed") else finite(l2.get("avg"))
 
 
 @dataclass
@@ -70,14 +64,13 @@ class Comparison:
         return "\n".join(lines) + "\n"
 
 
-def compare(a_records: list[dict], b_records: list[dict], name_a: str = "A", name_b: str = "B",
-            convention: str = "stp3") -> Comparison:
-    key = "l2" if convention == "stp3" else "l2_uniad"
-    a = {r["sample_token"]: r for r in a_records}
-    b = {r["sample_token"]: r for r in b_records}
+def compare(a_records: list[RunRecord], b_records: list[RunRecord], name_a: str = "A", name_b: str = "B",
+            convention: Convention = "stp3") -> Comparison:
+    a = {r.sample_token: r for r in a_records}
+    b = {r.sample_token: r for r in b_records}
     rows, counts, deltas = [], Counter(), []
-    for token in sorted(set(a) & set(b), key=lambda t: (a[t]["scene_name"], t)):
-        sa, sb = _score(a[token], key), _score(b[token], key)
+    for token in sorted(set(a) & set(b), key=lambda t: (a[t].scene_name, t)):
+        sa, sb = _score(a[token], convention), _score(b[token], convention)
         delta = None if sa is None or sb is None else sb - sa
         if delta is None:
             outcome = ("neither scored" if sa is None and sb is None else
@@ -86,7 +79,7 @@ def compare(a_records: list[dict], b_records: list[dict], name_a: str = "A", nam
             deltas.append(delta)
             outcome = "better" if delta < -TIE_M else "worse" if delta > TIE_M else "same"
         counts[outcome] += 1
-        rows.append({"sample_token": token, "scene_name": a[token]["scene_name"], "a": sa, "b": sb,
+        rows.append({"sample_token": token, "scene_name": a[token].scene_name, "a": sa, "b": sb,
                      "delta": delta, "outcome": outcome})
     mean = sum(deltas) / len(deltas) if deltas else math.nan
     return Comparison(name_a, name_b, rows, counts, mean, len(set(a) - set(b)), len(set(b) - set(a)))

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Literal, Mapping, Sequence, get_args
 
 import numpy as np
 
@@ -28,7 +28,8 @@ from openemma.planner.types import PlanItem, PlanResult, StageOutput
 from openemma.planner.values import detections_text, history_pairs, history_text, past_steps
 from openemma.prompts import STAGE1_KEYS, PromptSet
 
-METHODS = ("openemma", "zero-shot")
+Method = Literal["openemma", "zero-shot"]
+METHODS: tuple[Method, ...] = get_args(Method)
 TRAJECTORY = "trajectory"
 _RANK = {"complete": 3, "partial": 2, "invalid": 1, "none": 0}
 

@@ -8,18 +8,19 @@ default run keeps an empty identity.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Literal, get_args
 
 from openemma.data import Dataset
 from openemma.planner.types import PlanItem
 
-DETECTION_SOURCES = ("none", "gt", "detector")
+DetectionSource = Literal["none", "gt", "detector"]
+DETECTION_SOURCES: tuple[DetectionSource, ...] = get_args(DetectionSource)
 
 
 @dataclass(frozen=True)
 class RunSettings:
     n_images: int = 1  # keyframes sent as images, the current one last
-    detections: str = "none"  # source of {detections}: none, gt (ground truth, an upper bound), detector
+    detections: DetectionSource = "none"  # source of {detections}: none, gt (ground truth, an upper bound), detector
     n_samples: int = 1  # self-consistency: stage-2 answers whose per-step median is the plan
     temperature: float = 0.7  # their sampling temperature
     sample_stage1: bool = False  # sample stage 1 as many times too (one chain per answer)

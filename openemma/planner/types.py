@@ -6,6 +6,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from openemma.parsing import Status
+
 
 @dataclass
 class StageOutput:
@@ -17,7 +19,7 @@ class StageOutput:
     completion_tokens: int | None = None
     finish_reason: str | None = None
     edited: bool = False  # a stage-1 text the user supplied instead of the model's
-    status: str | None = None  # stage 2 only: the parse status of this output
+    status: Status | None = None  # stage 2 only: the parse status of this output
     message: str = ""
     cut_from_chars: int | None = None  # the output's length before it was cut to MAX_OUTPUT_CHARS
 
@@ -29,7 +31,7 @@ class PlanResult:
     prompt_hash: str
     stages: dict[str, StageOutput]
     pairs: list[tuple[float, float]]
-    status: str
+    status: Status
     message: str
     trajectory_xy: np.ndarray  # (<= n_future, 2) ego frame at t = dt .. ; empty when nothing parsed
     intent: str | None  # the stated driving intent, to carry to the next keyframe

@@ -15,6 +15,8 @@ import numpy as np
 from matplotlib import font_manager
 from PIL import Image, ImageDraw, ImageFont
 
+from openemma.evaluation.records import RunRecord
+from openemma.metrics import finite, format_m
 from openemma.render.bev import BevWindow, render_bev
 from openemma.render.drawing import COMPARE_RGB, GT_RGB, PAST_RGB, PRED_RGB, draw_front_overlays, scale_intrinsics
 
@@ -45,15 +47,14 @@ def _fit(image: np.ndarray, width: int, height: int) -> tuple[np.ndarray, float]
     return cv2.resize(image, size, interpolation=cv2.INTER_AREA), scale
 
 
-def _excerpt(record: dict | None, max_chars: int) -> str:
+def _excerpt(record: RunRecord | None, max_chars: int) -> str:
     """The start of the reasoning: the scene and critical objects (stage 1) or stage 2's own words."""
     if not record:
         return "No stored run for this keyframe."
-    stages = record.get("stages") or {}
     parts = []
     for key, label in (("critical_objects", "Critical objects"), ("scene_description", "Scene"),
                        ("trajectory", "Reasoning")):
-        text = ((stages.get(key) or {}).get("output") or "").strip()
+        text = record.stages[key].output.strip() if key in record.stages else ""
         if key == "trajectory":
             text = text.split("Final answer")[0].strip()
         if text:
@@ -62,20 +63,20 @@ def _excerpt(record: dict | None, max_chars: int) -> str:
     return text if len(text) <= max_chars else text[: max_chars - 1].rsplit(" ", 1)[0] + " …"
 
 
-def l2_text(record: dict | None) -> str:
+def l2_text(record: RunRecord | None) -> str:
     """The L2s of a record in one line; a horizon the prediction or the ground truth does not reach is '–'."""
-    l2 = (record or {}).get("l2") or {}
-    if l2.get("1s") is None:
-        return f"L2: – ({(record or {}).get('status', 'no run')})"
+    l2 = record.l2 if record is not None else {}
+    if finite(l2.get("1s")) is None:
+        return f"L2: – ({record.status if record is not None else 'no run'})"
 
     def m(key: str) -> str:
-        return "–" if l2.get(key) is None else f"{l2[key]:.2f} m"
+        return "–" if finite(l2.get(key)) is None else f"{format_m(l2[key])} m"
 
     fail = "  FAILED (>10 m at 1 s)" if l2.get("failed") else ""
     return f"L2 (ST-P3)  1 s {m('1s')}   2 s {m('2s')}   3 s {m('3s')}   avg {m('avg')}{fail}"
 
 
-def compose(frame, motion, record: dict | None = None, compare: dict | None = None, detections=(),
+def compose(frame, motion, record: RunRecord | None = None, compare: RunRecord | None = None, detections=(),
             layout: Layout = Layout(), title: str | None = None) -> np.ndarray:
     """HxWx3 uint8 RGB: camera (left), bird's-eye (right), text strip (bottom)."""
     W, H = layout.width_px, layout.height_px
@@ -85,8 +86,8 @@ def compose(frame, motion, record: dict | None = None, compare: dict | None = No
     top_h = H - strip_h
     bev_w = int(top_h * 0.85) if layout.bev else 0
     cam_w = W - bev_w
-    pred = np.asarray(record["trajectory_xy"], float).reshape(-1, 2) if record else None
-    cmp = np.asarray(compare["trajectory_xy"], float).reshape(-1, 2) if compare else None
+    pred = np.asarray(record.trajectory_xy, float).reshape(-1, 2) if record else None
+    cmp = np.asarray(compare.trajectory_xy, float).reshape(-1, 2) if compare else None
 
     try:
         image = frame.image_rgb
@@ -118,7 +119,7 @@ def compose(frame, motion, record: dict | None = None, compare: dict | None = No
     y = top_h + pad // 2
     head = title or f"{frame.scene_name} · keyframe {frame.index_in_scene}"
     if record:
-        head += f" · {record.get('backbone')} · {record.get('method')}"
+        head += f" · {record.backbone} · {record.method}"
     d.text((pad, y), head, font=font(big, True), fill=TEXT)
     x = W - pad
     for label, rgb in (("prediction", PRED_RGB), ("ground truth", GT_RGB), ("past", PAST_RGB)) + \
@@ -130,12 +131,12 @@ def compose(frame, motion, record: dict | None = None, compare: dict | None = No
         d.rectangle([x, y + 6, x + mid - 4, y + 6 + mid - 4], fill=rgb)
         x -= pad
     y += int(big * 1.5)
-    intent = ((record or {}).get("intent") or "").strip()
+    intent = ((record.intent if record is not None else None) or "").strip()
     if intent:
         d.text((pad, y), "Intent: " + " ".join(intent.split())[:160], font=font(mid, True), fill=(255, 210, 120))
         y += int(mid * 1.5)
-    d.text((pad, y), l2_text(record), font=font(mid), fill=(255, 120, 120) if (record or {}).get("l2", {}).get(
-        "failed") else TEXT)
+    failed = record is not None and record.l2.get("failed")
+    d.text((pad, y), l2_text(record), font=font(mid), fill=(255, 120, 120) if failed else TEXT)
     y += int(mid * 1.6)
     chars_per_line = int((W - 2 * pad) / (mid * 0.55))
     lines_left = max(1, (H - y - pad // 2) // int(mid * 1.35))

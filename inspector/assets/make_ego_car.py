@@ -1,8 +1,8 @@
-"""Builds assets/ego_car.glb: a low-poly model of nuScenes' ego car in the ego frame.
+"""Builds inspector/assets/ego_car.glb: a low-poly model of nuScenes' ego car in the ego frame.
 
 Renault Zoe proportions (4.08 m x 1.73 m x 1.56 m). The nuScenes ego frame has its origin at the
 centre of the rear axle on the ground, x forward, z up, so the body spans x = -0.85 .. 3.23 m.
-Run it again after changing a dimension:  python assets/make_ego_car.py
+Run it again after changing a dimension:  python inspector/assets/make_ego_car.py
 """
 from pathlib import Path
 

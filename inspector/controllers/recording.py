@@ -1,0 +1,99 @@
+"""The Record tab's four outputs for the scene on screen, one method each, in a worker thread.
+
+Files go to the recordings folder and download to the browser. Keyframes without a run with the
+current backbone, prompts and inputs are planned first when the panel asks for it.
+"""
+from __future__ import annotations
+
+import threading
+import traceback
+from pathlib import Path
+from typing import Literal
+
+from openemma.evaluation.records import RunRecord
+
+RecordingKind = Literal["video", "screenshot", "camera_path", "viser"]
+
+
+class Recording:
+    def __init__(self, session):
+        self.s = session
+
+    def start(self, kind: RecordingKind) -> None:
+        s = self.s
+        if s.view is None:
+            return
+        make = {"video": self.scene_video, "screenshot": self.screenshot, "camera_path": self.camera_path_video,
+                "viser": self.viser_file}[kind]
+        s.record_panel.set_busy(True)
+        threading.Thread(target=self._run, args=(make, s.view.frame.scene_name), daemon=True,
+                         name=f"record-{s.client.client_id}").start()
+
+    def _run(self, make, scene_name: str) -> None:
+        s, panel = self.s, self.s.record_panel
+        try:
+            files = make(scene_name)
+            for f in files:
+                s.client.send_file_download(f.name, f.read_bytes())
+            s.notify("Recorded", ", ".join(str(f) for f in files), False)
+            panel.status.content = "<small>" + "<br>".join(f"<code>{f}</code>" for f in files) + "</small>"
+        except Exception as exc:  # noqa: BLE001 - a failed recording is reported, nothing else changes
+            traceback.print_exc()
+            s.notify("Recording failed", f"{type(exc).__name__}: {exc}", True)
+        finally:
+            panel.set_busy(False)
+
+    def screenshot(self, scene_name: str) -> list[Path]:
+        from PIL import Image
+        w, h = self.s.record_panel.size_wh
+        out = self.s.record_panel.path(scene_name, ".png")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(self.s.client.get_render(h, w)[..., :3]).save(out)
+        return [out]
+
+    def scene_video(self, scene_name: str) -> list[Path]:
+        from openemma.render.composition import Layout, compose
+        from openemma.render.video import VideoWriter
+        s, panel = self.s, self.s.record_panel
+        w, h = panel.size_wh
+        records = self.scene_records(scene_name)
+        out = panel.path(scene_name, ".mp4")
+        tokens = s.app.dataset.sample_tokens(scene_name)
+        with VideoWriter(out, panel.fps_value, (w, h)) as video:
+            for i, token in enumerate(tokens):
+                view = s.app.frames.get(token)
+                video.write(compose(view.frame, view.motion, records.get(token), layout=Layout(w, h)))
+                panel.report(i + 1, len(tokens), "frames")
+        return [out]
+
+    def camera_path_video(self, scene_name: str) -> list[Path]:
+        from ..recording import camera_path_video
+        s, panel = self.s, self.s.record_panel
+        out = panel.path(scene_name, "-3d.mp4")
+        n = len(s.app.dataset.sample_tokens(scene_name))
+        camera_path_video(s.client, lambda i: s.show_keyframe(scene_name, i), n, out, panel.size_wh,
+                          panel.fps_value, lambda d, t: panel.report(d, t, "frames"), lambda: s.closed)
+        return [out]
+
+    def viser_file(self, scene_name: str) -> list[Path]:
+        from ..recording import export_html, record_viser
+        s, panel = self.s, self.s.record_panel
+        records = self.scene_records(scene_name)
+        out = record_viser(s.app.dataset, scene_name, records, panel.path(scene_name, ".viser"), panel.fps_value,
+                           on_progress=lambda d, t: panel.report(d, t, "keyframes"))
+        return [out, export_html(out, out.with_suffix(".html"))]
+
+    def scene_records(self, scene_name: str) -> dict[str, RunRecord]:
+        """The run of every keyframe of a scene with the current inputs, planning the missing ones if asked."""
+        s = self.s
+        prompts, method, settings = s.prompt_panel.prompts, s.prompt_panel.method_name, s.run_settings()
+        tokens = s.app.dataset.sample_tokens(scene_name)
+        records = {}
+        for i, token in enumerate(tokens):
+            run = s.lookup(s.run_key(token))
+            if run is None and s.record_panel.plan_missing.value:
+                run, _ = s.planning.plan(s.app.frames.get(token), prompts, method, settings)
+            if run is not None:
+                records[token] = run.record
+            s.record_panel.report(i + 1, len(tokens), "runs")
+        return records

@@ -1,0 +1,106 @@
+"""Table 1 from a results folder: one row per experiment and convention, written as JSON and markdown.
+
+Always recomputed from the files, never from memory.
+"""
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Iterable, Mapping
+
+from openemma.evaluation.records import Experiment, RunRecord, json_safe
+from openemma.evaluation.results_file import ERRORS, ErrorsFile
+from openemma.metrics import CONVENTIONS, finite, format_m, summarize
+
+SUMMARY_JSON = "summary.json"
+SUMMARY_MD = "summary.md"
+
+
+def unresolved_errors(records: list[RunRecord], errors: Iterable[dict]) -> dict[Experiment, dict[str, dict]]:
+    """Per experiment, the samples with an error line and no results line: sample token -> latest error line."""
+    done = {r.key for r in records}
+    failed: dict[Experiment, dict[str, dict]] = defaultdict(dict)
+    for e in errors:
+        key = ErrorsFile.key(e)
+        if key not in done:
+            failed[key.experiment][key.sample_token] = e
+    return dict(failed)
+
+
+def summary_rows(records: list[RunRecord], errors: Iterable[dict] = ()) -> list[dict]:
+    """One row per (experiment, convention) with the Table 1 columns and every count; an experiment
+    whose samples all failed with errors still gets its rows."""
+    failed = unresolved_errors(records, errors)
+    groups: dict[Experiment, list[RunRecord]] = defaultdict(list)
+    for r in records:
+        groups[r.experiment].append(r)
+    for ident in failed:
+        groups.setdefault(ident, [])
+    rows = []
+    for experiment, recs in sorted(groups.items()):
+        scored = [{"trajectory_xy": r.trajectory_xy, "gt_future_xy": r.gt_future_xy} for r in recs]
+        for conv in CONVENTIONS:
+            s = summarize(scored, conv)
+            unparsable = sum(1 for r in recs if r.status in ("none", "invalid"))
+            rows.append({**experiment.fields(), "convention": conv,
+                         "l2_1s": s.l2_1s, "l2_2s": s.l2_2s, "l2_3s": s.l2_3s, "l2_avg": s.l2_avg,
+                         "failure_rate": s.failure_rate, "n_samples": s.n_samples, "n_scored": s.n_scored,
+                         "n_failed": s.n_failed, "n_unparsed": s.n_unparsed, "n_unparsable_status": unparsable,
+                         "n_errors": len(failed.get(experiment, {}))})
+    return rows
+
+
+def _cell(v: float, pct: bool = False) -> str:
+    if pct:
+        return "–" if finite(v) is None else f"{100 * v:.1f}%"
+    return format_m(v)
+
+
+def _experiment(backbone: str, method: str, prompt_hash: str, settings: Mapping) -> list[str]:
+    """The cells that name an experiment in summary.md."""
+    return [method, backbone, prompt_hash[:8], ", ".join(f"{k}={v}" for k, v in settings.items()) or "–"]
+
+
+MAX_ERRORS_LISTED = 20  # per experiment in summary.md; errors.jsonl has them all
+
+
+def summary_markdown(rows: list[dict], errors: Mapping[Experiment, Mapping[str, dict]] | None = None) -> str:
+    """Table 1's layout, one table per metric convention; then the samples that failed with an error
+    (`errors` as `unresolved_errors` gives them)."""
+    out = []
+    for conv, title in (("stp3", "ST-P3 convention (the paper's: mean L2 up to t)"),
+                        ("uniad", "UniAD convention (L2 at t)")):
+        out += [f"### {title}", "",
+                "| Method | Backbone | Prompts | Settings | L2 1 s (m) | L2 2 s (m) | L2 3 s (m) | L2 avg (m) "
+                "| Failure rate | Samples | Failed | Unparsed | Errors |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            if r["convention"] != conv:
+                continue
+            names = _experiment(r["backbone"], r["method"], r["prompt_hash"], r["settings"])
+            out.append(f"| {' | '.join(names)} | {_cell(r['l2_1s'])} "
+                       f"| {_cell(r['l2_2s'])} | {_cell(r['l2_3s'])} | {_cell(r['l2_avg'])} "
+                       f"| {_cell(r['failure_rate'], True)} | {r['n_samples']} | {r['n_failed']} | {r['n_unparsed']} "
+                       f"| {r['n_errors']} |")
+        out.append("")
+    out.append("L2 is averaged over samples that were parsed, reach 3 s and did not fail; a sample fails when its "
+               "L2 at 1 s exceeds 10 m; failure rate = failed / scored; unparsed samples (no or invalid answer, "
+               "or shorter than 3 s) are counted on their own and enter no average. Errors: samples whose planning "
+               "failed with an error (listed below; they are not among the samples, and the next run retries them).")
+    for experiment, failed in sorted((errors or {}).items()):
+        names = _experiment(experiment.backbone, experiment.method, experiment.prompt_hash, experiment.settings)
+        out += ["", f"### Samples that failed with an error: {' / '.join(names)}", ""]
+        out += [f"- `{token}` ({e.get('scene_name')}): {' '.join(e['error'].split())}" for token, e in
+                list(failed.items())[:MAX_ERRORS_LISTED]]
+        if len(failed) > MAX_ERRORS_LISTED:
+            out.append(f"- ... and {len(failed) - MAX_ERRORS_LISTED} more in {ERRORS}")
+    return "\n".join(out) + "\n"
+
+
+def write_summary(out_dir: Path, records: list[RunRecord], errors: Iterable[dict] = ()) -> list[dict]:
+    errors = list(errors)
+    rows = summary_rows(records, errors)
+    (out_dir / SUMMARY_JSON).write_text(json.dumps(json_safe(rows), indent=1, allow_nan=False) + "\n")
+    (out_dir / SUMMARY_MD).write_text(summary_markdown(rows, unresolved_errors(records, errors)))
+    return rows
