@@ -84,6 +84,7 @@ class Session:
                                             hint="reuse the stage-1 texts of the Prompts tab, edited or not")
         self.cancel_button = gui.add_button("Cancel", icon=viser.Icon.PLAYER_STOP, color="red", disabled=True)
         self.progress = gui.add_progress_bar(0.0, visible=False)
+        self.run_blocked = gui.add_html("")
         self.run_status = gui.add_markdown("")
         self.run_button.on_click(lambda _: self.planning.start(stage2_only=False))
         self.stage2_button.on_click(lambda _: self.planning.start(stage2_only=True))
@@ -111,6 +112,7 @@ class Session:
                 self.results_file.list_files()
         with tabs.add_tab("Record", icon=viser.Icon.MOVIE):
             self.record_panel = RecordPanel(gui, self.recording.start, app.cache_dir / "recordings")
+            self.record_panel.cancel.on_click(lambda _: self.recording.cancel())
         self._backbone_seen = app.backbones.current
         app.backbones.on_change(self._backbone_changed)
 
@@ -209,6 +211,7 @@ class Session:
 
     def settings_changed(self) -> None:
         """Prompts or method changed: show the cached run of the new identity, if any."""
+        self.update_run_buttons()
         if self.view is not None:
             self.shown = self._current_run()
             self.redraw()
@@ -310,11 +313,20 @@ class Session:
 
     def set_running(self, running: bool) -> None:
         """Buttons and progress bar while a run is (or is no longer) in progress."""
-        self.run_button.disabled = self.stage2_button.disabled = running
         self.cancel_button.disabled = not running
         self.progress.visible = running
         if running:
             self.progress.value = 0.0
+        self.update_run_buttons(running)
+
+    def update_run_buttons(self, running: bool | None = None) -> None:
+        """Run is off while a run is in progress, or while a prompt on screen is invalid (with the reason)."""
+        running = self.job is not None if running is None else running
+        problem = self.prompt_panel.problem
+        self.run_button.disabled = self.stage2_button.disabled = running or problem is not None
+        self.run_blocked.content = "" if problem is None else (
+            f"<div style='font-size:0.8em;color:#c62828'>Run is off until the prompt is fixed: {as_html(problem)}"
+            "</div>")
 
     def report_run(self, text: str, progress: float | None = None, error: bool = False) -> None:
         style = " style='color:#c62828'" if error else ""

@@ -4,13 +4,14 @@ The paper integrates predicted speeds s_i (m/s) and curvatures k_i (1/m) at a fi
     theta_t = theta_0 + sum_{i<=t} k_i s_i dt
     x_t     = x_0     + sum_{i<=t} s_i cos(theta_i) dt,    y_t likewise with sin.
 Positions come out at t = dt, 2 dt, ..., T dt. Nothing is shifted by a step, so a perfect
-constant-speed prediction reproduces the ground truth exactly.
+constant-speed prediction reproduces the ground truth exactly. LightEMMA moves before it turns
+(x_t uses theta_{t-1}); its scores are only reproduced with its own order, so it is a method here.
 """
 from __future__ import annotations
 
 import numpy as np
 
-METHODS = ("paper", "trapezoid")
+METHODS = ("paper", "trapezoid", "lightemma")
 
 
 def integrate(speed_mps, curvature_per_m, dt_s: float = 0.5, method: str = "paper",
@@ -19,6 +20,8 @@ def integrate(speed_mps, curvature_per_m, dt_s: float = 0.5, method: str = "pape
     """Integrate T (speed, curvature) steps into (T, 2) positions at t = dt .. T*dt.
 
     method="paper": the paper's sums (above).
+    method="lightemma": the same sums with the heading updated after the position (LightEMMA's
+    `integrate_driving_commands`): x_t = x_{t-1} + s_t cos(theta_{t-1}) dt.
     method="trapezoid": the cumulative trapezoidal rule from t = 0, where the rates at t = 0 are
     `speed0_mps` / `curvature0_per_m` (default: the first predicted values).
     """
@@ -28,8 +31,9 @@ def integrate(speed_mps, curvature_per_m, dt_s: float = 0.5, method: str = "pape
         raise ValueError(f"speed ({speed.size}) and curvature ({curvature.size}) lengths differ")
     if speed.size == 0:
         return np.zeros((0, 2))
-    if method == "paper":
-        heading = heading0_rad + np.cumsum(curvature * speed * dt_s)
+    if method in ("paper", "lightemma"):
+        turned = np.cumsum(curvature * speed * dt_s)  # the paper turns, then moves; LightEMMA the reverse
+        heading = heading0_rad + (turned if method == "paper" else np.concatenate([[0.0], turned[:-1]]))
         dx = speed * np.cos(heading) * dt_s
         dy = speed * np.sin(heading) * dt_s
     elif method == "trapezoid":

@@ -6,19 +6,29 @@ lists, inside markdown code fences or bold text, with unicode minus signs and ex
 parser reads the text after the final answer marker ("Final answer", "Final prediction", or a line
 starting with "Answer:") when there is one, else the whole text, and:
 
-- drops a run of pairs that only repeats the history the prompt gave (the original code took the
-  first pairs it found, which were often the model restating its input);
+- drops a run of pairs that only repeats the history the prompt gave, when another candidate answer
+  is in the text (the original code took the first pairs it found, which were often the model
+  restating its input); an answer that is all the text holds is the answer even when it equals the
+  history: stopped at a red light, "stay stopped" after a stopped history is right;
 - prefers the last block of at least `n_future` adjacent pairs (the answer usually comes last);
-- rejects non-finite or physically absurd values instead of passing them on to integration.
+- refuses a list with numbers it cannot read where a pair belongs (`(3.7640.002)`, `(1.2.3, 0.1)`,
+  `(6.2+0.5, 0.0)`) instead of closing the gap, which would shift every later pair by a step;
+- rejects non-finite values, and keeps physically implausible ones (negative speed, speed or
+  |curvature| past the limits) as written, listing them in `ParseResult.implausible`: they are what
+  the model answered, and a score should see them.
 
-Status: "complete" (n_future pairs), "partial" (fewer), "none" (no answer found), "invalid"
-(an answer with values outside SPEED_RANGE_MPS / MAX_ABS_CURVATURE_PER_M, or not finite).
+Status: "complete" (n_future pairs), "partial" (fewer), "none" (no answer found), "invalid" (an
+answer with a value that is not finite or a pair that cannot be read as two numbers).
+
+On three LightEMMA runs on nuScenes (11,724 real answers, tests/test_parsing_real.py), every answer
+that Python's `ast.literal_eval` reads as pairs of numbers parses to exactly those pairs.
 
 Time is linear in the text, and only the first MAX_OUTPUT_CHARS characters are read, so that any
 text at all parses in milliseconds.
 """
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 import re
@@ -31,13 +41,18 @@ N_FUTURE = 10
 # parser reads no further either: even linear, the regex passes cost up to ~0.7 us per character on
 # some texts (0.3-0.7 s for a megabyte of pairs or brackets), so bounding the text bounds the time.
 MAX_OUTPUT_CHARS = 65536
-# 60 m/s is 216 km/h, far above any nuScenes drive; a car cannot reverse in this planner's output.
+# Plausible values; pairs outside are kept as written and listed in ParseResult.implausible.
+# 60 m/s is 216 km/h, far above any nuScenes drive; a car does not reverse in this planner's output
+# (models write small negative speeds when "reversing" to a stop).
 SPEED_RANGE_MPS = (0.0, 60.0)
 # 0.5 1/m is a 2 m turning radius, well inside what any road car can steer (about 0.2 1/m).
 MAX_ABS_CURVATURE_PER_M = 0.5
 # How far an echoed history value may be from the one given (the model may round it).
 HISTORY_TOLERANCE = (0.06, 0.0006)  # m/s, 1/m
 MIN_HISTORY_FOR_ECHO = 3  # shorter histories match real predictions by chance
+# How far beside an answer's pairs a number that no pair holds makes the list unreadable, and the
+# most text between two pairs taken as one garbled pair of their list (one is about 20 characters).
+JUNK_REACH = 48
 
 Status = Literal["complete", "partial", "none", "invalid"]
 STATUSES: tuple[Status, ...] = get_args(Status)
@@ -49,6 +64,9 @@ class ParseResult:
     status: Status
     message: str
     span: tuple[int, int] | None = field(default=None, compare=False)  # the answer's text[start:end]
+    # one line per value outside SPEED_RANGE_MPS / MAX_ABS_CURVATURE_PER_M, e.g. "pair 2: speed -0.1 m/s
+    # is below 0 m/s"; such pairs are in `pairs` as written, for a record or a summary to count
+    implausible: tuple[str, ...] = ()
 
 
 _MINUS = re.compile(r"[\u2212\u2012\u2013\u2014\uFE63\uFF0D](?=\s?[\d.])")
@@ -74,8 +92,16 @@ _NUM_RE = re.compile(_NUM, re.IGNORECASE)
 # the blank lines after it (quadratic: 80k blank lines took a minute).
 _MARKER = re.compile(r"final\s+(?:answer|prediction|output|trajectory)|^(?:[^\w\n]|_)*answer\s*[:：]",
                      re.IGNORECASE | re.MULTILINE)
-# What may stand between two pairs of one block: separators, brackets, bullets, list numbers.
+# What may stand between two pairs of one block: separators, brackets, bullets, list numbers; and the
+# same read backwards (on reversed text), to find where such a gap in front of a pair begins.
 _GAP = re.compile(r"(?:[\s,;\[\](){}|*\-•·\\]|\d{1,2}[.):](?!\d)|\band\b)*")
+_GAP_REVERSED = re.compile(r"(?:[\s,;\[\](){}|*\-•·\\]|(?<!\d)[.):]\d{1,2}|\bdna\b)*")
+# A number beside a pair that is another item of its list: past a comma, semicolon or bracket ("3\n[[5.0,
+# ..." is not), and not the number of a phrase ("[...] (3 pairs)", "(dt 0.5) [..."); the second is read
+# on reversed text.
+_OPENS_ITEM, _CLOSES_ITEM = frozenset(",;([{"), frozenset(",;)]}")
+_ITEM_NUMBER = re.compile(r"[+.]?\d[\d.]*+(?!\s*[^\W\d_])")
+_ITEM_NUMBER_REVERSED = re.compile(r"\d[\d.]*+[+-]?(?!\s*[^\W\d_])")
 
 
 def _blank(m: re.Match) -> str:
@@ -113,6 +139,11 @@ class _Found:
     end: int
     speed: float
     curvature: float
+    unreadable: bool = False  # numbers that no pair holds, where a pair of the list belongs
+
+
+def _unreadable(start: int, end: int) -> _Found:
+    return _Found(start, end, math.nan, math.nan, unreadable=True)
 
 
 def _pairs_in(text: str, pos: int = 0) -> list[_Found]:
@@ -143,50 +174,92 @@ def _same(run: list[_Found], history: list[tuple[float, float]]) -> bool:
         abs(f.speed - s) <= ts and abs(f.curvature - k) <= tk for f, (s, k) in zip(run, history))
 
 
+def _number_after(text: str, pos: int, stop: int) -> bool:
+    """Whether another item of the list, starting with a number, follows text[pos:] across separators
+    (before `stop`, within JUNK_REACH)."""
+    stop = min(stop, pos + JUNK_REACH)
+    end = _GAP.match(text, pos, stop).end()
+    return _ITEM_NUMBER.match(text, end, stop) is not None and not _OPENS_ITEM.isdisjoint(text[pos:end])
+
+
+def _number_before(text: str, pos: int, stop: int) -> bool:
+    """Whether another item of the list, ending with a number, comes before text[pos] across separators
+    (after `stop`, within JUNK_REACH)."""
+    back = text[max(stop, pos - JUNK_REACH):pos][::-1]
+    end = _GAP_REVERSED.match(back).end()
+    return _ITEM_NUMBER_REVERSED.match(back, end) is not None and not _CLOSES_ITEM.isdisjoint(back[:end])
+
+
 def _blocks(text: str, found: list[_Found]) -> list[list[_Found]]:
-    """Group pairs that only separators, brackets, bullets or list numbers keep apart."""
+    """Group pairs that only separators, brackets, bullets or list numbers keep apart.
+
+    Numbers between two pairs that no pair holds (a garbled pair of the list: `(1.2.3, 0.1)`) keep
+    the block together with an unreadable entry in their place, so later pairs keep their steps.
+    """
     blocks: list[list[_Found]] = []
     for f in found:
-        if blocks and _GAP.fullmatch(text, blocks[-1][-1].end, f.start):
+        last = blocks[-1][-1] if blocks else None
+        if last is not None and _GAP.fullmatch(text, last.end, f.start):
             blocks[-1].append(f)
+        elif (last is not None and f.start - last.end <= JUNK_REACH and _number_after(text, last.end, f.start)
+              and _number_before(text, f.start, last.end)):
+            blocks[-1] += [_unreadable(last.end, f.start), f]
         else:
             blocks.append([f])
     return blocks
 
 
-def _without_echo(blocks: list[list[_Found]], history: list[tuple[float, float]], n_future: int,
-                  after_marker: bool) -> tuple[list[list[_Found]] | None, str]:
-    """Blocks minus those repeating the history; None when the history is all there is.
+def _without_echo(blocks: list[list[_Found]], history: list[tuple[float, float]],
+                  n_future: int) -> tuple[list[list[_Found]], str]:
+    """Blocks minus the runs that only repeat the history, where another candidate answer remains.
 
-    A whole block equal to the history before the last block is an echo. A single block equal to
-    the history is an echo too, unless it follows the answer marker and has n_future pairs (then it is
-    the model's answer: constant motion). A history run glued to the front of a longer answer is
-    dropped only when n_future pairs remain.
+    A whole block equal to the history is dropped while other blocks remain. A history run glued to
+    the front of a longer block (the model restates its input, then answers in the same list) is
+    dropped only when n_future pairs of that block remain. An answer that is all the text holds stays,
+    even when it equals the history (a car that stays stopped, or keeps its speed).
     """
     n = len(history)
-    echoes = [b for b in blocks[:-1] if _same(b, history)]
-    if echoes:
-        return [b for b in blocks if not any(b is e for e in echoes)], f"; dropped {len(echoes)} repeat(s) of the history"
-    if len(blocks) == 1 and _same(blocks[0], history):
-        return (blocks, "") if after_marker and n == n_future else (None, "")
-    found = [f for b in blocks for f in b]
-    for i in range(len(found) - n - n_future + 1):
-        if _same(found[i:i + n], history):
-            kept = found[:i] + found[i + n:]
-            return [kept], f"; dropped {n} pairs repeating the history"
+    kept = [b for b in blocks if not _same(b, history)]
+    if kept and len(kept) < len(blocks):
+        return kept, f"; dropped {len(blocks) - len(kept)} repeat(s) of the history"
+    for j, b in enumerate(blocks):
+        if len(b) >= n + n_future and _same(b[:n], history):
+            return blocks[:j] + [b[n:]] + blocks[j + 1:], f"; dropped {n} pairs repeating the history"
     return blocks, ""
 
 
-def _check(pairs: list[_Found]) -> str | None:
+def _flanked(text: str, block: list[_Found], found: list[_Found], starts: list[int], lo: int) -> list[_Found]:
+    """`block` with an unreadable entry at either end that numbers no pair holds touch (`[(6.2+0.5, 0.0),
+    (6.7, 0.0), ...]`: the pairs after them would be a step early). `lo`: where the search for pairs began."""
+    i = bisect.bisect_left(starts, block[0].start)
+    stop = found[i - 1].end if i else lo
+    before = [_unreadable(max(stop, block[0].start - JUNK_REACH), block[0].start)] \
+        if _number_before(text, block[0].start, stop) else []
+    j = bisect.bisect_right(starts, block[-1].start)
+    stop = found[j].start if j < len(found) else len(text)
+    after = [_unreadable(block[-1].end, min(stop, block[-1].end + JUNK_REACH))] \
+        if _number_after(text, block[-1].end, stop) else []
+    return before + block + after
+
+
+def _check(text: str, pairs: list[_Found]) -> tuple[str | None, tuple[str, ...]]:
+    """Why the answer is invalid (a pair that cannot be read, or is not finite), else None; and the
+    implausible values of a valid one."""
     lo, hi = SPEED_RANGE_MPS
+    odd: list[str] = []
     for i, p in enumerate(pairs, 1):
+        if p.unreadable:
+            junk = text[p.start:p.end].strip(" \t\n,;")
+            return f"pair {i} cannot be read as two numbers: {junk[:40]!r}", ()
         if not (math.isfinite(p.speed) and math.isfinite(p.curvature)):
-            return f"pair {i} is not finite: ({p.speed}, {p.curvature})"
-        if not lo <= p.speed <= hi:
-            return f"pair {i}: speed {p.speed:g} m/s is outside {lo:g}..{hi:g} m/s"
+            return f"pair {i} is not finite: ({p.speed}, {p.curvature})", ()
+        if p.speed < lo:
+            odd.append(f"pair {i}: speed {p.speed:g} m/s is below {lo:g} m/s")
+        elif p.speed > hi:
+            odd.append(f"pair {i}: speed {p.speed:g} m/s is above {hi:g} m/s")
         if abs(p.curvature) > MAX_ABS_CURVATURE_PER_M:
-            return f"pair {i}: curvature {p.curvature:g} 1/m is beyond +-{MAX_ABS_CURVATURE_PER_M:g} 1/m"
-    return None
+            odd.append(f"pair {i}: curvature {p.curvature:g} 1/m is beyond +-{MAX_ABS_CURVATURE_PER_M:g} 1/m")
+    return None, tuple(odd)
 
 
 def parse_speed_curvature(text: str, history: Sequence[Sequence[float]] | None = None,
@@ -194,7 +267,8 @@ def parse_speed_curvature(text: str, history: Sequence[Sequence[float]] | None =
     """Read up to `n_future` (speed m/s, curvature 1/m) pairs from model output.
 
     `history`: the (speed, curvature) pairs the prompt showed the model, oldest first (any array-like:
-    a list of pairs, an (N, 2) numpy array); pairs that only repeat them are not taken as the answer.
+    a list of pairs, an (N, 2) numpy array); pairs that only repeat them are not taken as the answer
+    where the text holds another.
     Whatever the text, the result has a status; only a non-positive `n_future` raises (ValueError),
     since that is the caller's mistake, not the model's. Text past MAX_OUTPUT_CHARS is not read (the
     message says so).
@@ -218,33 +292,42 @@ def parse_speed_curvature(text: str, history: Sequence[Sequence[float]] | None =
 
 
 def _parse(norm: str, hist: list[tuple[float, float]], n_future: int) -> ParseResult:
-    found, where, markers = [], "in the text", list(_MARKER.finditer(norm))
+    found, where, lo, markers = [], "in the text", 0, list(_MARKER.finditer(norm))
     for m in reversed(markers[-3:]):  # the last marker that any pair follows
         found = _pairs_in(norm, m.end())
         if found:
-            where = f"after {m.group(0).strip()!r}"
+            where, lo = f"after {m.group(0).strip()!r}", m.end()
             break
-    after_marker = bool(found)
     if not found:
         found = _pairs_in(norm)
     if not found:
         return ParseResult([], "none", "no (speed, curvature) pairs found")
 
     blocks, note = _blocks(norm, found), ""
-    if len(hist) >= MIN_HISTORY_FOR_ECHO:
-        blocks, note = _without_echo(blocks, hist, n_future, after_marker)
-        if blocks is None:
-            return ParseResult([], "none", f"the only pairs ({len(hist)}) repeat the given history")
+    echo_rule = len(hist) >= MIN_HISTORY_FOR_ECHO
+    if echo_rule:
+        blocks, note = _without_echo(blocks, hist, n_future)
     long_blocks = [b for b in blocks if len(b) >= n_future]
-    chosen = long_blocks[-1] if long_blocks else [f for b in blocks for f in b]
-    if len(chosen) > n_future:
-        note += f"; kept the first {n_future} of {len(chosen)}"
-        chosen = chosen[:n_future]
+    used = long_blocks[-1:] or blocks
+    chosen, starts = [], [f.start for f in found]
+    for b in used:  # numbers past the n_future-th pair are not read
+        chosen += _flanked(norm, b, found, starts, lo)
+        if len(chosen) > n_future:
+            break
+    readable = sum(not f.unreadable for b in used for f in b)
+    if readable > n_future:
+        note += f"; kept the first {n_future} of {readable}"
+    chosen = chosen[:n_future]
     span = (chosen[0].start, chosen[-1].end)
 
-    problem = _check(chosen)
+    problem, implausible = _check(norm, chosen)
     if problem:
         return ParseResult([], "invalid", f"{problem} ({where})", span)
+    if echo_rule and _same(chosen, hist):
+        note += "; the same as the given history"
+    if implausible:
+        more = f" (and {len(implausible) - 1} more)" if len(implausible) > 1 else ""
+        note += f"; implausible: {implausible[0]}{more}"
     pairs = [(p.speed, p.curvature) for p in chosen]
     status = "complete" if len(pairs) == n_future else "partial"
-    return ParseResult(pairs, status, f"{len(pairs)} of {n_future} pairs {where}{note}", span)
+    return ParseResult(pairs, status, f"{len(pairs)} of {n_future} pairs {where}{note}", span, implausible)

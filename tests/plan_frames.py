@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from .dataroots import write_motion_dataroot
@@ -41,3 +42,16 @@ def write_planning_dataroot(root) -> Path:
     for i in range(len(SPEEDS) + 1):
         Image.fromarray(road_image(i)).save(cam / f"{i:03d}.jpg", quality=85)
     return root
+
+
+@pytest.fixture(scope="module")
+def ds(tmp_path_factory):
+    """The planning dataroot, opened once per test module."""
+    from openemma.data import open_dataset
+    return open_dataset(write_planning_dataroot(tmp_path_factory.mktemp("planning")))
+
+
+def at_keyframe(ds, i: int):
+    """(Frame, EgoMotion) of keyframe i of the planning scene."""
+    token = ds.sample_tokens("scene-test")[i]
+    return ds.frame(token), ds.ego_motion(token)

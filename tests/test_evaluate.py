@@ -15,6 +15,7 @@ from openemma.evaluation.compare import compare, load_results
 from openemma.backbones import BACKBONES
 from openemma.cli.eval import EvalArgs, main, run
 from openemma.evaluation.records import RunRecord
+from openemma.metrics import ALL_CONVENTIONS
 from openemma.evaluation.results_file import ERRORS, RESULTS, ResultsFile
 from openemma.evaluation.samples import eligible_samples, select_scenes
 from openemma.data import DatasetError, open_dataset
@@ -93,8 +94,8 @@ def test_zero_shot_is_another_row_in_the_same_folder(root, tmp_path):
     run(EvalArgs(out=out, dataroot=root, progress=False))
     run(EvalArgs(out=out, dataroot=root, progress=False, method="zero-shot"))
     rows = json.loads((out / "summary.json").read_text())
-    assert sorted({(r["method"], r["convention"]) for r in rows}) == [
-        ("openemma", "stp3"), ("openemma", "uniad"), ("zero-shot", "stp3"), ("zero-shot", "uniad")]
+    assert sorted({(r["method"], r["convention"]) for r in rows}) == sorted(
+        (m, c) for m in ("openemma", "zero-shot") for c in ALL_CONVENTIONS)  # a row per convention
     with pytest.raises(ValueError, match="several experiments match"):
         load_results(out)
     a, _ = load_results(out, "openemma")
@@ -284,9 +285,9 @@ def test_a_hanging_server_costs_a_sample_its_request_timeout_and_the_error_is_in
     assert len(errors) == 2 and len({e["sample_token"] for e in errors}) == 2
     assert all("did not answer within 0.2 s (2 tries)" in e["error"] and e["backbone"] == "test-model" for e in errors)
     rows = json.loads((out / "summary.json").read_text())
-    assert [(r["n_samples"], r["n_errors"]) for r in rows] == [(0, 2), (0, 2)]
+    assert [(r["n_samples"], r["n_errors"]) for r in rows] == [(0, 2)] * len(ALL_CONVENTIONS)
     md = (out / "summary.md").read_text()
-    assert "| Errors |" in md and "| 0 | 0 | 0 | 2 |" in md
+    assert "| Errors |" in md and "| 0 | 0 | 0 | 2 | 0 |" in md
     for e in errors:
         assert f"- `{e['sample_token']}` (scene-test): BackboneError: test-model: {chat_server.url} did not answer" in md
 
@@ -307,11 +308,31 @@ def test_the_sample_deadline_covers_every_stage_and_retry_and_the_run_goes_on(ro
     assert error["error"] == "DeadlineExceeded: no plan within the sample deadline of 1 s (all stages and retries)"
     done = _lines(out / RESULTS)
     assert len(done) == 2 and all(r["status"] == "complete" for r in done)  # the next samples were planned
-    (row, _) = json.loads((out / "summary.json").read_text())
+    (row, *_) = json.loads((out / "summary.json").read_text())
     assert (row["n_samples"], row["n_errors"]) == (2, 1)
     assert f"`{error['sample_token']}` (scene-test): DeadlineExceeded" in (out / "summary.md").read_text()
     # the next run retries the failed sample; its results line supersedes the error
     assert run(_api_args(root, out, chat_server, sample_deadline=5.0, limit=3)) == 0
-    (row, _) = json.loads((out / "summary.json").read_text())
+    (row, *_) = json.loads((out / "summary.json").read_text())
     assert (row["n_samples"], row["n_errors"]) == (3, 0)
     assert "### Samples that failed with an error" not in (out / "summary.md").read_text()
+
+
+def test_summary_has_a_row_per_convention_and_prints_the_chosen_ones(root, tmp_path, capsys):
+    out = tmp_path / "conv"
+    assert run(EvalArgs(out=out, dataroot=root, progress=False, limit=3, conventions=("lightemma",))) == 0
+    rows = {r["convention"]: r for r in json.loads((out / "summary.json").read_text())}
+    assert set(rows) == set(ALL_CONVENTIONS)
+    assert rows["lightemma"]["ade"] >= 0 and 0 <= rows["lightemma"]["miss_rate_2m"] <= 1
+    assert "ade" not in rows["stp3"] and rows["stp3"]["n_samples"] == 3
+    printed = capsys.readouterr().out
+    assert "LightEMMA convention" in printed and "ST-P3 convention" not in printed
+    md = (out / "summary.md").read_text()
+    assert all(t in md for t in ("ST-P3 convention", "UniAD convention", "LightEMMA convention",
+                                 "original OpenEMMA code's convention"))
+
+
+def test_the_printout_of_a_kinematic_run_has_no_nan(root, tmp_path, capsys):
+    assert run(EvalArgs(out=tmp_path / "k", dataroot=root, progress=False, limit=2)) == 0
+    out = capsys.readouterr().out
+    assert "nan" not in out.lower() and "no tokens generated (this backbone reports none)" in out

@@ -161,6 +161,23 @@ def test_record_button_produces_a_video_of_the_scene(page, app):
     assert n == len(app.dataset.sample_tokens(s.view.frame.scene_name))
     # every keyframe was planned with the kinematic baseline for the video, and is cached now
     assert all(app.runs.history(t) for t in app.dataset.sample_tokens(s.view.frame.scene_name))
+    # ... so the keyframe on screen shows its run, and the status line no longer says "running"
+    wait_until(lambda: s.shown is not None and s.shown.record.sample_token == s.view.frame.sample_token,
+               what="the run the recording planned for this keyframe")
+    assert "running" not in s.run_status.content
+    page.get_by_role("tab", name="Scene").click()
+
+
+def test_a_scene_video_can_be_cancelled(page, app):
+    s = session(app)
+    folder = app.cache_dir / "recordings"
+    before = set(folder.glob("*.mp4"))
+    page.get_by_role("tab", name="Record").click()
+    page.get_by_role("button", name="Record scene video (mp4)").click()
+    page.get_by_role("button", name="Cancel recording").click()
+    page.get_by_text("Recording cancelled").first.wait_for(timeout=60_000)
+    wait_until(lambda: not s.record_panel.video.disabled, what="the recording to stop")
+    assert set(folder.glob("*.mp4")) == before  # no partial file left
     page.get_by_role("tab", name="Scene").click()
 
 
@@ -339,3 +356,26 @@ def test_the_comparison_follows_to_the_next_keyframe(page, app):
     wait_until(lambda: s.compare is not None and s.compare is not first, what="the comparison to follow")
     assert s.compare.record.sample_token == s.view.frame.sample_token
     assert s.compare.record.experiment == first.record.experiment
+
+
+def test_an_invalid_prompt_turns_run_off_with_the_reason(page, app):
+    s = session(app)
+    page.get_by_role("tab", name="Prompts").click()
+    box = page.locator("textarea.mantine-Textarea-input").filter(has_text="Final answer").first
+    if not box.is_visible():
+        page.get_by_text("Stage 2 · trajectory").click()
+    box.fill(box.input_value() + "\nAlso consider {speed_limit}.")
+    box.blur()
+    wait_until(lambda: s.run_button.disabled and "speed_limit" in (s.prompt_panel.problem or ""),
+               what="Run to turn off")
+    page.get_by_text("Run is off until the prompt is fixed").first.wait_for(timeout=30_000)
+    assert page.get_by_role("button", name="Run", exact=True).is_disabled()
+    assert s.planning.start(stage2_only=False) is None  # a hand-made click is refused too
+    reset = page.get_by_role("button", name="Reset to default")
+    if not reset.is_visible():  # the folder may still be open from an earlier test
+        page.get_by_text("Prompt-set file").click()
+    reset.wait_for(state="visible")
+    time.sleep(1.0)
+    reset.click()
+    wait_until(lambda: not s.run_button.disabled and s.prompt_panel.problem is None, what="Run to turn on again")
+    page.get_by_role("tab", name="Scene").click()

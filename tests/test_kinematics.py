@@ -23,8 +23,20 @@ def test_paper_method_is_the_papers_sums():
         assert got[i] == pytest.approx([x, y], abs=1e-12)
 
 
+def test_lightemma_method_moves_before_it_turns():
+    s = np.array([5.0, 6.0, 7.0])
+    k = np.array([0.01, -0.02, 0.03])
+    got = integrate(s, k, 0.5, method="lightemma", x0_m=1.0, y0_m=-2.0, heading0_rad=0.2)
+    x, y, th = 1.0, -2.0, 0.2
+    for i in range(3):  # LightEMMA's integrate_driving_commands: position with the old heading, then turn
+        x += s[i] * np.cos(th) * 0.5
+        y += s[i] * np.sin(th) * 0.5
+        th += k[i] * s[i] * 0.5
+        assert got[i] == pytest.approx([x, y], abs=1e-12)
+
+
 def test_straight_constant_speed_is_exact_at_t_dt_to_T_dt():
-    for method in ("paper", "trapezoid"):
+    for method in ("paper", "trapezoid", "lightemma"):
         xy = integrate([10.0] * 10, [0.0] * 10, 0.5, method=method)
         assert xy.shape == (10, 2)
         np.testing.assert_allclose(xy[:, 0], 5.0 * np.arange(1, 11), atol=1e-12)
@@ -58,7 +70,7 @@ def test_left_turn_goes_to_positive_y():
     assert estimate_curvature(xy)[5] > 0
 
 
-@pytest.mark.parametrize("method", ["paper", "trapezoid"])
+@pytest.mark.parametrize("method", ["paper", "trapezoid", "lightemma"])
 @pytest.mark.parametrize("curvature", [0.08, -0.03, 0.0, 1e-4])
 def test_round_trip_recovers_curvature(curvature, method):
     xy = np.vstack([[0.0, 0.0], integrate([6.0] * 10, [curvature] * 10, method=method)])

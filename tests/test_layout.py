@@ -8,17 +8,18 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-# openemma's parts and the parts each may import (DESIGN.md, "Layout"). Leaves import nothing of ours.
+# openemma's parts and the parts each may import (DESIGN.md, "Layout"). Leaves import nothing of ours,
+# but metrics integrates pairs with kinematics to score them.
 ALLOWED = {
-    "paths": set(), "categories": set(), "geometry": set(), "kinematics": set(), "metrics": set(),
+    "paths": set(), "categories": set(), "geometry": set(), "kinematics": set(), "metrics": {"kinematics"},
     "parsing": set(), "prompts": set(), "backbones": set(),
     "data": {"geometry"},
     "demo": {"categories", "data", "geometry", "paths"},
     "detection": {"categories", "data", "geometry", "paths"},
     "planner": {"backbones", "data", "kinematics", "parsing", "prompts"},
-    "evaluation": {"backbones", "data", "metrics", "parsing", "planner", "detection", "paths"},
+    "evaluation": {"backbones", "data", "kinematics", "metrics", "parsing", "planner", "detection", "paths"},
     "render": {"data", "geometry", "metrics", "evaluation"},
-    "cli": {"backbones", "data", "detection", "evaluation", "paths", "planner", "prompts", "render"},
+    "cli": {"backbones", "data", "detection", "evaluation", "metrics", "paths", "planner", "prompts", "render"},
 }
 LAZY_ONLY = {("data", "demo")}  # allowed inside a function only: `import openemma.data` never loads the generator
 UI = ("viser", "inspector")  # openemma is a library: no UI code

@@ -18,21 +18,12 @@ from openemma.prompts import STAGE1_KEYS, PromptSet
 
 from .chat_server import chat_server  # noqa: F401  (fixture)
 from .dataroots import write_motion_dataroot
-from .plan_frames import CURVS, SPEEDS, write_planning_dataroot
+from .plan_frames import CURVS, SPEEDS, ds, write_planning_dataroot  # noqa: F401  (fixture)
+from .plan_frames import at_keyframe as _at
 from .tiny_vlms import build_tiny_vlm, tiny_vlm, tiny_vlm_root  # noqa: F401  (fixtures)
 
 KEY_ENV = "OPENEMMA_TEST_API_KEY"
 ANSWER = "Final answer: [" + ", ".join(f"[{6 + 0.2 * i:.1f}, 0.01]" for i in range(10)) + "]"
-
-
-@pytest.fixture(scope="module")
-def ds(tmp_path_factory):
-    return open_dataset(write_planning_dataroot(tmp_path_factory.mktemp("planning")))
-
-
-def _at(ds, i):
-    token = ds.sample_tokens("scene-test")[i]
-    return ds.frame(token), ds.ego_motion(token)
 
 
 class RecordingKinematic(KinematicBackbone):
@@ -149,7 +140,7 @@ def test_retries_only_until_the_answer_parses(ds, chat_server, monkeypatch):
 
 def test_the_best_try_is_kept_when_none_parses(ds, chat_server, monkeypatch):
     frame, motion = _at(ds, 12)
-    replies = iter(["no idea", "Final answer: [[5.0, 0.0], [5.0, 0.0], [5.0, 0.0]]", "Final answer: [[99, 0.0]]"])
+    replies = iter(["no idea", "Final answer: [[5.0, 0.0], [5.0, 0.0], [5.0, 0.0]]", "Final answer: [[nan, 0.0]]"])
     chat_server.reply = lambda body: "A scene." if _stage_of(body) == "stage1" else next(replies)
     r = Planner(_api(chat_server, monkeypatch), retries=2).plan(frame, motion)
     assert r.retries == 2 and [a.status for a in r.attempts] == ["none", "partial", "invalid"]
@@ -290,7 +281,8 @@ def test_a_one_image_backbone_gets_the_current_frame_and_a_note(ds, tiny_vlm_roo
 
 
 def test_bad_planner_options():
-    with pytest.raises(ValueError, match=r"unknown method 'few-shot'; choose one of \('openemma', 'zero-shot'\)"):
+    with pytest.raises(ValueError, match=r"unknown method 'few-shot'; choose one of "
+                                         r"\('openemma', 'zero-shot', 'lightemma'\)"):
         Planner(load_backbone(), method="few-shot")
     with pytest.raises(ValueError, match="retries must be >= 0"):
         Planner(load_backbone(), retries=-1)

@@ -5,7 +5,7 @@ import json
 import pytest
 import yaml
 
-from openemma.prompts import PLACEHOLDERS, PROMPT_KEYS, PromptError, PromptSet
+from openemma.prompts import LIGHTEMMA_KEYS, PLACEHOLDERS, PROMPT_KEYS, PromptError, PromptSet
 
 VALUES = dict(history="[[5.00, 0.0100]]", detections="none detected", n_future=10, dt_s="0.5", horizon_s="5",
               previous_intent="keep the lane", scene_description="S", critical_objects="C", driving_intent="I")
@@ -140,3 +140,32 @@ def test_file_errors_say_what_is_wrong(tmp_path):
     bad.write_text(yaml.safe_dump(data))
     with pytest.raises(PromptError, match=r"bad.yaml: prompt 'zero_shot': unknown placeholder \{speed_history\}"):
         PromptSet.load(bad)
+
+
+def test_the_lightemma_texts_chain_the_answers_and_ask_for_tuples():
+    p = PromptSet.default()
+    assert list(PROMPT_KEYS[-3:]) == list(LIGHTEMMA_KEYS)
+    assert "{scene_description}" in p.prompts["lightemma_intent"]
+    waypoints = p.prompts["lightemma_waypoints"]
+    assert "{scene_description}" in waypoints and "{driving_intent}" in waypoints
+    assert "driving_intent" not in PLACEHOLDERS["lightemma_intent"]  # call 2 comes before the intent exists
+    assert "scene_description" not in PLACEHOLDERS["lightemma_scene"]
+    text = p.render("lightemma_waypoints", **{**VALUES, "n_future": 6, "horizon_s": "3"})
+    assert "exactly 6 pairs as a Python list of tuples" in text and "m/s" in text and "1/m" in text
+    assert text.endswith("Final answer: [(v_1, k_1), (v_2, k_2), ..., (v_6, k_6)]")
+    assert "like this: S\n" in text and "What you decided to do: I\n" in text
+
+
+def test_a_set_saved_before_lightemma_loads_with_the_default_lightemma_texts(tmp_path):
+    p = PromptSet.default()
+    old = {k: v for k, v in p.prompts.items() if k not in LIGHTEMMA_KEYS}
+    old["trajectory"] += "\nBe brief."
+    path = tmp_path / "old.yaml"
+    path.write_text(yaml.safe_dump({"name": "old", "prompts": old}))
+    q = PromptSet.load(path)
+    assert q.changed_from_default() == ["trajectory"] and q.prompts["lightemma_scene"] == p.prompts["lightemma_scene"]
+    del old["zero_shot"]
+    path.write_text(yaml.safe_dump({"name": "old", "prompts": {**old, "lightemma_scene": "x"}}))
+    with pytest.raises(PromptError, match=r"missing prompts \['zero_shot', 'lightemma_intent', "
+                                          r"'lightemma_waypoints'\]"):
+        PromptSet.load(path)

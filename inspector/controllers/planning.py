@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 from openemma.backbones import Cancelled
 from openemma.evaluation.records import plan_record
-from openemma.planner import Planner
+from openemma.planner import METHOD_SPECS, Planner
 from openemma.planner.settings import RunSettings
 
 from ..backbone_manager import BackboneChanged, LoadedBackbone
@@ -43,11 +43,15 @@ class Planning:
         view = s.view
         if view is None:
             return None
-        method = s.prompt_panel.method_name
-        if stage2_only and method != "openemma":
-            s.notify("Nothing to reuse", "Method 'zero-shot' has no stage 1; pick 'openemma'.", True)
+        if s.prompt_panel.problem is not None:  # the button is off then; a hand-made message gets the reason
+            s.notify("Fix the prompt first", s.prompt_panel.problem, True)
             return None
-        stage1 = s.stage1_editor.values() if stage2_only else None
+        method = s.prompt_panel.method_name
+        reasoning = {st.name for st in METHOD_SPECS[method].reasoning}
+        if stage2_only and not reasoning:
+            s.notify("Nothing to reuse", f"Method '{method}' has no stage 1; pick 'openemma' or 'lightemma'.", True)
+            return None
+        stage1 = {k: v for k, v in s.stage1_editor.values().items() if k in reasoning} if stage2_only else None
         if stage2_only and not any(t.strip() for t in stage1.values()):
             s.notify("No stage-1 text", "Run the whole pipeline once, or type the stage-1 texts.", True)
             return None
@@ -69,7 +73,7 @@ class Planning:
     def _run(self, job: RunJob, view, prompts, method: str, stage1, settings: RunSettings,
              prev_intent: str | None) -> None:
         s = self.s
-        total = 4 if method == "openemma" and stage1 is None else 1
+        total = len(METHOD_SPECS[method].stages) if stage1 is None else 1
         done = []
 
         def on_stage(name, out) -> None:

@@ -10,6 +10,7 @@ import traceback
 from pathlib import Path
 from typing import Literal
 
+from openemma.backbones import Cancelled
 from openemma.evaluation.records import RunRecord
 
 RecordingKind = Literal["video", "screenshot", "camera_path", "viser"]
@@ -18,6 +19,14 @@ RecordingKind = Literal["video", "screenshot", "camera_path", "viser"]
 class Recording:
     def __init__(self, session):
         self.s = session
+        self._cancel = threading.Event()
+
+    def cancel(self) -> None:
+        self._cancel.set()
+
+    def _check(self) -> None:
+        if self._cancel.is_set() or self.s.closed:
+            raise Cancelled("recording cancelled")
 
     def start(self, kind: RecordingKind) -> None:
         s = self.s
@@ -25,6 +34,7 @@ class Recording:
             return
         make = {"video": self.scene_video, "screenshot": self.screenshot, "camera_path": self.camera_path_video,
                 "viser": self.viser_file}[kind]
+        self._cancel.clear()
         s.record_panel.set_busy(True)
         threading.Thread(target=self._run, args=(make, s.view.frame.scene_name), daemon=True,
                          name=f"record-{s.client.client_id}").start()
@@ -37,11 +47,16 @@ class Recording:
                 s.client.send_file_download(f.name, f.read_bytes())
             s.notify("Recorded", ", ".join(str(f) for f in files), False)
             panel.status.content = "<small>" + "<br>".join(f"<code>{f}</code>" for f in files) + "</small>"
+        except Cancelled:
+            panel.status.content = "<small>cancelled; nothing was written</small>"
+            s.notify("Recording cancelled", "No file was written; the runs planned so far are kept.", False)
         except Exception as exc:  # noqa: BLE001 - a failed recording is reported, nothing else changes
             traceback.print_exc()
             s.notify("Recording failed", f"{type(exc).__name__}: {exc}", True)
         finally:
             panel.set_busy(False)
+            s.report_run("")
+            s.settings_changed()  # the keyframe on screen shows the run the recording planned for it
 
     def screenshot(self, scene_name: str) -> list[Path]:
         from PIL import Image
@@ -59,11 +74,16 @@ class Recording:
         records = self.scene_records(scene_name)
         out = panel.path(scene_name, ".mp4")
         tokens = s.app.dataset.sample_tokens(scene_name)
-        with VideoWriter(out, panel.fps_value, (w, h)) as video:
-            for i, token in enumerate(tokens):
-                view = s.app.frames.get(token)
-                video.write(compose(view.frame, view.motion, records.get(token), layout=Layout(w, h)))
-                panel.report(i + 1, len(tokens), "frames")
+        try:
+            with VideoWriter(out, panel.fps_value, (w, h)) as video:
+                for i, token in enumerate(tokens):
+                    self._check()
+                    view = s.app.frames.get(token)
+                    video.write(compose(view.frame, view.motion, records.get(token), layout=Layout(w, h)))
+                    panel.report(i + 1, len(tokens), "frames")
+        except Cancelled:
+            out.unlink(missing_ok=True)
+            raise
         return [out]
 
     def camera_path_video(self, scene_name: str) -> list[Path]:
@@ -71,8 +91,16 @@ class Recording:
         s, panel = self.s, self.s.record_panel
         out = panel.path(scene_name, "-3d.mp4")
         n = len(s.app.dataset.sample_tokens(scene_name))
-        camera_path_video(s.client, lambda i: s.show_keyframe(scene_name, i), n, out, panel.size_wh,
-                          panel.fps_value, lambda d, t: panel.report(d, t, "frames"), lambda: s.closed)
+        here = s.timeline.scene_name, s.timeline.index
+        try:
+            camera_path_video(s.client, lambda i: s.show_keyframe(scene_name, i), n, out, panel.size_wh,
+                              panel.fps_value, lambda d, t: panel.report(d, t, "frames"),
+                              lambda: s.closed or self._cancel.is_set())
+        finally:
+            s.request_keyframe(*here)  # back where the user was
+        if self._cancel.is_set():
+            out.unlink(missing_ok=True)
+        self._check()
         return [out]
 
     def viser_file(self, scene_name: str) -> list[Path]:
@@ -90,6 +118,7 @@ class Recording:
         tokens = s.app.dataset.sample_tokens(scene_name)
         records = {}
         for i, token in enumerate(tokens):
+            self._check()
             run = s.lookup(s.run_key(token))
             if run is None and s.record_panel.plan_missing.value:
                 run, _ = s.planning.plan(s.app.frames.get(token), prompts, method, settings)

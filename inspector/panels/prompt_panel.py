@@ -9,13 +9,14 @@ from typing import Callable
 import viser
 
 from openemma.evaluation.records import RunRecord
-from openemma.planner import METHODS, Method
+from openemma.planner import METHOD_SPECS, METHODS, Method
 from openemma.prompts import PLACEHOLDER_HELP, PLACEHOLDERS, PROMPT_KEYS, STAGE1_KEYS, PromptError, PromptSet
 
 TITLES = {"system": "System", "scene_description": "Stage 1 · scene description",
           "critical_objects": "Stage 1 · critical objects", "driving_intent": "Stage 1 · driving intent",
           "driving_intent_update": "Stage 1 · intent (with previous intent)", "trajectory": "Stage 2 · trajectory",
-          "zero_shot": "Zero-shot"}
+          "zero_shot": "Zero-shot", "lightemma_scene": "LightEMMA · 1 scene",
+          "lightemma_intent": "LightEMMA · 2 intent", "lightemma_waypoints": "LightEMMA · 3 waypoints"}
 # A saved set's name: a plain file name (no folders, no leading dot), so saving writes only in save_dir.
 FILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 ._-]{0,99}")
 
@@ -30,7 +31,10 @@ def prompt_file_name(name: str) -> str:
 
 
 class PromptPanel:
-    """Keeps the last valid PromptSet in `prompts`; calls on_change() when it changes."""
+    """Keeps the last valid PromptSet in `prompts`; calls on_change() when it or its validity changes.
+
+    While an editor holds an invalid text, `problem` says which and why: the set sent to a model is
+    then not the one on screen, so the session refuses to run until it is fixed."""
 
     def __init__(self, gui: viser.GuiApi, on_change: Callable[[], None], notify: Callable[[str, str, bool], None],
                  save_dir: Path):
@@ -39,12 +43,15 @@ class PromptPanel:
         self._on_change, self.notify, self.save_dir = on_change, notify, save_dir
         self._suspend = False
         self.method = gui.add_dropdown("Method", list(METHODS), initial_value="openemma")
-        self.method.on_update(lambda _: on_change())
+        self.method.on_update(lambda _: self._method_changed())
         self.mark = gui.add_html("")
         self.editors: dict[str, viser.GuiTextHandle] = {}
         self.errors: dict[str, viser.GuiHtmlHandle] = {}
+        self._problems: dict[str, str] = {}  # prompt key -> why its editor's text is not valid
+        self.folders: dict[str, viser.GuiFolderHandle] = {}
         for key in PROMPT_KEYS:
-            with gui.add_folder(TITLES[key], expand_by_default=False):
+            with gui.add_folder(TITLES[key], expand_by_default=False) as folder:
+                self.folders[key] = folder
                 allowed = ", ".join(f"<code>{{{n}}}</code> {html.escape(PLACEHOLDER_HELP[n])}" for n in PLACEHOLDERS[key])
                 gui.add_html(f"<small>Placeholders: {allowed}</small>")
                 editor = gui.add_text(key, self.prompts.prompts[key], multiline=True)
@@ -62,10 +69,27 @@ class PromptPanel:
         self.upload.on_upload(lambda e: self._load(e.target.value.name, e.target.value.content))
         self.reset.on_click(lambda _: self.set_prompts(PromptSet.default()))
         self._update_mark()
+        self._show_method_editors()
+
+    def _show_method_editors(self) -> None:
+        """Only the prompts the chosen method sends (and the system prompt) are shown."""
+        used = {"system"} | {k for st in METHOD_SPECS[self.method_name].stages for k in (st.key, st.carried_key) if k}
+        for key, folder in self.folders.items():
+            folder.visible = key in used
+
+    def _method_changed(self) -> None:
+        self._show_method_editors()
+        self._on_change()
 
     @property
     def method_name(self) -> Method:
         return self.method.value
+
+    @property
+    def problem(self) -> str | None:
+        """Why the prompts on screen cannot be sent (the first invalid editor), or None."""
+        key = next(iter(self._problems), None)
+        return None if key is None else f"{TITLES[key]}: {self._problems[key]}"
 
     def _edited(self, key: str) -> None:
         if self._suspend:
@@ -74,8 +98,11 @@ class PromptPanel:
             new = self.prompts.replace(**{key: self.editors[key].value})
         except PromptError as exc:
             self.errors[key].content = f"<small style='color:#c62828'>⚠ {html.escape(str(exc))}</small>"
+            self._problems[key] = str(exc)
+            self._on_change()
             return
         self.errors[key].content = ""
+        self._problems.pop(key, None)
         self.prompts = new
         self._update_mark()
         self._on_change()
@@ -86,6 +113,7 @@ class PromptPanel:
             for key, editor in self.editors.items():
                 editor.value = prompts.prompts[key]
                 self.errors[key].content = ""
+            self._problems.clear()
         finally:
             self._suspend = False
         self.prompts = prompts

@@ -31,6 +31,7 @@ class RecordPanel:
         self.screenshot = gui.add_button("Save screenshot of the 3D view", icon=viser.Icon.CAMERA)
         self.camera_path = gui.add_button("3D camera-path video", icon=viser.Icon.VIDEO)
         self.viser_file = gui.add_button("3D recording (.viser + HTML)", icon=viser.Icon.PLAYER_RECORD)
+        self.cancel = gui.add_button("Cancel recording", icon=viser.Icon.PLAYER_STOP, color="red", visible=False)
         self.progress = gui.add_progress_bar(0.0, visible=False)
         self.status = gui.add_markdown(f"<small>Folder: <code>{out_dir}</code></small>")
         for button, kind in ((self.video, "video"), (self.screenshot, "screenshot"),
@@ -51,7 +52,7 @@ class RecordPanel:
     def set_busy(self, busy: bool) -> None:
         for b in (self.video, self.screenshot, self.camera_path, self.viser_file):
             b.disabled = busy
-        self.progress.visible = busy
+        self.progress.visible = self.cancel.visible = busy
         if busy:
             self.progress.value = 0.0
 

@@ -11,7 +11,7 @@ import viser.uplot as uplot
 
 from openemma.evaluation.records import RunRecord
 from openemma.metrics import finite, format_m
-from openemma.planner import past_steps
+from openemma.planner import METHOD_SPECS, past_steps
 
 from ..untrusted import as_html, as_markdown
 
@@ -165,8 +165,9 @@ class ResultsPanel:
         for key, md in self.stage_md.items():
             st = stages.get(key)
             if st is None:
-                md.content = "–" if rec is None or rec.method != "zero-shot" or key == "trajectory" else \
-                    "_zero-shot: no stage 1_"
+                spec = METHOD_SPECS.get(rec.method) if rec is not None else None
+                md.content = f"_{as_markdown(rec.method)}: no stage 1_" if spec and not spec.reasoning and \
+                    key != "trajectory" else "–"
                 continue
             note = " · _edited by hand_" if st.edited else ""
             warn = ""

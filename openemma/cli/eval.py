@@ -1,29 +1,31 @@
 """`openemma-eval`: Table 1 for any backbone over a nuScenes split (`run`, the default subcommand), and
-`openemma-eval compare A B`.
+`openemma-eval compare A B ...`, and `openemma-eval import lightemma DIR` (published runs of other frameworks).
 
     openemma-eval --out runs/kinematic                                     # the demo dataset
     openemma-eval --dataroot /data/nuscenes --version v1.0-trainval --split val \\
         --backbone openai-compatible --model Qwen/Qwen2-VL-7B-Instruct \\
         --base-url http://127.0.0.1:8000/v1 --concurrency 16 --out runs/qwen2vl
     openemma-eval compare runs/kinematic runs/qwen2vl
+    openemma-eval import lightemma ../shared/lightemma-runs --out runs/lightemma
 """
 from __future__ import annotations
 
 import dataclasses
 import sys
 from pathlib import Path
-from typing import Annotated, TypeVar
+from typing import Annotated, Literal, TypeVar
 
 import tyro
 
 from openemma.backbones import BACKBONES, BackboneError, load_backbone
-from openemma.evaluation.compare import compare, load_results
+from openemma.evaluation.compare import Baseline, compare_all, load_runs
 from openemma.data import DatasetError, open_dataset
 from openemma.evaluation.records import Experiment, RunKey, RunRecord
 from openemma.evaluation.results_file import ERRORS, RESULTS, ErrorsFile, ResultsFile
 from openemma.evaluation.runner import plan_within, run_samples
 from openemma.evaluation.samples import eligible_samples, select_scenes
-from openemma.evaluation.summary import summary_markdown, unresolved_errors, write_summary
+from openemma.evaluation.summary import DEFAULT_PRINTED, summary_markdown, unresolved_errors, write_summary
+from openemma.metrics import ConventionName
 from openemma.planner import Planner
 from openemma.prompts import PromptError, PromptSet
 from openemma.evaluation.records import plan_record
@@ -32,7 +34,7 @@ from openemma.planner.settings import RunSettings
 T = TypeVar("T")
 Flags = Annotated[T, tyro.conf.arg(name="")]  # a command's dataclass as its own flags: --out, not --args.out
 DESCRIPTION = ("Table 1 for any backbone over a nuScenes split (run, the default: openemma-eval --out DIR ...; "
-               "its flags: openemma-eval run --help), and the comparison of two runs (compare A B).")
+               "its flags: openemma-eval run --help), and the comparison of runs (compare A B ...).")
 COMMANDS = tyro.extras.SubcommandApp()
 """openemma-eval's subcommands: one more is one function taking `Flags[ItsArgs]`, under `@COMMANDS.command`."""
 
@@ -90,6 +92,11 @@ class EvalArgs:
     limit: int | None = None
     """Plan at most this many eligible samples (for a quick look)."""
     progress: bool = True
+    conventions: tuple[ConventionName, ...] = DEFAULT_PRINTED
+    """Conventions of the printed tables (summary.json and summary.md have every one): stp3, uniad, lightemma,
+    openemma-reference."""
+    implausible: Literal["score", "exclude"] = "score"
+    """Samples with implausible values (negative speed, ...): scored as written like every peer does, or excluded."""
 
 
 class UsageError(ValueError):
@@ -119,6 +126,13 @@ def carried_intent(ds, results: ResultsFile, experiment: Experiment, sample_toke
         if r.key == key:
             return r.intent
     return None
+
+
+def tokens_text(n_tokens: int, seconds: float) -> str:
+    """How much the model wrote, for people (the kinematic baseline writes no tokens: no rate, no NaN)."""
+    if n_tokens == 0 or seconds <= 0:
+        return "no tokens generated (this backbone reports none)"
+    return f"{n_tokens} tokens generated ({n_tokens / seconds:.1f} tokens/s)"
 
 
 def make_detector(weights: Path | None):
@@ -178,12 +192,12 @@ def run(args: Flags[EvalArgs]) -> int:
         errors.close()
     finally:
         backbone.close()
-    rows = write_summary(args.out, results.records, errors.records)
-    print(summary_markdown(rows, unresolved_errors(results.records, errors.records)))
+    rows = write_summary(args.out, results.records, errors.records, args.implausible == "exclude")
+    print(summary_markdown(rows, unresolved_errors(results.records, errors.records), args.conventions))
     stage = ", ".join(f"{k} {v:.1f} s" for k, v in totals.stage_seconds.items()) or "–"
     print(f"planned {totals.n_planned}, already done {totals.n_skipped_done}, errors {totals.n_errors}, "
           f"in {totals.wall_seconds:.1f} s; time per stage (summed): {stage}; "
-          f"{totals.completion_tokens} tokens generated ({totals.tokens_per_s:.1f} tokens/s)")
+          f"{tokens_text(totals.completion_tokens, totals.generate_seconds)}")
     for line in totals.errors[:5]:
         print(f"  error: {line}", file=sys.stderr)
     print(f"wrote {args.out / RESULTS}, {args.out / ERRORS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}")
@@ -192,21 +206,55 @@ def run(args: Flags[EvalArgs]) -> int:
 
 @dataclasses.dataclass
 class CompareArgs:
-    """Pair two evaluations by sample and report which samples got better or worse."""
-    a: tyro.conf.Positional[Path]
-    b: tyro.conf.Positional[Path]
-    select_a: str | None = None
-    """When A's file holds several experiments: a substring of the one to use."""
-    select_b: str | None = None
-    convention: str = "stp3"
+    """Score runs by the same rules, one row each, best first, then pair them frame by frame: better or worse."""
+    paths: tyro.conf.Positional[tuple[Path, ...]]
+    """Results files or folders; a file holding several experiments gives one run per experiment."""
+    select: str | None = None
+    """Keep only the experiments whose identity (backbone · method · prompts · settings) contains this."""
+    convention: ConventionName = "stp3"
+    common: bool = False
+    """Score every run only on the frames that every run parsed (LightEMMA's rule for a fair table)."""
+    baseline: Baseline | None = None
+    """kinematic: add the row of each frame's last history pair (speed, curvature) held over the horizon."""
     top: int = 10
+    """Most improved and most worsened frames listed per pair of runs."""
 
 
 @COMMANDS.command(name="compare", help=CompareArgs.__doc__)
 def compare_main(args: Flags[CompareArgs]) -> int:
-    a, name_a = load_results(args.a, args.select_a)
-    b, name_b = load_results(args.b, args.select_b)
-    print(compare(a, b, name_a, name_b, args.convention).markdown(args.top))
+    if not args.paths:
+        raise UsageError("compare needs at least one results file or folder")
+    runs = load_runs(args.paths, args.select, args.convention)
+    print(compare_all(runs, args.common, args.baseline).markdown(args.top))
+    return 0
+
+
+@dataclasses.dataclass
+class ImportArgs:
+    """Import published runs of another framework as results.jsonl and summary files, to score and browse here."""
+    format: tyro.conf.Positional[Literal["lightemma"]]
+    """The framework that wrote the run (lightemma: LightEMMA's output/scene-*.json)."""
+    path: tyro.conf.Positional[Path]
+    """One model's run folder, or a folder of them (one per model)."""
+    out: Path = Path("runs/imported")
+    """Output folder; importing again adds only frames not there yet."""
+    conventions: tuple[ConventionName, ...] = ("stp3", "uniad", "lightemma")
+    """Conventions of the printed tables (summary.json and summary.md have every one)."""
+    implausible: Literal["score", "exclude"] = "score"
+    """Frames with implausible values (negative speed, ...): scored as written like every peer does, or excluded."""
+
+
+@COMMANDS.command(name="import", help=ImportArgs.__doc__)
+def import_main(args: Flags[ImportArgs]) -> int:
+    from openemma.evaluation.lightemma import import_lightemma
+    imported = import_lightemma(args.path, args.out)
+    results = ResultsFile(args.out / RESULTS)
+    results.close()
+    rows = write_summary(args.out, results.records, exclude_implausible=args.implausible == "exclude")
+    print(summary_markdown(rows, conventions=args.conventions))
+    for model, n_frames, n_written in imported:
+        print(f"{model}: {n_frames} frames, {n_written} new records ({n_frames - n_written} already there)")
+    print(f"wrote {args.out / RESULTS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}")
     return 0
 
 

@@ -1,54 +1,163 @@
-"""Paired comparison of two evaluations: which samples got better, which got worse, by how much.
+"""Comparison of evaluations: one row per run, best first, then which frames got better or worse.
 
-Samples are paired by sample token. The per-sample score is L2 avg (ST-P3 by default); a sample
-without a score on one side (unparsed, or failed over 10 m) is reported in its own column, not
-averaged.
+A run is one experiment of one results file (a file holding several experiments gives several
+runs). A frame's score is `metrics.score` in the chosen convention, as the record stores it, or
+from its pairs for a record older than the convention. A run *parsed* a frame when that score
+reaches 3 s; with `common`, every run is scored only on the frames that every run parsed
+(LightEMMA's rule for a fair table). The kinematic baseline holds each frame's last history pair
+(speed, curvature) over the convention's horizon, from the frame's own record.
+
+Frame by frame, runs are paired by sample token; the per-frame score is L2 avg, and a frame
+without one on a side (unparsed, or failed over 10 m where the convention leaves failures out of
+its means) is counted on its own, not averaged. Frames are named "scene #index (token prefix)":
+the keyframe index the record stores (`frame_index`, as imports have it), else the frame's place
+among its scene's records in the file (time order for a run planned at --concurrency 1).
 """
 from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Literal
 
-from openemma.evaluation.records import RunRecord
+from openemma.evaluation.records import Experiment, RunRecord
 from openemma.evaluation.results_file import read_records, results_path
-from openemma.metrics import Convention, finite
+from openemma.metrics import (CONVENTIONS_BY_NAME, ConventionName, ScoreSummary, finite, format_m, score,
+                              summarize_scores)
 
 TIE_M = 0.05  # differences below 5 cm count as unchanged
+Baseline = Literal["kinematic"]
+KINEMATIC_NAME = "kinematic baseline (last history pair held)"
+
+
+def _experiments(path, select: str | None) -> tuple[Path, list[tuple[Experiment, list[RunRecord]]]]:
+    """The experiments of a results file or folder, in file order, those whose label contains `select`."""
+    path = results_path(path)
+    groups: dict[Experiment, list[RunRecord]] = {}
+    for r in read_records(path)[0]:
+        groups.setdefault(r.experiment, []).append(r)
+    chosen = [(e, recs) for e, recs in groups.items() if select is None or select in e.label]
+    if not chosen:
+        listing = "\n  ".join(f"{e.label} ({len(recs)} samples)" for e, recs in groups.items())
+        raise ValueError(f"{path}: no experiment matches {select!r}; pick one with a substring of:\n  {listing}")
+    return path, chosen
 
 
 def load_results(path, select: str | None = None) -> tuple[list[RunRecord], str]:
     """Records of one experiment from a results file or folder; `select` picks among several by substring."""
-    path = results_path(path)
-    records, _ = read_records(path)
-    groups: dict[str, list[RunRecord]] = {}
+    path, chosen = _experiments(path, select)
+    if len(chosen) != 1:
+        listing = "\n  ".join(f"{e.label} ({len(recs)} samples)" for e, recs in chosen)
+        raise ValueError(f"{path}: several experiments match {select!r}; pick one with a substring of:\n  {listing}")
+    experiment, records = chosen[0]
+    return records, experiment.label
+
+
+def frame_score(rec: RunRecord, convention: ConventionName) -> dict:
+    """The frame's `metrics.score` in a convention: as stored, or from its pairs."""
+    return rec.l2_by_convention.get(convention) or score(rec.pairs, rec.gt_future_xy, convention)
+
+
+def kinematic_score(rec: RunRecord, convention: ConventionName) -> dict:
+    """The frame scored as if the car held its last history pair over the convention's horizon ({} without one)."""
+    if not rec.past_speed_mps or not rec.past_curvature_per_m:
+        return {}
+    held = [(rec.past_speed_mps[-1], rec.past_curvature_per_m[-1])] * CONVENTIONS_BY_NAME[convention].horizon_steps
+    return score(held, rec.gt_future_xy, convention)
+
+
+def frame_names(records: list[RunRecord]) -> dict[str, str]:
+    """sample token -> "scene-0003 #12 (c0be823a)" (see the module's docstring for the index)."""
+    placed: Counter = Counter()
+    names: dict[str, str] = {}
     for r in records:
-        groups.setdefault(r.experiment.label, []).append(r)
-    names = [n for n in groups if select is None or select in n]
-    if len(names) != 1:
-        listing = "\n  ".join(f"{n} ({len(groups[n])} samples)" for n in groups)
-        what = "no experiment matches" if not names else "several experiments match"
-        raise ValueError(f"{path}: {what} {select!r}; pick one with a substring of:\n  {listing}")
-    return groups[names[0]], names[0]
+        if r.sample_token in names:
+            continue
+        index = r.extra.get("frame_index")
+        names[r.sample_token] = (f"{r.scene_name} #{index if isinstance(index, int) else placed[r.scene_name]} "
+                                 f"({r.sample_token[:8]})")
+        placed[r.scene_name] += 1
+    return names
 
 
-def _score(rec: RunRecord, convention: Convention) -> float | None:
-    """L2 avg of a sample that was scored and did not fail, else None."""
-    l2 = rec.l2_in(convention)
-    return None if l2.get("failed") else finite(l2.get("avg"))
+@dataclass
+class Run:
+    """One row of a comparison: its records by sample token, and each one's score in one convention."""
+    name: str
+    records: dict[str, RunRecord]
+    scores: dict[str, dict]
+    frames: dict[str, str]  # sample token -> the frame's name
+    convention: ConventionName
+
+    @classmethod
+    def of(cls, name: str, records: list[RunRecord], convention: ConventionName) -> Run:
+        by_token = {r.sample_token: r for r in records}
+        return cls(name, by_token, {t: frame_score(r, convention) for t, r in by_token.items()},
+                   frame_names(records), convention)
+
+    def parsed(self) -> set[str]:
+        """The frames whose score reaches 3 s."""
+        return {t for t, s in self.scores.items() if all(finite(s.get(k)) is not None for k in ("1s", "2s", "3s"))}
+
+    def only(self, tokens: set[str]) -> Run:
+        """The run on these frames alone."""
+        return replace(self, records={t: r for t, r in self.records.items() if t in tokens},
+                       scores={t: s for t, s in self.scores.items() if t in tokens})
+
+    def value(self, token: str) -> float | None:
+        """The frame's L2 avg where the convention's means count it, else None."""
+        s = self.scores[token]
+        return None if s.get("failed") and CONVENTIONS_BY_NAME[self.convention].excludes_failures \
+            else finite(s.get("avg"))
+
+
+def _names(sources: list[tuple[Path, Experiment]]) -> list[str]:
+    """Row names, as short as tells the runs apart: backbone · method [· settings] [· prompts] [· file]."""
+    def name(path: Path, e: Experiment, detail: int) -> str:
+        parts = [e.backbone, e.method] + ([", ".join(f"{k}={v}" for k, v in e.settings.items())] if e.settings else [])
+        return " · ".join(parts + [e.prompt_hash[:8], str(path)][:detail])
+    for detail in range(3):
+        names = [name(p, e, detail) for p, e in sources]
+        if len(set(names)) == len(names):
+            return names
+    return [f"{n} [{i}]" for i, n in enumerate(names, 1)]  # the same file given twice
+
+
+def load_runs(paths, select: str | None = None, convention: ConventionName = "stp3") -> list[Run]:
+    """One run per experiment of each results file or folder (those whose label contains `select`), in order."""
+    sources = []
+    for p in paths:
+        path, chosen = _experiments(p, select)
+        sources += [(path, e, recs) for e, recs in chosen]
+    names = _names([(path, e) for path, e, _ in sources])
+    return [Run.of(n, recs, convention) for n, (_, _, recs) in zip(names, sources)]
+
+
+def kinematic_baseline(runs: list[Run]) -> Run:
+    """The kinematic baseline on every frame of the runs, from each frame's record in the first run holding it."""
+    records: dict[str, RunRecord] = {}
+    for run in runs:
+        for t, r in run.records.items():
+            records.setdefault(t, r)
+    convention = runs[0].convention
+    return Run(KINEMATIC_NAME, records, {t: kinematic_score(r, convention) for t, r in records.items()},
+               {t: n for run in reversed(runs) for t, n in run.frames.items()}, convention)
 
 
 @dataclass
 class Comparison:
+    """Two runs paired frame by frame."""
     name_a: str
     name_b: str
-    rows: list[dict]  # per paired sample: token, scene, a, b, delta (b - a) or None, outcome
+    rows: list[dict]  # per paired sample: token, scene, frame (its name), a, b, delta (b - a) or None, outcome
     counts: Counter
     mean_delta: float
     unpaired_a: int
     unpaired_b: int
 
     def markdown(self, top: int = 10) -> str:
+        """Counts per outcome, then the most improved and most worsened frames (only those beyond TIE_M)."""
         c = self.counts
         lines = [f"A: {self.name_a}", f"B: {self.name_b}", "",
                  f"paired samples: {len(self.rows)} (only in A: {self.unpaired_a}, only in B: {self.unpaired_b})",
@@ -57,20 +166,22 @@ class Comparison:
         lines += [f"| {k} | {c.get(k, 0)} |" for k in ("better", "worse", "same", "only A scored", "only B scored",
                                                          "neither scored")]
         scored = sorted((r for r in self.rows if r["delta"] is not None), key=lambda r: r["delta"])
-        for title, subset in (("most improved", scored[:top]), ("most worsened", scored[::-1][:top])):
-            lines += ["", f"{title}:", "", "| sample | scene | A (m) | B (m) | B - A (m) |", "|---|---|---|---|---|"]
-            lines += [f"| {r['sample_token'][:12]} | {r['scene_name']} | {r['a']:.2f} | {r['b']:.2f} | "
-                      f"{r['delta']:+.2f} |" for r in subset]
+        for title, subset in ((f"most improved (B better by over {TIE_M:.2f} m)",
+                               [r for r in scored if r["outcome"] == "better"][:top]),
+                              (f"most worsened (B worse by over {TIE_M:.2f} m)",
+                               [r for r in scored[::-1] if r["outcome"] == "worse"][:top])):
+            if not subset:
+                continue
+            lines += ["", f"{title}:", "", "| frame | A (m) | B (m) | B - A (m) |", "|---|---|---|---|"]
+            lines += [f"| {r['frame']} | {r['a']:.2f} | {r['b']:.2f} | {r['delta']:+.2f} |" for r in subset]
         return "\n".join(lines) + "\n"
 
 
-def compare(a_records: list[RunRecord], b_records: list[RunRecord], name_a: str = "A", name_b: str = "B",
-            convention: Convention = "stp3") -> Comparison:
-    a = {r.sample_token: r for r in a_records}
-    b = {r.sample_token: r for r in b_records}
+def compare_runs(a: Run, b: Run) -> Comparison:
+    """Pair two runs frame by frame (B - A of L2 avg; below TIE_M is "same")."""
     rows, counts, deltas = [], Counter(), []
-    for token in sorted(set(a) & set(b), key=lambda t: (a[t].scene_name, t)):
-        sa, sb = _score(a[token], convention), _score(b[token], convention)
+    for token in sorted(set(a.records) & set(b.records), key=lambda t: (a.records[t].scene_name, t)):
+        sa, sb = a.value(token), b.value(token)
         delta = None if sa is None or sb is None else sb - sa
         if delta is None:
             outcome = ("neither scored" if sa is None and sb is None else
@@ -79,7 +190,68 @@ def compare(a_records: list[RunRecord], b_records: list[RunRecord], name_a: str 
             deltas.append(delta)
             outcome = "better" if delta < -TIE_M else "worse" if delta > TIE_M else "same"
         counts[outcome] += 1
-        rows.append({"sample_token": token, "scene_name": a[token].scene_name, "a": sa, "b": sb,
-                     "delta": delta, "outcome": outcome})
+        rows.append({"sample_token": token, "scene_name": a.records[token].scene_name,
+                     "frame": a.frames.get(token) or b.frames[token], "a": sa, "b": sb, "delta": delta,
+                     "outcome": outcome})
     mean = sum(deltas) / len(deltas) if deltas else math.nan
-    return Comparison(name_a, name_b, rows, counts, mean, len(set(a) - set(b)), len(set(b) - set(a)))
+    return Comparison(a.name, b.name, rows, counts, mean, len(set(a.records) - set(b.records)),
+                      len(set(b.records) - set(a.records)))
+
+
+def compare(a_records: list[RunRecord], b_records: list[RunRecord], name_a: str = "A", name_b: str = "B",
+            convention: ConventionName = "stp3") -> Comparison:
+    """Pair two lists of records frame by frame."""
+    return compare_runs(Run.of(name_a, a_records, convention), Run.of(name_b, b_records, convention))
+
+
+@dataclass
+class RunRow:
+    """A run's row of the table."""
+    name: str
+    summary: ScoreSummary  # over the frames scored (with `common`: those every run parsed)
+    n_frames: int  # the run's frames
+    n_unparsed: int  # of those, the ones whose score does not reach 3 s
+
+
+@dataclass
+class Table:
+    """Runs scored by the same rules, best first, and the reference run against each other run."""
+    convention: ConventionName
+    rows: list[RunRow]
+    n_frames: int  # distinct frames over all runs
+    n_common: int | None  # with `common`: the frames every run parsed, the only ones scored
+    comparisons: list[Comparison]
+
+    def markdown(self, top: int = 10) -> str:
+        conv = CONVENTIONS_BY_NAME[self.convention]
+        miss = "miss_2m" in conv.metrics
+        scope = (f"every run scored on the {self.n_common} frames that every run parsed (of {self.n_frames})"
+                 if self.n_common is not None else f"each run scored on the frames it parsed ({self.n_frames} in all)")
+        rate_title = "Miss rate (2 m)" if miss else "Failure rate"
+        lines = [f"Convention: {conv.name} ({conv.source}); {scope}; best (lowest L2 avg) first.", "",
+                 (f"| Run | L2 1 s (m) | L2 2 s (m) | L2 3 s (m) | L2 avg (m) | {rate_title} | Frames scored "
+                  "| Frames unparsed |"), "|---" * 8 + "|"]
+        for r in self.rows:
+            s = r.summary
+            rate = finite(s.miss_rate_2m if miss else s.failure_rate)
+            lines.append(f"| {r.name} | {format_m(s.l2_1s)} | {format_m(s.l2_2s)} | {format_m(s.l2_3s)} | "
+                         f"{format_m(s.l2_avg)} | {'–' if rate is None else f'{100 * rate:.1f}%'} | {s.n_scored} | "
+                         f"{r.n_unparsed} of {r.n_frames} |")
+        return "\n".join(lines + [""] + [c.markdown(top) for c in self.comparisons])
+
+
+def compare_all(runs: list[Run], common: bool = False, baseline: Baseline | None = None) -> Table:
+    """The table of `runs` (and the baseline), best first; frame by frame, the baseline (else the first run)
+    against each other run, in the table's order."""
+    if baseline is not None:
+        runs = [kinematic_baseline(runs)] + runs
+    n_frames = len({t for run in runs for t in run.records})
+    shared = set.intersection(*(run.parsed() for run in runs)) if common else None
+    scored = [run.only(shared) if common else run for run in runs]
+    rows = [RunRow(run.name, summarize_scores(s.scores.values(), run.convention), len(run.records),
+                   len(run.records) - len(run.parsed())) for run, s in zip(runs, scored)]
+    order = sorted(range(len(runs)), key=lambda i: (finite(rows[i].summary.l2_avg) is None,
+                                                    finite(rows[i].summary.l2_avg) or 0.0))
+    comparisons = [compare_runs(scored[0], scored[i]) for i in order if i != 0]
+    return Table(runs[0].convention, [rows[i] for i in order], n_frames, len(shared) if common else None,
+                 comparisons)

@@ -20,7 +20,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from openemma.data import EgoMotion
-from openemma.metrics import CONVENTIONS, Convention, l2_errors
+from openemma.metrics import ALL_CONVENTIONS, CONVENTIONS, Convention, l2_errors, score
 from openemma.parsing import Status
 from openemma.planner.types import StageOutput
 
@@ -145,6 +145,8 @@ class RunRecord:
     gt_future_curvature_per_m: list = field(default_factory=list)
     l2: dict = field(default_factory=dict)  # ST-P3 convention, as metrics.l2_errors returns it
     l2_uniad: dict = field(default_factory=dict)
+    l2_by_convention: dict = field(default_factory=dict)  # name -> metrics.score(pairs, gt, name), every convention
+    implausible: list[str] = field(default_factory=list)  # parsed values no car drives (negative speed, ...), as written
     intent: str | None = None
     previous_intent: str | None = None
     retries: int = 0
@@ -203,6 +205,11 @@ class RunRecord:
         return json_safe({**out, **self.extra})
 
 
+def scores_by_convention(pairs, gt_future_xy) -> dict:
+    """The sample scored in every convention of metrics.ALL_CONVENTIONS (from the pairs, each its own way)."""
+    return {name: score(pairs, gt_future_xy, name) for name in ALL_CONVENTIONS}
+
+
 def plan_record(sample_token: str, scene_name: str, motion: EgoMotion, result, settings: Mapping | None = None,
                 previous_intent: str | None = None, detection_quality: dict | None = None) -> RunRecord:
     """The record of a PlanResult on one keyframe, with L2s in both conventions."""
@@ -214,7 +221,8 @@ def plan_record(sample_token: str, scene_name: str, motion: EgoMotion, result, s
         "trajectory_xy": result.trajectory_xy, "gt_future_xy": motion.future_xy, "past_xy": motion.past_xy,
         "past_speed_mps": motion.past_speed_mps, "past_curvature_per_m": motion.past_curvature_per_m,
         "gt_future_speed_mps": motion.future_speed_mps, "gt_future_curvature_per_m": motion.future_curvature_per_m,
-        "l2": l2["stp3"], "l2_uniad": l2["uniad"], "intent": result.intent, "previous_intent": previous_intent,
+        "l2": l2["stp3"], "l2_uniad": l2["uniad"], "l2_by_convention": scores_by_convention(result.pairs, motion.future_xy),
+        "intent": result.intent, "previous_intent": previous_intent,
         "retries": result.retries, "seconds": result.seconds,
         "stages": {k: asdict(v) for k, v in result.stages.items()},
         "attempts": [asdict(a) for a in result.attempts], "n_images": result.n_images, "notes": result.notes,

@@ -8,7 +8,6 @@ whose results line then supersedes the error.
 """
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections import defaultdict
@@ -33,10 +32,6 @@ class RunTotals:
     generate_seconds: float = 0.0
     wall_seconds: float = 0.0
     errors: list[str] = field(default_factory=list)
-
-    @property
-    def tokens_per_s(self) -> float:
-        return self.completion_tokens / self.generate_seconds if self.generate_seconds > 0 else math.nan
 
 
 def _account(totals: RunTotals, record: RunRecord, lock: threading.Lock) -> None:

@@ -11,7 +11,8 @@ from typing import Iterable, Mapping
 
 from openemma.evaluation.records import Experiment, RunRecord, json_safe
 from openemma.evaluation.results_file import ERRORS, ErrorsFile
-from openemma.metrics import CONVENTIONS, finite, format_m, summarize
+from openemma.metrics import (ALL_CONVENTIONS, CONVENTIONS, CONVENTIONS_BY_NAME, ConventionName, finite, format_m,
+                              score, summarize, summarize_scores)
 
 SUMMARY_JSON = "summary.json"
 SUMMARY_MD = "summary.md"
@@ -28,9 +29,20 @@ def unresolved_errors(records: list[RunRecord], errors: Iterable[dict]) -> dict[
     return dict(failed)
 
 
-def summary_rows(records: list[RunRecord], errors: Iterable[dict] = ()) -> list[dict]:
-    """One row per (experiment, convention) with the Table 1 columns and every count; an experiment
-    whose samples all failed with errors still gets its rows."""
+def sample_score(record: RunRecord, convention: ConventionName) -> dict:
+    """A record's score in a convention: as stored, or from its pairs for a file older than the convention."""
+    return record.l2_by_convention.get(convention) or score(record.pairs, record.gt_future_xy, convention)
+
+
+def summary_rows(records: list[RunRecord], errors: Iterable[dict] = (), exclude_implausible: bool = False
+                 ) -> list[dict]:
+    """One row per (experiment, convention of metrics.ALL_CONVENTIONS) with the Table 1 columns and
+    every count; an experiment whose samples all failed with errors still gets its rows.
+
+    stp3 and uniad score each record's stored trajectory (as every results file since the first);
+    the other conventions integrate the pairs their own way (`metrics.score`). Samples whose parsed
+    values are implausible (a negative speed, ...) are scored as written, as every peer scores them,
+    and counted (`n_implausible`); `exclude_implausible` leaves them out of every mean instead."""
     failed = unresolved_errors(records, errors)
     groups: dict[Experiment, list[RunRecord]] = defaultdict(list)
     for r in records:
@@ -39,15 +51,23 @@ def summary_rows(records: list[RunRecord], errors: Iterable[dict] = ()) -> list[
         groups.setdefault(ident, [])
     rows = []
     for experiment, recs in sorted(groups.items()):
+        n_implausible = sum(1 for r in recs if r.implausible)
+        if exclude_implausible:
+            recs = [r for r in recs if not r.implausible]
         scored = [{"trajectory_xy": r.trajectory_xy, "gt_future_xy": r.gt_future_xy} for r in recs]
-        for conv in CONVENTIONS:
-            s = summarize(scored, conv)
-            unparsable = sum(1 for r in recs if r.status in ("none", "invalid"))
-            rows.append({**experiment.fields(), "convention": conv,
-                         "l2_1s": s.l2_1s, "l2_2s": s.l2_2s, "l2_3s": s.l2_3s, "l2_avg": s.l2_avg,
-                         "failure_rate": s.failure_rate, "n_samples": s.n_samples, "n_scored": s.n_scored,
-                         "n_failed": s.n_failed, "n_unparsed": s.n_unparsed, "n_unparsable_status": unparsable,
-                         "n_errors": len(failed.get(experiment, {}))})
+        unparsable = sum(1 for r in recs if r.status in ("none", "invalid"))
+        for conv in ALL_CONVENTIONS:
+            s = summarize(scored, conv) if conv in CONVENTIONS else \
+                summarize_scores([sample_score(r, conv) for r in recs], conv)
+            row = {**experiment.fields(), "convention": conv,
+                   "l2_1s": s.l2_1s, "l2_2s": s.l2_2s, "l2_3s": s.l2_3s, "l2_avg": s.l2_avg,
+                   "failure_rate": s.failure_rate, "n_samples": s.n_samples, "n_scored": s.n_scored,
+                   "n_failed": s.n_failed, "n_unparsed": s.n_unparsed, "n_unparsable_status": unparsable,
+                   "n_errors": len(failed.get(experiment, {})), "n_implausible": n_implausible,
+                   "implausible_excluded": exclude_implausible}
+            if "ade" in CONVENTIONS_BY_NAME[conv].metrics:
+                row.update(ade=s.ade, fde=s.fde, miss_rate_2m=s.miss_rate_2m)
+            rows.append(row)
     return rows
 
 
@@ -65,29 +85,43 @@ def _experiment(backbone: str, method: str, prompt_hash: str, settings: Mapping)
 MAX_ERRORS_LISTED = 20  # per experiment in summary.md; errors.jsonl has them all
 
 
-def summary_markdown(rows: list[dict], errors: Mapping[Experiment, Mapping[str, dict]] | None = None) -> str:
-    """Table 1's layout, one table per metric convention; then the samples that failed with an error
+TITLES = {"stp3": "ST-P3 convention (the paper's: mean L2 up to t)", "uniad": "UniAD convention (L2 at t)",
+          "lightemma": "LightEMMA convention (mean L2 of the steps in each second, 3 s; ADE, FDE, miss rate at 2 m)",
+          "openemma-reference": "The original OpenEMMA code's convention (its integration and slicing; not 0 "
+                                "for a perfect plan)"}
+DEFAULT_PRINTED = ("stp3", "uniad")
+
+
+def summary_markdown(rows: list[dict], errors: Mapping[Experiment, Mapping[str, dict]] | None = None,
+                     conventions: Iterable[ConventionName] = DEFAULT_PRINTED) -> str:
+    """Table 1's layout, one table per chosen convention; then the samples that failed with an error
     (`errors` as `unresolved_errors` gives them)."""
     out = []
-    for conv, title in (("stp3", "ST-P3 convention (the paper's: mean L2 up to t)"),
-                        ("uniad", "UniAD convention (L2 at t)")):
-        out += [f"### {title}", "",
+    for conv in conventions:
+        extra = "ade" in CONVENTIONS_BY_NAME[conv].metrics
+        out += [f"### {TITLES[conv]}", "",
                 "| Method | Backbone | Prompts | Settings | L2 1 s (m) | L2 2 s (m) | L2 3 s (m) | L2 avg (m) "
-                "| Failure rate | Samples | Failed | Unparsed | Errors |",
-                "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                + ("| ADE (m) | FDE (m) | Miss rate " if extra else "")
+                + "| Failure rate | Samples | Failed | Unparsed | Errors | Implausible |",
+                "|---" * (14 + 3 * extra) + "|"]
         for r in rows:
             if r["convention"] != conv:
                 continue
             names = _experiment(r["backbone"], r["method"], r["prompt_hash"], r["settings"])
+            displacement = (f"| {_cell(r['ade'])} | {_cell(r['fde'])} | {_cell(r['miss_rate_2m'], True)} "
+                            if extra else "")
             out.append(f"| {' | '.join(names)} | {_cell(r['l2_1s'])} "
-                       f"| {_cell(r['l2_2s'])} | {_cell(r['l2_3s'])} | {_cell(r['l2_avg'])} "
+                       f"| {_cell(r['l2_2s'])} | {_cell(r['l2_3s'])} | {_cell(r['l2_avg'])} {displacement}"
                        f"| {_cell(r['failure_rate'], True)} | {r['n_samples']} | {r['n_failed']} | {r['n_unparsed']} "
-                       f"| {r['n_errors']} |")
+                       f"| {r['n_errors']} | {r['n_implausible']} |")
         out.append("")
     out.append("L2 is averaged over samples that were parsed, reach 3 s and did not fail; a sample fails when its "
                "L2 at 1 s exceeds 10 m; failure rate = failed / scored; unparsed samples (no or invalid answer, "
                "or shorter than 3 s) are counted on their own and enter no average. Errors: samples whose planning "
-               "failed with an error (listed below; they are not among the samples, and the next run retries them).")
+               "failed with an error (listed below; they are not among the samples, and the next run retries them). "
+               "Implausible: samples whose answer has values no car drives (a negative speed, a curvature beyond "
+               "0.5 1/m), scored as written unless --implausible exclude. The LightEMMA and original-OpenEMMA "
+               "conventions average failed samples too, as their code does.")
     for experiment, failed in sorted((errors or {}).items()):
         names = _experiment(experiment.backbone, experiment.method, experiment.prompt_hash, experiment.settings)
         out += ["", f"### Samples that failed with an error: {' / '.join(names)}", ""]
@@ -98,9 +132,10 @@ def summary_markdown(rows: list[dict], errors: Mapping[Experiment, Mapping[str, 
     return "\n".join(out) + "\n"
 
 
-def write_summary(out_dir: Path, records: list[RunRecord], errors: Iterable[dict] = ()) -> list[dict]:
+def write_summary(out_dir: Path, records: list[RunRecord], errors: Iterable[dict] = (),
+                  exclude_implausible: bool = False) -> list[dict]:
     errors = list(errors)
-    rows = summary_rows(records, errors)
+    rows = summary_rows(records, errors, exclude_implausible)
     (out_dir / SUMMARY_JSON).write_text(json.dumps(json_safe(rows), indent=1, allow_nan=False) + "\n")
-    (out_dir / SUMMARY_MD).write_text(summary_markdown(rows, unresolved_errors(records, errors)))
+    (out_dir / SUMMARY_MD).write_text(summary_markdown(rows, unresolved_errors(records, errors), ALL_CONVENTIONS))
     return rows

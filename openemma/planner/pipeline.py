@@ -1,12 +1,14 @@
-"""The OpenEMMA pipeline: stage-1 chain of thought, stage-2 speed/curvature, parsing, integration.
+"""The planning pipeline: a method's reasoning stages, then speed/curvature pairs, parsing, integration.
 
-Stage 1 asks three questions that do not depend on each other (scene, critical objects, intent),
-so they go to the backbone as ONE batched `generate` (a batch of 3 for transformers, concurrent
-requests for APIs). Stage 2 sends the motion history and the stage-1 answers and parses
-[speed, curvature] pairs; it is retried, with sampling, only while the answer does not parse
-completely. Every prompt sent and every output received is kept in the result; an output longer
-than MAX_OUTPUT_CHARS (a runaway generation) is cut there on arrival, before it is parsed, stored or
-shown, and the result's notes say so.
+A method (methods.METHOD_SPECS) names the stages. OpenEMMA's stage 1 asks three questions that do
+not depend on each other (scene, critical objects, intent), so they go to the backbone as ONE
+batched `generate` (a batch of 3 for transformers, concurrent requests for APIs); LightEMMA's
+chain sends one `generate` per stage, each prompt filled with the answers before it. The final
+stage sends the motion history and those answers and parses [speed, curvature] pairs; it is
+retried, with sampling, only while the answer does not parse completely. Across the items of
+`plan_batch`, every step is one `generate`. Every prompt sent and every output received is kept
+in the result; an output longer than MAX_OUTPUT_CHARS (a runaway generation) is cut there on
+arrival, before it is parsed, stored or shown, and the result's notes say so.
 
 The kinematic backbone and any other backbone that ignores images are never handed the image,
 so planning with them does not decode it.
@@ -15,7 +17,7 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Callable, Literal, Mapping, Sequence, get_args
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -24,13 +26,11 @@ from openemma.backbones.base import check_cancel
 from openemma.kinematics import METHODS as INTEGRATION_METHODS, integrate
 from openemma.parsing import MAX_OUTPUT_CHARS, ParseResult, parse_speed_curvature
 from openemma.planner.images import MAX_IMAGES, MULTI_IMAGE_LONG_SIDE_PX, MULTI_IMAGE_NOTE, cap_long_side
+from openemma.planner.methods import METHOD_SPECS, METHODS, TRAJECTORY, StageSpec
 from openemma.planner.types import PlanItem, PlanResult, StageOutput
 from openemma.planner.values import detections_text, history_pairs, history_text, past_steps
-from openemma.prompts import STAGE1_KEYS, PromptSet
+from openemma.prompts import PromptSet
 
-Method = Literal["openemma", "zero-shot"]
-METHODS: tuple[Method, ...] = get_args(Method)
-TRAJECTORY = "trajectory"
 _RANK = {"complete": 3, "partial": 2, "invalid": 1, "none": 0}
 
 
@@ -39,10 +39,11 @@ class Planner:
 
     def __init__(self, backbone: Backbone, prompts: PromptSet | None = None, method: str = "openemma",
                  retries: int = 2, retry_temperature: float = 0.7, max_new_tokens: int | None = None,
-                 n_future: int = 10, dt_s: float = 0.5, integration: str = "paper", batch_stage1: bool = True,
+                 n_future: int | None = None, dt_s: float = 0.5, integration: str = "paper", batch_stage1: bool = True,
                  n_images: int = 1, n_samples: int = 1, sample_temperature: float = 0.7, sample_stage1: bool = False,
                  temperature: float = 0.0):
-        """n_images: keyframes sent as images (1 = the current one, up to 10 = the last 5 s).
+        """n_future: pairs predicted (default: the method's, 10 or 6).
+        n_images: keyframes sent as images (1 = the current one, up to 10 = the last 5 s).
         n_samples > 1: self-consistency: that many stage-2 answers at `sample_temperature` (and,
         with sample_stage1, that many stage-1 chains), the trajectory from their per-step median.
         temperature: of the ordinary requests (0 = greedy decoding, the default)."""
@@ -55,10 +56,11 @@ class Planner:
         self.backbone = backbone
         self.prompts = prompts or PromptSet.default()
         self.method = method
+        self.spec = METHOD_SPECS[method]
         self.retries = int(retries)
         self.retry_temperature = float(retry_temperature)
         self.max_new_tokens = max_new_tokens
-        self.n_future = int(n_future)
+        self.n_future = self.spec.n_future if n_future is None else int(n_future)
         self.dt_s = float(dt_s)
         self.integration = integration
         self.batch_stage1 = batch_stage1
@@ -73,8 +75,12 @@ class Planner:
         self.sample_stage1 = bool(sample_stage1) and self.n_samples > 1
 
     # --- requests -------------------------------------------------------------------------------
+    def _history(self, motion) -> list[tuple[float, float]]:
+        """The past pairs the prompts show (the method's last n_past), as the parser compares them."""
+        return history_pairs(motion)[-self.spec.n_past:]
+
     def _values(self, motion, prev_intent, detections) -> dict:
-        return {"history": history_text(history_pairs(motion)),
+        return {"history": history_text(self._history(motion)),
                 "detections": detections_text(detections, motion.speed_mps),
                 "n_future": self.n_future, "dt_s": f"{self.dt_s:g}", "horizon_s": f"{self.n_future * self.dt_s:g}",
                 "previous_intent": prev_intent or "none stated"}
@@ -126,18 +132,48 @@ class Planner:
                            gen.completion_tokens, gen.finish_reason, cut_from_chars=cut_from)
 
     # --- stages -----------------------------------------------------------------------------------
-    def _stage1_requests(self, item: "PlanItem", values: dict, temperature: float = 0.0) -> list[GenerationRequest]:
-        keys = {"scene_description": "scene_description", "critical_objects": "critical_objects",
-                "driving_intent": "driving_intent_update" if item.prev_intent else "driving_intent"}
-        return [self._request(keys[s], s, item, values, temperature) for s in STAGE1_KEYS]
+    def _reasoning(self, items: Sequence["PlanItem"], base: list[dict], n_chains: int, cancel,
+                   on_stage) -> list[list[dict[str, StageOutput]]]:
+        """The method's stages before the trajectory, per item and chain: an item's given `stage1`
+        texts, else the backbone's answers (one batch of all questions, or one batch per step of a
+        chain, each prompt filled with the answers before it)."""
+        reasoning = self.spec.reasoning
+        names = [st.name for st in reasoning]
+        n_chains = n_chains if reasoning else 1
+        temp = self.sample_temperature if n_chains > 1 else self.temperature
+        chains: list[list[dict[str, StageOutput]]] = []
+        asked: list[tuple[int, int]] = []  # (item, chain) that the backbone answers
+        for i, it in enumerate(items):
+            if it.stage1 is None:
+                chains.append([{} for _ in range(n_chains)])
+                asked += [(i, k) for k in range(n_chains)]
+                continue
+            if not reasoning:
+                raise ValueError(f"method {self.method!r} has no stage 1; drop stage1= or use method='openemma'")
+            missing = [name for name in names if name not in it.stage1]
+            if missing:
+                raise ValueError(f"stage1 texts lack {missing}; give all of {names}")
+            chains.append([{name: StageOutput("", str(it.stage1[name]), 0.0, edited=True) for name in names}])
+        steps: list[tuple[StageSpec, ...]] = [(st,) for st in reasoning] if self.spec.chained else [reasoning]
+        for step in steps:
+            batch = [(i, k, self._request(st.prompt_key(bool(items[i].prev_intent)), st.name, items[i],
+                                          {**base[i], **_answers(chains[i][k])}, temp))
+                     for i, k in asked for st in step]
+            gens = self._generate_stage1([r for _, _, r in batch], cancel) if batch else []
+            for (i, k, r), g in zip(batch, gens):
+                chains[i][k][r.context["stage"]] = self._stage(r, g)
+            if on_stage:
+                for chain in chains:
+                    for st in step:
+                        on_stage(st.name, chain[0][st.name])
+        return chains
 
     def run_stage1(self, frame, motion, prev_intent: str | None = None, detections=None,
                    cancel: threading.Event | None = None) -> dict[str, StageOutput]:
-        """The three chain-of-thought questions, as one batch (or one by one with batch_stage1=False)."""
+        """The method's stages before the trajectory for one keyframe (OpenEMMA's three questions as one
+        batch, or one by one with batch_stage1=False; LightEMMA's chain in order)."""
         item = PlanItem(frame, motion, prev_intent, detections)
-        requests = self._stage1_requests(item, self._values(motion, prev_intent, detections))
-        gens = self._generate_stage1(requests, cancel)
-        return {s: self._stage(r, g) for s, r, g in zip(STAGE1_KEYS, requests, gens)}
+        return self._reasoning([item], [self._values(motion, prev_intent, detections)], 1, cancel, None)[0][0]
 
     def _generate_stage1(self, requests: list[GenerationRequest], cancel) -> list:
         if self.batch_stage1:
@@ -151,55 +187,29 @@ class Planner:
 
         frame: has `image_rgb` (a Frame); motion: its EgoMotion; prev_intent: the previous keyframe's
         `intent`; detections: boxes or text for the {detections} placeholder. stage1: user-edited
-        texts for the three stage-1 keys; stage 1 is then not run ("run stage 2 only").
-        cancel: set it from another thread to stop; `Cancelled` is raised. on_stage(name, output)
-        is called as each stage finishes. history_images: past keyframes' images, oldest first,
-        used when n_images > 1.
+        texts for the method's stages before the trajectory (`spec.reasoning`), which are then not
+        run ("run stage 2 only"). cancel: set it from another thread to stop; `Cancelled` is raised.
+        on_stage(name, output) is called as each stage finishes. history_images: past keyframes'
+        images, oldest first, used when n_images > 1.
         """
         item = PlanItem(frame, motion, prev_intent, detections, stage1, history_images)
         return self.plan_batch([item], cancel, on_stage)[0]
 
     def plan_batch(self, items: Sequence["PlanItem"], cancel: threading.Event | None = None,
                    on_stage: Callable[[str, StageOutput], None] | None = None) -> list[PlanResult]:
-        """Plan several keyframes with one `generate` per stage (the batching across samples of an
-        evaluation): every stage-1 question of every item (and chain), then every stage-2 request,
-        then the retries of the items with no complete answer. Results come back in item order."""
+        """Plan several keyframes with one `generate` per step (the batching across samples of an
+        evaluation): the reasoning stages of every item (and chain), batched or step by step as the
+        method chains them, then every trajectory request, then the retries of the items with no
+        complete answer. Results come back in item order."""
         t0 = time.perf_counter()
         base = [self._values(it.motion, it.prev_intent, it.detections) for it in items]
-        n_chains = self.n_samples if self.sample_stage1 else 1
-        chains: list[list[dict[str, StageOutput]]] = [[] for _ in items]  # stage-1 outputs per chain
-        if self.method == "openemma":
-            batch: list[tuple[int, int, GenerationRequest]] = []
-            for i, it in enumerate(items):
-                if it.stage1 is None:
-                    temp = self.sample_temperature if n_chains > 1 else self.temperature
-                    for k in range(n_chains):
-                        batch += [(i, k, r) for r in self._stage1_requests(it, base[i], temp)]
-                    chains[i] = [{} for _ in range(n_chains)]
-                    continue
-                missing = [key for key in STAGE1_KEYS if key not in it.stage1]
-                if missing:
-                    raise ValueError(f"stage1 texts lack {missing}; give all of {list(STAGE1_KEYS)}")
-                chains[i] = [{key: StageOutput("", str(it.stage1[key]), 0.0, edited=True) for key in STAGE1_KEYS}]
-            gens = self._generate_stage1([r for _, _, r in batch], cancel) if batch else []
-            for (i, k, r), g in zip(batch, gens):
-                chains[i][k][r.context["stage"]] = self._stage(r, g)
-            if on_stage:
-                for i in range(len(items)):
-                    for name, out in chains[i][0].items():
-                        on_stage(name, out)
-            key = "trajectory"
-        else:
-            if any(it.stage1 is not None for it in items):
-                raise ValueError("method 'zero-shot' has no stage 1; drop stage1= or use method='openemma'")
-            key = "zero_shot"
-            chains = [[{}] for _ in items]
+        chains = self._reasoning(items, base, self.n_samples if self.sample_stage1 else 1, cancel, on_stage)
+        key = self.spec.stages[-1].key
 
         def values(i: int, k: int) -> dict:
-            chain = chains[i][min(k, len(chains[i]) - 1)]
-            return {**base[i], **{s: out.output.strip() or "(no answer)" for s, out in chain.items()}}
+            return {**base[i], **_answers(chains[i][min(k, len(chains[i]) - 1)])}
 
-        histories = [history_pairs(it.motion) for it in items]
+        histories = [self._history(it.motion) for it in items]
         attempts: list[list[tuple[StageOutput, ParseResult]]] = [[] for _ in items]
         pending = list(range(len(items)))
         for attempt in range(self.retries + 1):
@@ -247,7 +257,13 @@ class Planner:
                           trajectory, intent, max(0, len(attempts) - self.n_samples), [a for a, _ in attempts],
                           time.perf_counter() - t0, samples=[list(map(tuple, c)) for c in complete],
                           samples_xy=samples_xy, spread=spread, notes=notes,
-                          stage1_chains=chains[1:], n_images=len(self.images_for(item)[0]))
+                          stage1_chains=chains[1:], n_images=len(self.images_for(item)[0]),
+                          n_future=self.n_future, convention=self.spec.convention)
+
+
+def _answers(chain: dict[str, StageOutput]) -> dict[str, str]:
+    """The answers so far, as the placeholders of the prompts after them."""
+    return {name: out.output.strip() or "(no answer)" for name, out in chain.items()}
 
 
 def _cut_notes(chains: list[dict[str, StageOutput]], attempts: list[tuple[StageOutput, ParseResult]]) -> list[str]:

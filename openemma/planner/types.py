@@ -44,6 +44,8 @@ class PlanResult:
     notes: list[str] = field(default_factory=list)  # what was sent differently from what was asked
     stage1_chains: list[dict[str, StageOutput]] = field(default_factory=list)  # sampled stage-1 chains after the first
     n_images: int = 1  # images sent with each request
+    n_future: int = 10  # pairs asked for (the method's unless the planner was given another number)
+    convention: str = "stp3"  # the method's scoring convention (an openemma.metrics convention name)
 
 
 @dataclass

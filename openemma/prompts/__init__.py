@@ -1,6 +1,7 @@
 """Prompt sets as data files: the planner's texts with named placeholders, safely filled.
 
-A set is a YAML file with `name`, `description` and `prompts` (one text per key in PROMPT_KEYS).
+A set is a YAML file with `name`, `description` and `prompts` (one text per key in PROMPT_KEYS:
+the texts of every planning method, so one set and one hash cover a run of any method).
 Placeholders are `{name}` with a plain name from the prompt's list in PLACEHOLDERS; `{{` and `}}`
 are literal braces. The formatter only substitutes names (no attribute access, indexing, format
 specs or eval), so a prompt file cannot reach into Python objects.
@@ -19,20 +20,20 @@ from typing import Mapping
 
 import yaml
 
-PROMPT_KEYS = ("system", "scene_description", "critical_objects", "driving_intent", "driving_intent_update",
-               "trajectory", "zero_shot")
 STAGE1_KEYS = ("scene_description", "critical_objects", "driving_intent")
+LIGHTEMMA_KEYS = ("lightemma_scene", "lightemma_intent", "lightemma_waypoints")  # its three chained calls
+PROMPT_KEYS = ("system", *STAGE1_KEYS, "driving_intent_update", "trajectory", "zero_shot", *LIGHTEMMA_KEYS)
 
 PLACEHOLDER_HELP = {
-    "history": "past [speed m/s, curvature 1/m] pairs, oldest first",
+    "history": "past [speed m/s, curvature 1/m] pairs, oldest first (5 s; lightemma: 3 s)",
     "detections": "3D objects found in the frame, in the ego frame",
-    "n_future": "number of pairs to predict (10)",
+    "n_future": "number of pairs to predict (10; lightemma: 6)",
     "dt_s": "seconds between pairs (0.5)",
-    "horizon_s": "seconds predicted (5)",
+    "horizon_s": "seconds predicted (5; lightemma: 3)",
     "previous_intent": "the intent stated at the previous keyframe",
-    "scene_description": "stage 1's scene description",
+    "scene_description": "the scene description answered before this prompt",
     "critical_objects": "stage 1's critical objects",
-    "driving_intent": "stage 1's driving intent",
+    "driving_intent": "the driving intent answered before this prompt",
 }
 _COMMON = ("history", "detections", "n_future", "dt_s", "horizon_s")
 PLACEHOLDERS: dict[str, tuple[str, ...]] = {
@@ -43,6 +44,9 @@ PLACEHOLDERS: dict[str, tuple[str, ...]] = {
     "driving_intent_update": _COMMON + ("previous_intent",),
     "trajectory": _COMMON + ("previous_intent",) + STAGE1_KEYS,
     "zero_shot": _COMMON + ("previous_intent",),
+    "lightemma_scene": _COMMON,
+    "lightemma_intent": _COMMON + ("previous_intent", "scene_description"),
+    "lightemma_waypoints": _COMMON + ("previous_intent", "scene_description", "driving_intent"),
 }
 
 _TOKEN = re.compile(r"\{\{|\}\}|\{([^{}]*)\}|[{}]")
@@ -139,8 +143,11 @@ class PromptSet:
         extra = sorted(set(data) - {"name", "description", "prompts"})
         if extra:
             raise PromptError(f"{source}: unknown top-level keys {extra}; allowed: name, description, prompts")
+        prompts = data["prompts"]
+        if not any(k in prompts for k in LIGHTEMMA_KEYS):  # a set saved before the lightemma method existed
+            prompts = {**prompts, **{k: _default().prompts[k] for k in LIGHTEMMA_KEYS}}
         try:
-            return cls(data["prompts"], name=str(data.get("name", Path(source).stem)),
+            return cls(prompts, name=str(data.get("name", Path(source).stem)),
                        description=str(data.get("description", "")))
         except PromptError as exc:
             raise PromptError(f"{source}: {exc}") from None
@@ -210,4 +217,5 @@ def _default() -> PromptSet:
     return PromptSet.loads(text, "openemma/prompts/default.yaml")
 
 
-__all__ = ["PLACEHOLDERS", "PLACEHOLDER_HELP", "PROMPT_KEYS", "STAGE1_KEYS", "PromptError", "PromptSet", "fill"]
+__all__ = ["LIGHTEMMA_KEYS", "PLACEHOLDERS", "PLACEHOLDER_HELP", "PROMPT_KEYS", "STAGE1_KEYS", "PromptError",
+           "PromptSet", "fill"]
