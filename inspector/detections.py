@@ -10,9 +10,10 @@ run at the confidence chosen for them (DEMO_CONF).
 from __future__ import annotations
 
 import threading
-from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
+
+from cachetools import LRUCache
 
 from openemma.data import Box3D, Frame
 from openemma.detection.detector2d import DEMO_WEIGHTS
@@ -33,8 +34,7 @@ class DetectionService:
         self.weights = Path(weights) if weights else (DEMO_WEIGHTS if DEMO_WEIGHTS.is_file() else None)
         self._detector = None  # openemma.detection.Detector2D, made on first use
         self._lock = threading.Lock()
-        self._cache: OrderedDict[str, FrameDetections] = OrderedDict()
-        self.capacity = capacity
+        self._cache: LRUCache[str, FrameDetections] = LRUCache(maxsize=capacity)
         if self.weights is not None:
             from openemma.detection.detector2d import ultralytics_offline
             ultralytics_offline()
@@ -59,14 +59,11 @@ class DetectionService:
         token = frame.sample_token
         with self._lock:
             if token in self._cache:
-                self._cache.move_to_end(token)
-                return self._cache[token]
+                return self._cache[token]  # a hit counts as a use
             from openemma.detection import detect_frame, load_detector
             if self._detector is None:
                 self._detector = load_detector(self.weights)
             lifted, quality = detect_frame(self._detector, frame)
             result = FrameDetections(lifted, quality.summary())
-            self._cache[token] = result
-            while len(self._cache) > self.capacity:
-                self._cache.popitem(last=False)
+            self._cache[token] = result  # evicts the least recently used beyond capacity
             return result

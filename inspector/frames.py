@@ -7,7 +7,6 @@ The cache is shared by all browser sessions; a FrameView is never mutated after 
 from __future__ import annotations
 
 import threading
-from collections import OrderedDict
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -15,6 +14,7 @@ from functools import cached_property
 import cv2
 import matplotlib
 import numpy as np
+from cachetools import LRUCache
 
 from openemma.data import Dataset, EgoMotion, Frame
 from openemma.render.drawing import scale_intrinsics
@@ -95,17 +95,16 @@ class FrameCache:
     """LRU of FrameViews shared by all sessions, with background prefetch of neighbours."""
 
     def __init__(self, ds: Dataset, capacity: int = 24, n_sweeps: int = 1):
-        self.ds, self.capacity, self.n_sweeps = ds, capacity, n_sweeps
-        self._views: OrderedDict[str, FrameView] = OrderedDict()
+        self.ds, self.n_sweeps = ds, n_sweeps
+        self._views: LRUCache[str, FrameView] = LRUCache(maxsize=capacity)
         self._pending: dict[str, Future] = {}
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="prefetch")
 
     def get(self, token: str) -> FrameView:
         with self._lock:
-            view = self._views.get(token)
+            view = self._views.get(token)  # a hit counts as a use
             if view is not None:
-                self._views.move_to_end(token)
                 return view
             pending = self._pending.get(token)
         if pending is not None:
@@ -132,7 +131,4 @@ class FrameCache:
 
     def _store(self, token: str, view: FrameView) -> None:
         with self._lock:
-            self._views[token] = view
-            self._views.move_to_end(token)
-            while len(self._views) > self.capacity:
-                self._views.popitem(last=False)
+            self._views[token] = view  # evicts the least recently used beyond capacity

@@ -37,7 +37,7 @@ def run_example(demo_root, tmp_path):
 def test_every_example_opens_with_a_docstring_and_is_short():
     files = sorted(EXAMPLES.glob("*.py"))
     assert {p.stem for p in files} == {"open_a_scene", "plan_a_keyframe", "score_a_results_file", "record_a_video",
-                                       "add_your_own_backbone"}
+                                       "add_your_own_backbone", "import_a_lightemma_run"}
     for path in files:
         text = path.read_text()
         assert text.startswith('"""') and "Demonstrates:" in text, path.name
@@ -95,3 +95,13 @@ def test_add_your_own_backbone(run_example):
     kinematic = re.search(rf"kinematic: parse status complete, .* avg {NUMBER} m", out)
     assert ours and kinematic
     assert float(ours.group(1)) < 0.5 < float(kinematic.group(1))  # braking: it keeps up, constant speed does not
+
+
+def test_import_a_lightemma_run(run_example):
+    runs = Path(__file__).resolve().parents[2] / "shared" / "lightemma-runs" / "gpt-4o"
+    if not (runs / "output").is_dir():
+        pytest.skip(f"the shared LightEMMA runs are not at {runs}")
+    out = run_example("import_a_lightemma_run", str(runs), "--scenes", "2")
+    assert re.search(r"gpt-4o: \d+ frames, statuses \{'complete': \d+", out)
+    for convention in ("stp3", "uniad", "lightemma", "openemma-reference"):
+        assert re.search(rf"{convention}: L2 {NUMBER} / {NUMBER} / {NUMBER} m", out), out

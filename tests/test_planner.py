@@ -356,3 +356,14 @@ def test_a_runaway_answer_is_cut_before_it_is_parsed_stored_or_shown(ds):
     line = dumps(plan_record(frame.sample_token, "scene-test", motion, r))
     assert len(line) < 16 * MAX_OUTPUT_CHARS  # each answer and prompt kept at most once or twice, not 10 MB each
     assert json.loads(line)["stages"]["trajectory"]["cut_from_chars"] == r.stages["trajectory"].cut_from_chars
+
+
+def test_an_implausible_answer_is_kept_as_written_and_reaches_the_record(ds, chat_server, monkeypatch):
+    frame, motion = _at(ds, 12)
+    answer = "Final answer: [" + ", ".join(["[-1.0, 0.0]"] + ["[5.0, 0.0]"] * 9) + "]"
+    chat_server.reply = lambda body: "A scene." if _stage_of(body) == "stage1" else answer
+    r = Planner(_api(chat_server, monkeypatch)).plan(frame, motion)
+    assert r.status == "complete" and r.pairs[0] == (-1.0, 0.0) and r.retries == 0
+    assert r.implausible == ("pair 1: speed -1 m/s is below 0 m/s",)
+    record = plan_record(frame.sample_token, "scene-test", motion, r)
+    assert record.implausible == ["pair 1: speed -1 m/s is below 0 m/s"]

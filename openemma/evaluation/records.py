@@ -222,7 +222,7 @@ def plan_record(sample_token: str, scene_name: str, motion: EgoMotion, result, s
         "past_speed_mps": motion.past_speed_mps, "past_curvature_per_m": motion.past_curvature_per_m,
         "gt_future_speed_mps": motion.future_speed_mps, "gt_future_curvature_per_m": motion.future_curvature_per_m,
         "l2": l2["stp3"], "l2_uniad": l2["uniad"], "l2_by_convention": scores_by_convention(result.pairs, motion.future_xy),
-        "intent": result.intent, "previous_intent": previous_intent,
+        "intent": result.intent, "previous_intent": previous_intent, "implausible": list(result.implausible),
         "retries": result.retries, "seconds": result.seconds,
         "stages": {k: asdict(v) for k, v in result.stages.items()},
         "attempts": [asdict(a) for a in result.attempts], "n_images": result.n_images, "notes": result.notes,

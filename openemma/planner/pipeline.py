@@ -258,7 +258,8 @@ class Planner:
                           time.perf_counter() - t0, samples=[list(map(tuple, c)) for c in complete],
                           samples_xy=samples_xy, spread=spread, notes=notes,
                           stage1_chains=chains[1:], n_images=len(self.images_for(item)[0]),
-                          n_future=self.n_future, convention=self.spec.convention)
+                          n_future=self.n_future, convention=self.spec.convention,
+                          implausible=best.implausible if self.n_samples == 1 else ())
 
 
 def _answers(chain: dict[str, StageOutput]) -> dict[str, str]:

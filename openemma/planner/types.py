@@ -46,6 +46,7 @@ class PlanResult:
     n_images: int = 1  # images sent with each request
     n_future: int = 10  # pairs asked for (the method's unless the planner was given another number)
     convention: str = "stp3"  # the method's scoring convention (an openemma.metrics convention name)
+    implausible: tuple[str, ...] = ()  # the chosen answer's values no car drives, kept as written (ParseResult's)
 
 
 @dataclass
