@@ -9,7 +9,9 @@ command line; bound beyond loopback, the page needs the token printed at start (
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import ipaddress
 import json
 import sys
@@ -22,17 +24,17 @@ from pathlib import Path
 import tyro
 import viser
 
-from openemma.paths import cache_root, inspector_runs_path
 from openemma.data import Dataset, DatasetError, open_dataset
 from openemma.evaluation.records import RecordError, RunRecord
 from openemma.evaluation.results_file import read_records, results_path
+from openemma.paths import cache_root, inspector_runs_path
 
 from .access import TokenGate, new_token
 from .backbone_manager import BackboneManager
 from .detections import DetectionService
 from .frames import FrameCache
 from .offers import ApiServer, Offers
-from .run_store import Run, RunStore
+from .run_store import OpenedResults, RunStore
 from .session import Session
 
 
@@ -67,7 +69,8 @@ class InspectorArgs:
     """Folders the page may open results.jsonl files from (default: ./runs and the cache's runs folder)."""
     max_new_tokens: int | None = None
     results: Path | None = None
-    """An openemma-eval results.jsonl (or its folder) to open: its samples are listed worst L2 first."""
+    """An openemma-eval results.jsonl (or its folder) to open: its samples are listed worst L2 first; runs on
+    samples this dataset does not hold (an imported run of another split) open in the Imported runs tab."""
     detector_weights: Path | None = None
     """YOLO weights for the detected-boxes layer; default: the synthetic demo weights in openemma/assets/detector."""
     cache_dir: Path | None = None
@@ -92,11 +95,12 @@ class InspectorApp:
         self.detector = DetectionService(args.detector_weights)
         self.detector_note = self.detector.note
         self.detection_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="detect")
-        self.opened_results: list[tuple[str, list, int]] = []  # (name, runs, lines not in this dataset)
-        if args.results is not None:  # named on the command line: shown to every session
+        self.imported = RunStore()  # the command line's runs on samples this dataset does not hold
+        self.opened_results: list[OpenedResults] = []
+        if args.results is not None:  # named on the command line: read once, shown to every session
             path = results_path(args.results)
             records, skipped = read_records(path)
-            self.opened_results.append(self.add_results(str(path), records, self.runs, skipped))
+            self.opened_results.append(self.add_results(str(path), records, self.runs, self.imported, skipped))
         if args.backbone != "kinematic" or args.model:
             self._preload(args)
         self.sessions: dict[int, Session] = {}
@@ -104,17 +108,16 @@ class InspectorApp:
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
 
-    def add_results(self, name: str, records: list[RunRecord], store: RunStore, n_not_records: int = 0
-                    ) -> tuple[str, list[Run], int]:
-        """A results file's records as stored runs in `store` (never written to the inspector's own file).
-
-        Returns (name, runs, lines skipped: not a run record, or a sample not in this dataset)."""
+    def add_results(self, name: str, records: list[RunRecord], store: RunStore, imported: RunStore,
+                    n_not_records: int = 0) -> OpenedResults:
+        """A results file's records as stored runs (never written to the inspector's own file): those on
+        samples of this dataset into `store`, the others into `imported`, for the Imported runs tab."""
+        if n_not_records and not records:
+            raise ValueError(f"{name}: none of its {n_not_records} lines is a run record")
         known = [r for r in records if r.sample_token in self._all_tokens]
-        if (records or n_not_records) and not known:
-            raise ValueError(f"{name}: none of its {len(records) + n_not_records} lines is a run on a sample of "
-                             "this dataset; start the inspector on the dataset it was made on (--dataroot, --version)")
-        runs = [store.add(r, source=name, persist=False) for r in known]
-        return name, runs, len(records) + n_not_records - len(known)
+        others = [r for r in records if r.sample_token not in self._all_tokens]
+        return OpenedResults(name, [store.add(r, source=name, persist=False) for r in known],
+                             [imported.add(r, source=name, persist=False) for r in others], n_not_records)
 
     def detect(self, frame) -> tuple[list, dict]:
         """Detected 3D boxes of a keyframe and their quality, for {detections} ([] without weights)."""
@@ -190,7 +193,8 @@ def serve(args: InspectorArgs) -> tuple[viser.ViserServer, InspectorApp]:
                       "and the loaded model", stacklevel=2)
     dataset = open_dataset(args.dataroot, args.version)
     if need_token:
-        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        with contextlib.redirect_stdout(io.StringIO()):  # its banner names the private port: we print the link
+            server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         gate = TokenGate(args.host, args.port, server.get_port(), args.token or new_token())
     else:
         server, gate = viser.ViserServer(host=args.host, port=args.port, verbose=False), None

@@ -8,6 +8,8 @@ every 1/fps seconds, with the intent and L2s as an in-scene label.
 from __future__ import annotations
 
 import base64
+import contextlib
+import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,10 +18,10 @@ from typing import Callable
 import numpy as np
 import viser
 
-from openemma.render.composition import l2_text
 from openemma.data import Dataset
 from openemma.evaluation.records import RunRecord
 from openemma.geometry import wxyz_of
+from openemma.render.composition import l2_text
 from openemma.render.video import VideoWriter
 
 from .frames import build_view
@@ -43,7 +45,9 @@ def record_viser(ds: Dataset, scene_name: str, records: dict[str, RunRecord], ou
     """Write `out` (.viser): the scene's keyframes with LiDAR, boxes, trajectories and the reasoning label."""
     settings = settings or LayerSettings(box_labels=False)
     tokens = ds.sample_tokens(scene_name)
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    # a private server only to serialize the scene: no banner, no "Server stopped" line in the user's terminal
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
         server.initial_camera.position = CHASE["position"]
         server.initial_camera.look_at = CHASE["look_at"]
@@ -63,7 +67,8 @@ def record_viser(ds: Dataset, scene_name: str, records: dict[str, RunRecord], ou
                 on_progress(i + 1, len(tokens))
         data = serializer.serialize()
     finally:
-        server.stop()
+        with contextlib.redirect_stdout(io.StringIO()):
+            server.stop()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(data)
@@ -116,13 +121,6 @@ def _look_at_wxyz() -> np.ndarray:
     return wxyz_of(np.stack([x, y, z], axis=1))
 
 
-def _free_port() -> int:
-    import socket
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @dataclass
 class Record3DArgs:
     """Write a scene's timeline as a .viser recording and a one-file HTML page that plays it."""
@@ -134,7 +132,10 @@ class Record3DArgs:
     results: Path | None = None
     """Draw the runs of a results.jsonl (or its folder); default: the inspector's stored runs."""
     select: str | None = None
+    """When the results file holds several experiments (backbones, methods, prompts): a substring of the one
+    to draw, e.g. the backbone's name."""
     fps: float = 2.0
+    """Keyframes per second of the timeline (2 is real time)."""
 
 
 def main() -> None:
@@ -142,10 +143,10 @@ def main() -> None:
 
     import tyro
 
-    from openemma.paths import inspector_runs_path
-    from openemma.evaluation.compare import load_results
     from openemma.data import DatasetError, open_dataset
+    from openemma.evaluation.compare import load_results
     from openemma.evaluation.results_file import read_records
+    from openemma.paths import inspector_runs_path
 
     args = tyro.cli(Record3DArgs)
     try:

@@ -5,7 +5,9 @@ method, settings): the same inputs give the same cached run. Every run is also k
 per-sample history, for the comparison view, and appended to a JSONL file in the user cache so
 that runs survive a restart and the recorder can draw from them. Results files a browser tab
 opens go into that tab's own store, never the shared one: what one tab uploads cannot show up in
-another as its cached run. Run ids are unique across stores.
+another as its cached run. Records on samples the opened dataset does not hold (imported runs of
+another split) go into stores of their own, shown in the Imported runs tab. Run ids are unique
+across stores.
 """
 from __future__ import annotations
 
@@ -33,6 +35,16 @@ class Run:
         avg = format_m(r.l2.get("avg"))
         score = r.status if avg == "–" else f"L2 {avg} m"
         return f"#{self.run_id} {r.backbone} · {r.method} · {r.prompt_hash[:6]} · {score}"
+
+
+@dataclass
+class OpenedResults:
+    """What one results file added: runs on samples of the opened dataset, runs on samples it does not
+    hold (shown in the Imported runs tab), and its lines that are not a run record."""
+    name: str
+    runs: list[Run]
+    imported: list[Run]
+    n_not_records: int
 
 
 class RunStore:
@@ -68,3 +80,8 @@ class RunStore:
     def history(self, sample_token: str) -> list[Run]:
         with self._lock:
             return list(self._history.get(sample_token, []))
+
+    def runs(self) -> list[Run]:
+        """The latest run of every key."""
+        with self._lock:
+            return list(self._by_key.values())

@@ -27,6 +27,7 @@ from .frames import FrameView
 from .layers import LayerSettings, SceneLayers
 from .panels.backbone_panel import BackbonePanel
 from .panels.image_panel import ImagePanel
+from .panels.imported_panel import ImportedPanel
 from .panels.inputs_panel import InputsPanel
 from .panels.layers_panel import LayersPanel
 from .panels.prompt_panel import PromptPanel, Stage1Editor
@@ -35,7 +36,7 @@ from .panels.results_file_panel import ResultsFilePanel
 from .panels.results_panel import ResultsPanel
 from .panels.runs_panel import RunsPanel
 from .panels.timeline import TimelinePanel
-from .run_store import Run, RunStore
+from .run_store import OpenedResults, Run, RunStore
 from .untrusted import as_html
 
 VIEWS = {
@@ -56,6 +57,9 @@ class Session:
         self.detected = None  # FrameDetections of the shown keyframe, once the detector is done
         self._pending_run: Run | None = None  # a stored run to show once its keyframe is drawn
         self.own_runs = RunStore()  # results files this tab opened or uploaded: seen by this tab alone
+        self.own_imported = RunStore()  # their runs on samples this dataset does not hold
+        self.imported: ImportedPanel | None = None  # the Imported runs tab, added once there are some
+        self._imported_lock = threading.Lock()
         self._redraw_lock = threading.RLock()
         self._target: tuple[str, int] | None = None
         self._wake = threading.Event()
@@ -90,7 +94,7 @@ class Session:
         self.stage2_button.on_click(lambda _: self.planning.start(stage2_only=True))
         self.cancel_button.on_click(lambda _: self.planning.cancel())
 
-        tabs = gui.add_tab_group()
+        tabs = self._tabs = gui.add_tab_group()
         with tabs.add_tab("Scene", icon=viser.Icon.ROAD):
             self.timeline = TimelinePanel(gui, app.scenes, self.request_keyframe, self.play.step)
             with gui.add_folder("Layers"):
@@ -116,8 +120,8 @@ class Session:
         self._backbone_seen = app.backbones.current
         app.backbones.on_change(self._backbone_changed)
 
-        for name, runs, skipped in app.opened_results:
-            self._list_results(name, runs, skipped)
+        for opened in app.opened_results:
+            self._list_results(opened)
         self.set_view("Chase")
         threading.Thread(target=self._draw_loop, daemon=True, name=f"draw-{client.client_id}").start()
         self.request_keyframe(self.timeline.scene_name, 0)
@@ -247,7 +251,7 @@ class Session:
         try:
             path = self.app.offers.results_file(label)
             records, skipped = read_records(path)
-            self._list_results(*self.app.add_results(label, records, self.own_runs, skipped))
+            self._list_results(self.app.add_results(label, records, self.own_runs, self.own_imported, skipped))
         except OSError as exc:
             self.notify("Could not open results", f"{label}: {exc.strerror or exc}", True)
         except ValueError as exc:
@@ -256,15 +260,36 @@ class Session:
     def open_results_upload(self, name: str, content: bytes) -> None:
         try:
             records, skipped = self.app.read_results_upload(content.decode("utf-8"))
-            self._list_results(*self.app.add_results(name, records, self.own_runs, skipped))
+            self._list_results(self.app.add_results(name, records, self.own_runs, self.own_imported, skipped))
         except UnicodeDecodeError:
             self.notify("Could not open results", f"{name} is not a UTF-8 text file.", True)
         except ValueError as exc:
             self.notify("Could not open results", str(exc), True)
 
-    def _list_results(self, name: str, runs: list[Run], skipped: int) -> None:
-        self.results_file.show(name, runs, lambda r: self.app.dataset.sample_tokens(
-            r.record.scene_name).index(r.record.sample_token), skipped)
+    def _list_results(self, opened: OpenedResults) -> None:
+        self.results_file.show(opened, lambda r: self.app.dataset.sample_tokens(
+            r.record.scene_name).index(r.record.sample_token))
+        if opened.imported:
+            self._list_imported()
+            self.notify("Imported runs", f"{opened.name}: {len(opened.imported):,} runs on samples that are not in "
+                        "this dataset, shown from the file alone in the Imported runs tab.", False)
+
+    def _list_imported(self) -> None:
+        """List this tab's imported runs, adding the Imported runs tab the first time there are some."""
+        with self._imported_lock:
+            if self.imported is None:
+                with self._tabs.add_tab("Imported runs", icon=viser.Icon.FILE_IMPORT) as tab:
+                    self.imported = ImportedPanel(self.client.gui, tab, self.imported_of)
+            self.imported.list(self.imported_runs())
+
+    def imported_runs(self) -> list[Run]:
+        """The command line's imported runs and this tab's own, one per RunKey (this tab's last)."""
+        return list({r.record.key: r for r in self.app.imported.runs() + self.own_imported.runs()}.values())
+
+    def imported_of(self, sample_token: str) -> list[Run]:
+        """The imported runs of one sample, one per experiment (this tab's last)."""
+        runs = self.app.imported.history(sample_token) + self.own_imported.history(sample_token)
+        return list({r.record.experiment: r for r in runs}.values())
 
     def jump_to_run(self, run: Run) -> None:
         """Show a stored run at its keyframe (no model runs)."""

@@ -12,7 +12,7 @@ import viser
 from openemma.metrics import finite, format_m
 
 from ..offers import Offers
-from ..run_store import Run
+from ..run_store import OpenedResults, Run
 from ..untrusted import as_markdown
 
 MAX_LISTED = 300
@@ -67,11 +67,18 @@ class ResultsFilePanel:
         if run is not None:
             self._jump(run)
 
-    def show(self, name: str, runs: list[Run], index_of: Callable[[Run], int], skipped: int) -> None:
+    def show(self, opened: OpenedResults, index_of: Callable[[Run], int]) -> None:
+        runs = opened.runs
         ranked = sorted(runs, key=badness, reverse=True)[:MAX_LISTED]
         self._runs = {row_label(r, index_of(r)): r for r in ranked}
         self.samples.options = [NONE] + list(self._runs)
         self.samples.value = NONE
-        note = f"; {skipped} lines name samples not in this dataset" if skipped else ""
+        notes = []
+        if opened.imported:
+            notes.append(f"{len(opened.imported):,} runs on samples not in this dataset, listed in the "
+                         "**Imported runs** tab")
+        if opened.n_not_records:
+            notes.append(f"{opened.n_not_records} lines that are not a run record")
         more = f" (the worst {MAX_LISTED} listed)" if len(runs) > MAX_LISTED else ""
-        self.summary.content = f"<small>**{as_markdown(name)}**: {len(runs)} samples{more}{note}</small>"
+        note = "".join(f"; {n}" for n in notes)
+        self.summary.content = f"<small>**{as_markdown(opened.name)}**: {len(runs)} samples{more}{note}</small>"

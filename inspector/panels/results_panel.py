@@ -23,7 +23,7 @@ DT_S = 0.5
 X_SCALE = {"x": uplot.Scale(time=False, auto=False, range=(-5.0, 5.0))}
 
 
-def _y_range(series, pad: float) -> tuple[float, float]:
+def y_range(series, pad: float) -> tuple[float, float]:
     """A y range over the finite values (uPlot's auto range gives up on the NaN gaps)."""
     values = np.concatenate([np.asarray(s, float) for s in series])
     values = values[np.isfinite(values)]
@@ -153,7 +153,7 @@ class ResultsPanel:
         for plot, key, pad in ((self.speed_plot, "v", 0.5), (self.curv_plot, "k", 0.005)):
             series = (data[f"hist_{key}"], data[f"gt_{key}"], data[f"pred_{key}"], data[f"cmp_{key}"])
             plot.data = (data["t"], *series)
-            plot.scales = {**X_SCALE, "y": uplot.Scale(auto=False, range=_y_range(series, pad))}
+            plot.scales = {**X_SCALE, "y": uplot.Scale(auto=False, range=y_range(series, pad))}
         self.metrics.content = metrics_html([("prediction", "#1e8cff", rec), ("comparison", "#eb3cc8", compare)])
         if running:
             self.header.content = f"<b style='color:#1e8cff'>⏳ {as_html(running)}</b>"

@@ -83,7 +83,7 @@ def problems(root: Path, key: str) -> list[str]:
 
 
 def demo_dataroot(seed: int = DEMO_SEED) -> str:
-    """Path of the synthetic demo dataroot (nuScenes v1.0-mini), generated on first use (~30 s)."""
+    """Path of the synthetic demo dataroot (nuScenes v1.0-mini), generated on first use (about 20 s on 2 cores)."""
     root = cache_root()
     key = content_key(seed)
     final = root / f"demo-{key}"
@@ -97,7 +97,7 @@ def demo_dataroot(seed: int = DEMO_SEED) -> str:
         if not found:  # another process built it while we waited
             return str(final)
         why = "" if not final.exists() else f" (the cached copy is damaged: {'; '.join(found[:3])})"
-        print(f"openemma: building the synthetic demo dataset in {final}{why}; this takes about half a minute",
+        print(f"openemma: building the synthetic demo dataset in {final}{why}; about 20 s (more on a busy machine)",
               file=sys.stderr)
         for leftover in root.glob(f".demo-{key}.*"):  # from a build that died; we hold the lock
             shutil.rmtree(leftover, ignore_errors=True)
