@@ -336,3 +336,15 @@ def test_the_printout_of_a_kinematic_run_has_no_nan(root, tmp_path, capsys):
     assert run(EvalArgs(out=tmp_path / "k", dataroot=root, progress=False, limit=2)) == 0
     out = capsys.readouterr().out
     assert "nan" not in out.lower() and "no tokens generated (this backbone reports none)" in out
+
+
+def test_the_lightemma_method_brings_its_windows_horizon_and_convention(root, tmp_path, capsys):
+    out = tmp_path / "le"
+    assert run(EvalArgs(out=out, dataroot=root, progress=False, method="lightemma", limit=2,
+                        conventions=("lightemma",))) == 0
+    printed = capsys.readouterr().out
+    assert ">= 6 past and >= 6 future keyframes" in printed
+    lines = [json.loads(l) for l in (out / RESULTS).read_text().splitlines()]
+    assert len(lines) == 2 and all(l["n_future"] == 6 and l["convention"] == "lightemma" for l in lines)
+    assert all(len(l["pairs"]) == 6 and l["status"] == "complete" for l in lines)
+    assert set(lines[0]["stages"]) == {"scene_description", "driving_intent", "trajectory"}

@@ -26,7 +26,7 @@ from openemma.evaluation.runner import plan_within, run_samples
 from openemma.evaluation.samples import eligible_samples, select_scenes
 from openemma.evaluation.summary import DEFAULT_PRINTED, summary_markdown, unresolved_errors, write_summary
 from openemma.metrics import ConventionName
-from openemma.planner import Planner
+from openemma.planner import METHOD_SPECS, Method, Planner
 from openemma.prompts import PromptError, PromptSet
 from openemma.evaluation.records import plan_record
 from openemma.planner.settings import RunSettings
@@ -63,8 +63,8 @@ class EvalArgs:
     sample_deadline: float | None = None
     """Seconds one sample may take, all stages and retries together (a batch planned at once shares it);
     past it the sample is recorded as an error and the run goes on. It also caps --timeout. Default: none."""
-    method: str = "openemma"
-    """openemma (chain of thought, then speed/curvature) or zero-shot."""
+    method: Method = "openemma"
+    """openemma (three questions, then 10 pairs), zero-shot (10 pairs alone), lightemma (a 3-call chain, 6 pairs)."""
     prompts: Path | None = None
     """A prompt-set YAML file; default: the built-in set."""
     concurrency: int = 1
@@ -87,8 +87,10 @@ class EvalArgs:
     """Temperature of the ordinary requests (0 = greedy decoding)."""
     carry_intent: bool = False
     """Feed each keyframe's intent to the next one of its scene ({previous_intent}); scenes run in order."""
-    min_past: int = 10
-    min_future: int = 10
+    min_past: int | None = None
+    """Keyframes of history a sample needs (default: what the method shows, 10 for openemma, 6 for lightemma)."""
+    min_future: int | None = None
+    """Keyframes of ground truth a sample needs (default: the method's horizon, 10 or 6)."""
     limit: int | None = None
     """Plan at most this many eligible samples (for a quick look)."""
     progress: bool = True
@@ -153,7 +155,10 @@ def run(args: Flags[EvalArgs]) -> int:
     ds = open_dataset(args.dataroot, args.version)
     prompts = PromptSet.load(args.prompts) if args.prompts else PromptSet.default()
     scenes = select_scenes(ds, args.split, args.scenes)
-    elig = eligible_samples(ds, scenes, args.min_past, args.min_future)
+    spec = METHOD_SPECS[args.method]
+    min_past = spec.n_past if args.min_past is None else args.min_past
+    min_future = spec.n_future if args.min_future is None else args.min_future
+    elig = eligible_samples(ds, scenes, min_past, min_future)
     samples = elig.samples[: args.limit] if args.limit else elig.samples
     backbone = load_backbone(args.backbone, **_backbone_options(args))
     try:
@@ -165,7 +170,7 @@ def run(args: Flags[EvalArgs]) -> int:
         results, errors = ResultsFile(args.out / RESULTS), ErrorsFile(args.out / ERRORS)
         experiment = Experiment.of(backbone.name, args.method, prompts.hash, settings)
         print(f"{len(scenes)} scenes, {elig.n_keyframes} keyframes, {len(elig.samples)} eligible "
-              f"(>= {args.min_past} past and >= {args.min_future} future keyframes), planning {len(samples)} "
+              f"(>= {min_past} past and >= {min_future} future keyframes), planning {len(samples)} "
               f"with {backbone.name} / {args.method} / prompts {prompts.hash}", flush=True)
 
         def plan_group(group: list[tuple[str, str]]) -> list[RunRecord]:

@@ -77,6 +77,7 @@ def frame_record(frame: dict, scene_name: str, model: str, prompt_hash: str) -> 
         "past_xy": ego.get("obs_positions") or [], "past_speed_mps": [v for v, _ in history],
         "past_curvature_per_m": [k for _, k in history], "l2": l2["stp3"], "l2_uniad": l2["uniad"],
         "l2_by_convention": scores_by_convention(parsed.pairs, gt), "implausible": list(parsed.implausible),
+        "n_future": N_FUTURE, "convention": "lightemma",
         "intent": stages["driving_intent"]["output"] or None, "stages": stages,
         "seconds": float(sum(float(t or 0.0) for t in times.values())),
         "frame_index": frame.get("frame_index"), "image_name": frame.get("image_name"),

@@ -146,7 +146,9 @@ class RunRecord:
     l2: dict = field(default_factory=dict)  # ST-P3 convention, as metrics.l2_errors returns it
     l2_uniad: dict = field(default_factory=dict)
     l2_by_convention: dict = field(default_factory=dict)  # name -> metrics.score(pairs, gt, name), every convention
-    implausible: list[str] = field(default_factory=list)  # parsed values no car drives (negative speed, ...), as written
+    implausible: list[str] = field(default_factory=list)  # parsed values no car drives (kept as written)
+    n_future: int = 10  # pairs the method asked for
+    convention: str = "stp3"  # the method's own scoring convention (a name of metrics.ALL_CONVENTIONS)
     intent: str | None = None
     previous_intent: str | None = None
     retries: int = 0
@@ -221,8 +223,10 @@ def plan_record(sample_token: str, scene_name: str, motion: EgoMotion, result, s
         "trajectory_xy": result.trajectory_xy, "gt_future_xy": motion.future_xy, "past_xy": motion.past_xy,
         "past_speed_mps": motion.past_speed_mps, "past_curvature_per_m": motion.past_curvature_per_m,
         "gt_future_speed_mps": motion.future_speed_mps, "gt_future_curvature_per_m": motion.future_curvature_per_m,
-        "l2": l2["stp3"], "l2_uniad": l2["uniad"], "l2_by_convention": scores_by_convention(result.pairs, motion.future_xy),
+        "l2": l2["stp3"], "l2_uniad": l2["uniad"],
+        "l2_by_convention": scores_by_convention(result.pairs, motion.future_xy),
         "intent": result.intent, "previous_intent": previous_intent, "implausible": list(result.implausible),
+        "n_future": result.n_future, "convention": result.convention,
         "retries": result.retries, "seconds": result.seconds,
         "stages": {k: asdict(v) for k, v in result.stages.items()},
         "attempts": [asdict(a) for a in result.attempts], "n_images": result.n_images, "notes": result.notes,
