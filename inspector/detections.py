@@ -44,11 +44,16 @@ class DetectionService:
         return self.weights is not None
 
     @property
+    def is_demo(self) -> bool:
+        """The weights are the synthetic-only demo ones (few matches are to be expected on real images)."""
+        return self.weights is not None and self.weights.resolve() == DEMO_WEIGHTS.resolve()
+
+    @property
     def note(self) -> str:
         if self.weights is None:
             return ("No detector weights: start with --detector-weights PATH (e.g. OpenEMMA's yolo11n "
                     "fine-tuned on nuImages) to see detected boxes.")
-        if self.weights.resolve() == DEMO_WEIGHTS.resolve():
+        if self.is_demo:
             return "Detected boxes: YOLO11n demo weights trained on synthetic frames only (openemma/assets/detector)."
         return f"Detected boxes: YOLO weights {self.weights.name}."
 

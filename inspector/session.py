@@ -327,7 +327,8 @@ class Session:
             self.layers.show_runs(pred_xy, cmp_xy, self.settings, samples)
             self.image_panel.render(view, pred_xy, cmp_xy, samples, boxes, xyxy if boxes else None,
                                     [lb.box.category.split(".")[-1] for lb in det.lifted] if boxes else None)
-            self.results.show(view, rec, cmp, running, det.quality if det is not None else None)
+            self.results.show(view, rec, cmp, running, det.quality if det is not None else None,
+                              self.app.detector.is_demo)
             self.runs_panel.set_history(self.history(view.frame.sample_token), self.shown, self.compare)
             self.stage1_editor.fill(rec)
 

@@ -71,19 +71,26 @@ def spread_html(rec: RunRecord | None) -> str:
             f"(faint lines); position spread (std) {cells}</div>")
 
 
-def detection_html(q: dict | None) -> str:
-    """Detection quality of this keyframe against the ground truth (nuScenes 2 m centre rule)."""
+def detection_html(q: dict | None, demo_weights: bool = False) -> str:
+    """Detection quality of this keyframe against the ground truth (nuScenes 2 m centre rule), with what
+    a reader needs to read it: the demo weights saw synthetic frames only, and an orientation error
+    near 1.57 or 3.14 rad is a box seen sideways or back to front, not a small misalignment."""
     if not q:
         return ""
 
     def f(v, fmt):
-        return "–" if v is None or v != v else fmt.format(v)
+        return "–" if finite(v) is None else fmt.format(v)
 
+    orientation = finite(q.get("mean_orientation_error_rad"))
+    flip = (" (about π/2 or π: boxes turned sideways or back to front, the usual ambiguity of a single image)"
+            if orientation is not None and orientation > 1.2 else "")
+    demo = (" · <i>demo weights, trained on synthetic frames only: expect few matches on real images; "
+            "pass --detector-weights for real ones</i>" if demo_weights else "")
     return (f"<div style='font-size:0.8em'><b>Detections vs ground truth</b> (2 m rule, in view, 50 m): "
             f"{q['n_tp']} of {q['n_gt']} found, {q['n_pred']} detected · precision {f(q['precision'], '{:.0%}')} · "
             f"recall {f(q['recall'], '{:.0%}')} · translation {f(q['mean_translation_error_m'], '{:.2f} m')} · "
             f"scale {f(q['mean_scale_error'], '{:.2f}')} · orientation "
-            f"{f(q['mean_orientation_error_rad'], '{:.2f} rad')}</div>")
+            f"{f(q['mean_orientation_error_rad'], '{:.2f} rad')}{flip}{demo}</div>")
 
 
 def pairs_markdown(rec: RunRecord) -> str:
@@ -146,7 +153,7 @@ class ResultsPanel:
                                   axes=(uplot.Axis(label="t (s)"), uplot.Axis()))
 
     def show(self, view, rec: RunRecord | None, compare: RunRecord | None, running: str | None = None,
-             detection_quality: dict | None = None) -> None:
+             detection_quality: dict | None = None, demo_weights: bool = False) -> None:
         m = view.motion
         past_v, past_k = past_steps(m)
         data = plot_series(rec, past_v, past_k, m.future_speed_mps, m.future_curvature_per_m, compare)
@@ -177,7 +184,7 @@ class ResultsPanel:
             md.content = f"**{st.seconds:.2f} s**{note}{warn}\n\n{output}"
         self.pairs.content = pairs_markdown(rec) if rec else "–"
         self.spread.content = spread_html(rec)
-        self.detection.content = detection_html(detection_quality)
+        self.detection.content = detection_html(detection_quality, demo_weights)
 
     @staticmethod
     def _header(rec: RunRecord) -> str:

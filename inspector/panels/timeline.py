@@ -33,10 +33,12 @@ class TimelinePanel:
         self.slider.on_update(lambda _: self._emit())
         self.steps.on_click(lambda e: self.step(-1 if e.target.value.startswith("◀") else 1))
         self.play.on_click(lambda _: self.toggle_play())
+        self._configure_slider(first)
 
     @staticmethod
     def _describe(s: SceneInfo) -> str:
-        return f"**{s.name}** · {s.n_keyframes} keyframes  \n{s.description}"
+        count = "1 keyframe" if s.n_keyframes == 1 else f"{s.n_keyframes} keyframes"
+        return f"**{s.name}** · {count}  \n{s.description}"
 
     @property
     def scene_name(self) -> str:
@@ -59,9 +61,10 @@ class TimelinePanel:
         self._emit()
 
     def _configure_slider(self, s: SceneInfo) -> None:
+        """A scene of one keyframe gets no slider (a 0..1 slider whose 1 shows keyframe 0 misleads)."""
         self.description.content = self._describe(s)
         self.slider.max = max(s.n_keyframes - 1, 1)
-        self.slider.disabled = s.n_keyframes <= 1
+        self.slider.visible = self.steps.visible = self.play.visible = s.n_keyframes > 1
 
     def _scene_changed(self) -> None:
         if self._suspend:
