@@ -5,8 +5,10 @@ A switch is what happens when the slider moves to a keyframe not seen before: lo
 Chromium client connected (so every message is serialized and sent). The baseline is the devkit's
 `render_sample_data` of the same CAM_FRONT (image + boxes) and `render_pointcloud_in_image` (LiDAR
 projected into it), each saved to a PNG with matplotlib's Agg backend. Interleaved, one run.
+Then Run scene: every keyframe of a scene not seen before (40 in the demo) planned with the kinematic
+baseline through the session's scene run, frames loaded as it goes, timed from the press to the end.
 Targets: switch / render_sample_data at most 0.1; median switch under 100 ms on 2 cores;
-resident memory with the demo loaded and no model under 1.5 GB.
+resident memory with the demo loaded and no model under 1.5 GB; the scene run under 5 s.
 
     python benchmarks/inspector_bench.py [--keyframes 20]
 """
@@ -70,6 +72,16 @@ def main() -> None:
                 plt.close("all")
                 lidar_img.append(time.perf_counter() - t0)
             rss_gb = psutil.Process().memory_info().rss / 1e9
+            run_scene = app.scenes[2].name  # no keyframe of it loaded or planned yet
+            session.timeline.set_position(run_scene, 0)
+            session.wait_for_target(30.0)
+            n_run = len(app.dataset.sample_tokens(run_scene))
+            app.frames._views.clear()
+            t0 = time.perf_counter()
+            session.scene_run.start()
+            wait_until(lambda: not session.scene_run.busy, 300, 0.005, what="the scene run")
+            scene_run_s = time.perf_counter() - t0
+            planned = sum(session.lookup(session.run_key(t)) is not None for t in app.dataset.sample_tokens(run_scene))
             torch_loaded = "torch" in sys.modules
             browser.close()
         server.stop()
@@ -80,11 +92,14 @@ def main() -> None:
     print(f"  devkit render_sample_data(CAM_FRONT):                          median {med['render'] * 1e3:7.1f} ms")
     print(f"  devkit render_pointcloud_in_image(CAM_FRONT):                  median {med['lidar'] * 1e3:7.1f} ms")
     print(f"  resident memory with the demo loaded, no model: {rss_gb:.2f} GB (torch imported: {torch_loaded})")
+    print(f"  Run scene, kinematic baseline: {planned} of {n_run} keyframes of {run_scene} planned in {scene_run_s:.2f} s "
+          f"({scene_run_s / n_run * 1e3:.0f} ms per keyframe)")
     print_result({"switch_median_s": med["switch"], "switch_max_s": max(switch),
                   "render_sample_data_median_s": med["render"], "render_pointcloud_in_image_median_s": med["lidar"],
                   "switch_vs_render_sample_data_ratio": med["switch"] / med["render"],
                   "switch_vs_render_pointcloud_in_image_ratio": med["switch"] / med["lidar"],
-                  "rss_gb": rss_gb, "target_ratio_max": 0.1, "target_switch_median_s": 0.1, "target_rss_gb": 1.5})
+                  "rss_gb": rss_gb, "scene_run_keyframes": n_run, "scene_run_s": scene_run_s,
+                  "target_ratio_max": 0.1, "target_switch_median_s": 0.1, "target_rss_gb": 1.5, "target_scene_run_s": 5.0})
 
 
 if __name__ == "__main__":

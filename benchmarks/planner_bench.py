@@ -1,9 +1,11 @@
-"""Planner time per sample: stage 1 as one batch of 3 against three sequential calls, and the
-planner's own overhead without generation.
+"""Planner time per sample: stage 1 as one batch of 3 against three sequential calls, stage 1 against one
+question alone, and the planner's own overhead without generation.
 
 The model is a random-weight Qwen2-VL built offline (tests/tiny_vlms.py) with enough layers that
 `generate` dominates, on CPU with one thread; every call makes exactly `--tokens` new tokens.
-Overhead is a plan with the kinematic backbone minus the time spent in its `generate`.
+Stage 1's batch shares one image across its three questions, which the backbone encodes once, so
+`stage1_vs_one_question_ratio` (stage 1 over one of the sequential calls) says what the two other
+questions add. Overhead is a plan with the kinematic backbone minus the time spent in its `generate`.
 Targets: batched at least 1.5x faster; overhead under 5 ms per sample.
 
     python benchmarks/planner_bench.py [--layers 4 --hidden 64 --tokens 128 --repeats 5]
@@ -65,6 +67,8 @@ def main() -> None:
     t = interleaved_medians({name: (lambda p=p, out=results[name]: out.append(p.plan(frame, motion)))
                              for name, p in planners.items()}, repeats=args.repeats, warmup=1)
     s1 = {name: statistics.median(stage1_seconds(r) for r in rs[-args.repeats:]) for name, rs in results.items()}
+    one_question_s = statistics.median(r.stages[k].seconds for r in results["sequential"][-args.repeats:]
+                                       for k in r.stages if k != "trajectory")
     bb.close()
 
     kinematic = Planner(load_backbone("kinematic"))
@@ -83,10 +87,13 @@ def main() -> None:
           f"(stage 1 {s1['sequential'] * 1e3:.1f} ms)")
     print(f"  -> per sample batched is {ratio:.2f}x faster (target >= 1.5); stage 1 alone "
           f"{s1['sequential'] / s1['batched']:.2f}x")
+    print(f"  stage 1 batched against one question alone ({one_question_s * 1e3:.1f} ms): "
+          f"{s1['batched'] / one_question_s:.2f}x")
     print(f"  planner overhead without generate (kinematic): {overhead_s * 1e3:.3f} ms/sample (target < 5)")
     print_result({"batched_s": t["batched"], "sequential_s": t["sequential"], "batched_speedup_ratio": ratio,
                   "stage1_batched_s": s1["batched"], "stage1_sequential_s": s1["sequential"],
-                  "stage1_speedup_ratio": s1["sequential"] / s1["batched"],
+                  "stage1_speedup_ratio": s1["sequential"] / s1["batched"], "one_question_s": one_question_s,
+                  "stage1_vs_one_question_ratio": s1["batched"] / one_question_s,
                   "target_ratio_min": 1.5, "planner_overhead_s": overhead_s, "target_overhead_max_s": 0.005,
                   "layers": args.layers, "hidden": args.hidden, "new_tokens": args.tokens})
 

@@ -14,6 +14,7 @@ import tyro
 
 from openemma.backbones import load_backbone
 from openemma.data import demo_dataroot, open_dataset
+from openemma.data.maps import MapLayer
 from openemma.evaluation.records import plan_record
 from openemma.planner import Planner
 from openemma.render.composition import Layout, compose
@@ -32,11 +33,12 @@ def main(out: Path | None = None, scene: str = "scene-0003", first: int = 12, fr
     ds = open_dataset(demo_dataroot())
     planner = Planner(load_backbone("kinematic"))
     layout = Layout(width, height)
+    maps = MapLayer(ds)  # None per frame where the dataroot has no map expansion
     with VideoWriter(path, fps=2.0, size_wh=(width, height)) as video:  # 2 fps: keyframes in real time
         for token in ds.sample_tokens(scene)[first:first + frames]:
             frame, motion = ds.frame(token), ds.ego_motion(token)
             record = plan_record(token, frame.scene_name, motion, planner.plan(frame, motion))
-            video.write(compose(frame, motion, record, layout=layout))
+            video.write(compose(frame, motion, record, layout=layout, frame_map=maps.frame_map(frame)))
     print(f"wrote {path}: {video.n_frames} frames, {video.codec}, {width}x{height}")
 
 

@@ -25,6 +25,7 @@ import tyro
 import viser
 
 from openemma.data import Dataset, DatasetError, open_dataset
+from openemma.data.maps import MapLayer
 from openemma.evaluation.records import RecordError, RunRecord
 from openemma.evaluation.results_file import read_records, results_path
 from openemma.paths import cache_root, inspector_runs_path
@@ -86,7 +87,8 @@ class InspectorApp:
         self.scenes = dataset.scenes()
         if not self.scenes:
             raise DatasetError(f"{dataset.dataroot} ({dataset.version}) holds no scenes")
-        self.frames = FrameCache(dataset, n_sweeps=args.sweeps)
+        self.maps = MapLayer(dataset)  # one per dataset: each location's map loads once, on its first keyframe
+        self.frames = FrameCache(dataset, n_sweeps=args.sweeps, maps=self.maps)
         self._all_tokens = {t for s in self.scenes for t in dataset.sample_tokens(s.name)}
         self.cache_dir = Path(args.cache_dir) if args.cache_dir else cache_root()
         self.offers = offers_of(args, self.cache_dir)
@@ -140,8 +142,8 @@ class InspectorApp:
         return records, bad
 
     def _preload(self, args: InspectorArgs) -> None:
-        options = {k: v for k, v in dict(model=args.model, base_url=args.base_url, api_key_env=args.api_key_env,
-                                         max_new_tokens=args.max_new_tokens).items() if v is not None}
+        options = {k: v for k, v in {"model": args.model, "base_url": args.base_url, "api_key_env": args.api_key_env,
+                                     "max_new_tokens": args.max_new_tokens}.items() if v is not None}
         if args.base_url and not args.api_key_env:
             options["api_key_env"] = None  # a server of one's own gets no key unless --api-key-env names it
         try:

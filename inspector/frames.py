@@ -1,8 +1,10 @@
 """Keyframes prepared for display, cached and prefetched so that scrubbing stays fast.
 
 A `FrameView` holds what every client draws for one keyframe: the Frame, its ego motion, the
-image downscaled once for the browser (with matching intrinsics), and LiDAR colours per mode.
-The cache is shared by all browser sessions; a FrameView is never mutated after it is built.
+image downscaled once for the browser (with matching intrinsics), LiDAR colours per mode, and the
+map around it (`FrameMap`) with its filled areas triangulated once, in the prefetch thread, so that
+a keyframe switch only sends arrays. The cache is shared by all browser sessions; a FrameView is
+never mutated after it is built (its lazily computed parts are computed once).
 """
 from __future__ import annotations
 
@@ -14,13 +16,32 @@ from functools import cached_property
 import cv2
 import matplotlib
 import numpy as np
+import shapely
+import trimesh
 from cachetools import LRUCache
 
-from openemma.data import Dataset, EgoMotion, Frame
+from openemma.data import Box3D, Dataset, EgoMotion, Frame
+from openemma.data.future_boxes import FutureBoxes, future_boxes
+from openemma.data.maps import FrameMap, MapLayer
 from openemma.render.drawing import scale_intrinsics
 
 IMAGE_WIDTH_PX = 1280  # the image panel and overlays; K is scaled to match
-COLOR_MODES = ("height", "intensity", "distance")
+
+
+@dataclass(frozen=True)
+class ColorScale:
+    """What a LiDAR colour mode maps onto the turbo colour map, and how the legend names its ends."""
+    lo: float
+    hi: float
+    ends: tuple[str, str]  # the legend's left and right labels
+
+
+COLOR_SCALES = {
+    "height": ColorScale(-2.0, 4.0, ("−2 m", "4 m above the ego frame")),
+    "intensity": ColorScale(0.0, 16.0, ("0", "256 intensity (square-root scale)")),  # sqrt of nuScenes' 0-255
+    "distance": ColorScale(0.0, 60.0, ("0 m", "60 m from the ego car")),
+}
+COLOR_MODES = tuple(COLOR_SCALES)
 
 
 def _lut(name: str) -> np.ndarray:
@@ -30,10 +51,63 @@ def _lut(name: str) -> np.ndarray:
 _TURBO = _lut("turbo")
 
 
+def colormap_css(n_stops: int = 9) -> str:
+    """The LiDAR colour map as a CSS linear-gradient, for legends."""
+    stops = ", ".join(f"rgb{tuple(int(c) for c in _TURBO[i])}" for i in np.linspace(0, 255, n_stops).astype(int))
+    return f"linear-gradient(to right, {stops})"
+
+
 def colorize(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """(N,) values -> (N, 3) uint8 turbo colours, clipped to [lo, hi]."""
     idx = np.clip((values - lo) * (255.0 / (hi - lo)), 0, 255).astype(np.uint8)
     return _TURBO[idx]
+
+
+@dataclass(frozen=True)
+class GroundMesh:
+    """Filled ground polygons as one triangle mesh, in the ego frame (x, y; metres)."""
+    vertices_xy: np.ndarray  # (V, 2) float32
+    faces: np.ndarray  # (F, 3) uint32
+
+    @property
+    def empty(self) -> bool:
+        return len(self.faces) == 0
+
+
+def ground_mesh(polygons) -> GroundMesh:
+    """Triangles covering shapely (Multi)Polygons, holes kept (earcut through trimesh)."""
+    verts, faces, n = [], [], 0
+    for poly in shapely.get_parts(np.asarray(polygons, dtype=object).ravel()):
+        if poly.geom_type != "Polygon" or poly.is_empty or poly.area <= 0:
+            continue
+        v, f = trimesh.creation.triangulate_polygon(poly, engine="earcut")
+        verts.append(v)
+        faces.append(f + n)
+        n += len(v)
+    if not faces:
+        return GroundMesh(np.zeros((0, 2), np.float32), np.zeros((0, 3), np.uint32))
+    return GroundMesh(np.concatenate(verts).astype(np.float32), np.concatenate(faces).astype(np.uint32))
+
+
+@dataclass(frozen=True)
+class MapMeshes:
+    """What the 3D view draws of a FrameMap: filled drivable area and crossings, divider segments."""
+    drivable: GroundMesh
+    crossings: GroundMesh
+    lane_dividers_xy: np.ndarray  # (S, 2, 2) segments
+    road_dividers_xy: np.ndarray  # (S, 2, 2)
+
+
+def polyline_segments(lines: list[np.ndarray]) -> np.ndarray:
+    """(S, 2, 2) consecutive-point segments of (N, 2) polylines."""
+    segs = [np.stack([xy[:-1], xy[1:]], axis=1) for xy in lines if len(xy) >= 2]
+    return np.concatenate(segs).astype(np.float32) if segs else np.zeros((0, 2, 2), np.float32)
+
+
+def map_meshes(fm: FrameMap) -> MapMeshes:
+    crossings = [shapely.Polygon(ring) for ring in fm.ped_crossings if len(ring) >= 4]
+    return MapMeshes(ground_mesh([fm.drivable_area_ego]), ground_mesh(crossings),
+                     polyline_segments(fm.lane_dividers), polyline_segments(fm.road_dividers))
 
 
 @dataclass(eq=False)
@@ -43,7 +117,24 @@ class FrameView:
     image_rgb: np.ndarray  # downscaled to IMAGE_WIDTH_PX wide
     K_image: np.ndarray  # intrinsics of `image_rgb`
     error: str | None = None  # why the image or LiDAR could not be read (the frame still shows)
+    map: FrameMap | None = None  # None: the dataroot has no map expansion for this location
+    map_meshes: MapMeshes | None = None  # `map` triangulated for the 3D view
+    dataset: Dataset | None = None  # for the future boxes of a collision, read on first need
     _colors: dict = field(default_factory=dict)
+
+    @cached_property
+    def future(self) -> FutureBoxes | None:
+        """The annotated boxes of the next keyframes in this ego frame (what the safety check used)."""
+        return future_boxes(self.dataset, self.frame.sample_token) if self.dataset is not None else None
+
+    def collision_box(self, collision: dict | None) -> Box3D | None:
+        """The box a run's first collision hits (a record's `collision` field), at that step; None when
+        the run does not collide or was not checked."""
+        step, token = (collision or {}).get("first_step"), (collision or {}).get("object_token")
+        future = self.future if step else None
+        if future is None or step > len(future.boxes):
+            return None
+        return next((b for b in future.boxes[step - 1] if b.token == token), None)
 
     @cached_property
     def points_xyz(self) -> np.ndarray:
@@ -57,33 +148,37 @@ class FrameView:
         if mode not in self._colors:
             pts = self.points_xyz
             if mode == "height":
-                c = colorize(pts[:, 2], -2.0, 4.0)
+                values = pts[:, 2]
             elif mode == "intensity":
-                c = colorize(np.sqrt(self.frame.points_ego[:, 3]) if len(pts) else pts[:, 0], 0.0, 16.0)
+                values = np.sqrt(self.frame.points_ego[:, 3]) if len(pts) else pts[:, 0]
             elif mode == "distance":
-                c = colorize(np.hypot(pts[:, 0], pts[:, 1]), 0.0, 60.0)
+                values = np.hypot(pts[:, 0], pts[:, 1])
             else:
                 raise ValueError(f"unknown colour mode {mode!r}; choose one of {COLOR_MODES}")
-            self._colors[mode] = c
+            scale = COLOR_SCALES[mode]
+            self._colors[mode] = colorize(values, scale.lo, scale.hi)
         return self._colors[mode]
 
 
-def build_view(ds: Dataset, token: str, n_sweeps: int = 1) -> FrameView:
-    """Load a keyframe and prepare its display arrays; a damaged file becomes `error`, not an exception."""
+def build_view(ds: Dataset, token: str, n_sweeps: int = 1, maps: MapLayer | None = None) -> FrameView:
+    """Load a keyframe and prepare its display arrays (with the map of `maps`); a damaged file becomes
+    `error`, not an exception."""
     frame = ds.frame(token, n_sweeps=n_sweeps)
     motion = ds.ego_motion(token)
     w, h = frame.image_size_wh
     scale = IMAGE_WIDTH_PX / w
-    size = (IMAGE_WIDTH_PX, int(round(h * scale)))
+    size = (IMAGE_WIDTH_PX, round(h * scale))
     errors = []
     try:
         image = cv2.resize(frame.image_rgb, size, interpolation=cv2.INTER_AREA)
     except Exception as exc:  # noqa: BLE001
         errors.append(str(exc))
         image = np.full((size[1], size[0], 3), 40, np.uint8)
-    view = FrameView(frame, motion, image, scale_intrinsics(frame.K, scale))
+    frame_map = maps.frame_map(frame) if maps is not None else None
+    view = FrameView(frame, motion, image, scale_intrinsics(frame.K, scale), map=frame_map,
+                     map_meshes=map_meshes(frame_map) if frame_map is not None else None, dataset=ds)
     try:
-        frame.points_ego
+        _ = frame.points_ego  # read now, so a damaged sweep becomes `error`
     except Exception as exc:  # noqa: BLE001
         errors.append(str(exc))
     view.error = "; ".join(errors) or None
@@ -94,8 +189,8 @@ def build_view(ds: Dataset, token: str, n_sweeps: int = 1) -> FrameView:
 class FrameCache:
     """LRU of FrameViews shared by all sessions, with background prefetch of neighbours."""
 
-    def __init__(self, ds: Dataset, capacity: int = 24, n_sweeps: int = 1):
-        self.ds, self.n_sweeps = ds, n_sweeps
+    def __init__(self, ds: Dataset, capacity: int = 24, n_sweeps: int = 1, maps: MapLayer | None = None):
+        self.ds, self.n_sweeps, self.maps = ds, n_sweeps, maps
         self._views: LRUCache[str, FrameView] = LRUCache(maxsize=capacity)
         self._pending: dict[str, Future] = {}
         self._lock = threading.Lock()
@@ -109,7 +204,7 @@ class FrameCache:
             pending = self._pending.get(token)
         if pending is not None:
             return pending.result()
-        view = build_view(self.ds, token, self.n_sweeps)
+        view = build_view(self.ds, token, self.n_sweeps, self.maps)
         self._store(token, view)
         return view
 
@@ -122,7 +217,7 @@ class FrameCache:
 
     def _build_and_store(self, token: str) -> FrameView:
         try:
-            view = build_view(self.ds, token, self.n_sweeps)
+            view = build_view(self.ds, token, self.n_sweeps, self.maps)
             self._store(token, view)
             return view
         finally:

@@ -3,7 +3,11 @@
 Every node is created once and then updated in place (points, colours, visibility), so a
 keyframe switch sends a handful of messages instead of rebuilding the scene. The scene is
 ego-centred: the car stays at the origin and the world moves around it, which keeps float16
-point positions exact to millimetres and makes the chase camera follow for free.
+point positions exact to millimetres and makes the chase camera follow for free. The map lies on the
+ground under everything (drivable area, then crossings, then dividers), its meshes triangulated once
+per keyframe by the FrameView. Labels are thinned
+on the ground: two shown labels are never closer than a label's width at the preset views, and none
+sits on the ego car.
 """
 from __future__ import annotations
 
@@ -16,15 +20,40 @@ import viser
 
 from openemma.data import Box3D
 from openemma.geometry import wxyz_of
-from openemma.render.drawing import (BOX_EDGES, COMPARE_RGB, DETECTION_RGB, EGO_WIDTH_M, GT_RGB, PAST_RGB, PRED_RGB,
-                              category_rgb, corridor_edges, path_with_origin)
+from openemma.render.drawing import (
+    BOX_EDGES,
+    COLLISION_RGB,
+    COMPARE_RGB,
+    DETECTION_RGB,
+    EGO_WIDTH_M,
+    GT_RGB,
+    MAP_CROSSING_RGB,
+    MAP_DRIVABLE_RGB,
+    MAP_LANE_DIVIDER_RGB,
+    MAP_ROAD_DIVIDER_RGB,
+    PAST_RGB,
+    PRED_RGB,
+    category_rgb,
+    corridor_edges,
+    path_with_origin,
+    shown_boxes,
+)
 
-from .frames import FrameView
+from .frames import FrameView, GroundMesh
 
 EGO_CAR_MESH = Path(__file__).resolve().parent / "assets" / "ego_car.glb"  # package data: ships in the wheel
 TRAJECTORY_Z_M = 0.06  # just above the ground grid
 LABELLED_BOXES = 24  # nearest boxes that get a text label
 TIME_LABELS_S = (1.0, 2.0, 3.0, 5.0)
+LABEL_SPACING_M = 4.0  # on the ground between two shown labels: closer ones overlap at the preset views
+EGO_CLEAR_M = 4.5  # labels nearer the ego origin (rear axle; the car's nose is at 3.2 m) would sit on the car
+DETECTION_DASH_M = (0.5, 0.3)  # dash and gap of detected boxes
+LANE_DIVIDER_DASH_M = (3.0, 3.0)  # as painted on US roads, roughly
+# Ground layers stacked a few cm apart under the trajectories (TRAJECTORY_Z_M), so none flickers through another.
+MAP_DRIVABLE_Z_M, MAP_CROSSING_Z_M, MAP_DIVIDER_Z_M = -0.04, -0.03, -0.02
+# Lit from above on the light background, the map needs more opacity than on the image or the dark
+# bird's-eye panel (drawing.MAP_FILL_ALPHA) for white dividers and crossings to show on the road.
+MAP_OPACITY = {"drivable": 0.9, "crossing": 1.0}
 
 
 @dataclass
@@ -33,9 +62,14 @@ class LayerSettings:
     lidar: bool = True
     color_mode: str = "height"
     point_size_m: float = 0.03
+    box_min_visibility_pct: int = 40  # nuScenes visibility bins start at 0, 40, 60, 80 %
+    box_range_m: float = 60.0
     gt_boxes: bool = True
     box_labels: bool = True
     detections: bool = True
+    map_drivable: bool = True
+    map_crossings: bool = True
+    map_dividers: bool = True
     ego_car: bool = True
     frustum: bool = True
     past: bool = True
@@ -56,6 +90,43 @@ def box_segments(boxes: list[Box3D], rgb=None) -> tuple[np.ndarray, np.ndarray]:
     return segs.reshape(-1, 2, 3).astype(np.float32), np.ascontiguousarray(colors.reshape(-1, 2, 3))
 
 
+def dashed(segs: np.ndarray, dash_m: float, gap_m: float) -> np.ndarray:
+    """(S, 2, 3) segments cut into (D, 2, 3) dashes `dash_m` long, `gap_m` apart."""
+    if not len(segs):
+        return segs
+    a, d = segs[:, 0], segs[:, 1] - segs[:, 0]
+    length = np.linalg.norm(d, axis=1)
+    counts = np.ceil(length / (dash_m + gap_m)).astype(int)
+    seg = np.repeat(np.arange(len(segs)), counts)
+    start = (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)) * (dash_m + gap_m)
+    end = np.minimum(start + dash_m, length[seg])
+    t = np.stack([start, end], 1) / np.maximum(length[seg], 1e-9)[:, None]
+    return (a[seg, None] + t[..., None] * d[seg, None]).astype(np.float32)
+
+
+def thin_labels(spots_xy: list, taken_xy: list | None = None) -> list[bool]:
+    """Which ground spots (in order of priority) get a label: none on the ego car, none within
+    LABEL_SPACING_M of a spot already labelled (`taken_xy` are labelled beforehand)."""
+    taken = [np.asarray(xy, float) for xy in taken_xy or []]
+    keep = []
+    for xy in spots_xy:
+        xy = np.asarray(xy, float)
+        ok = np.hypot(*xy) >= EGO_CLEAR_M and all(np.hypot(*(xy - t)) >= LABEL_SPACING_M for t in taken)
+        if ok:
+            taken.append(xy)
+        keep.append(bool(ok))
+    return keep
+
+
+def _ground_vertices(mesh: GroundMesh, z_m: float) -> np.ndarray:
+    return np.column_stack([mesh.vertices_xy, np.full(len(mesh.vertices_xy), z_m, np.float32)])
+
+
+def _on_ground(segs_xy: np.ndarray, z_m: float = MAP_DIVIDER_Z_M) -> np.ndarray:
+    """(S, 2, 2) ground segments -> (S, 2, 3) at height `z_m`."""
+    return np.concatenate([segs_xy, np.full(segs_xy.shape[:2] + (1,), z_m, np.float32)], axis=2).astype(np.float32)
+
+
 class TrajectoryLayer:
     """A path with a dot every 0.5 s, time labels and a vehicle-width corridor."""
 
@@ -70,6 +141,7 @@ class TrajectoryLayer:
                                               cast_shadow=False, receive_shadow=False)
         self.labels = [scene.add_label(f"/traj/{name}/t{t:.0f}", f"{t:.0f} s", visible=False,
                                        font_screen_scale=0.8, anchor="bottom-center") for t in TIME_LABELS_S]
+        self.label_spots: list = [None] * len(TIME_LABELS_S)  # (x, y) of each time label, None: not shown
 
     def update(self, xy: np.ndarray, visible: bool, corridor: bool, time_labels: bool,
                t_s: np.ndarray | None = None) -> None:
@@ -90,11 +162,9 @@ class TrajectoryLayer:
         self.line.visible = self.dots.visible = show
         self.corridor.visible = show and corridor
         times = np.arange(1, len(xy) + 1) * 0.5 if t_s is None else np.asarray(t_s)
-        for label, t in zip(self.labels, TIME_LABELS_S):
+        for i, t in enumerate(TIME_LABELS_S):
             hit = np.flatnonzero(np.isclose(times, t, atol=0.05))
-            label.visible = bool(show and time_labels and hit.size)
-            if label.visible:
-                label.position = (float(xy[hit[0], 0]), float(xy[hit[0], 1]), 0.5)
+            self.label_spots[i] = xy[hit[0]] if show and time_labels and hit.size else None
 
 
 class SceneLayers:
@@ -107,21 +177,40 @@ class SceneLayers:
                        cell_color=(215, 215, 215), section_color=(170, 170, 170), plane_opacity=0.0,
                        position=(0.0, 0.0, -0.01))
         self.lidar = scene.add_point_cloud("/lidar", np.zeros((1, 3), np.float32), (255, 255, 255), point_size=0.06)
-        self.gt_boxes = scene.add_line_segments("/boxes/gt", np.zeros((0, 2, 3), np.float32), (255, 0, 0),
-                                                thickness=2.0, thickness_units="screen")
+        # Per-segment colours from the start: a node made with one colour ignores per-segment colours set
+        # later (viser 1.1 keeps the material it compiled), and draws every box white.
+        self.gt_boxes = scene.add_line_segments("/boxes/gt", np.zeros((0, 2, 3), np.float32),
+                                                np.zeros((0, 2, 3), np.uint8), thickness=2.0, thickness_units="screen")
         self.detections = scene.add_line_segments("/boxes/detected", np.zeros((0, 2, 3), np.float32),
                                                   DETECTION_RGB, thickness=3.0, thickness_units="screen")
+        self.shown_gt_boxes: list[Box3D] = []  # after the visibility and range filters
         self.box_labels = [scene.add_label(f"/boxes/labels/{i}", "", visible=False, font_screen_scale=0.7,
                                            anchor="bottom-left") for i in range(LABELLED_BOXES)]
         mesh = trimesh.load(EGO_CAR_MESH, force="mesh")
         self.ego = scene.add_mesh_trimesh("/ego_car", mesh)
         self.frustum: viser.CameraFrustumHandle | None = None
+        self.frustum_allowed = True  # False in a view the frustum image would fill (the session's Front view)
         self.past = TrajectoryLayer(scene, "past", PAST_RGB, with_origin=False)
         self.gt_future = TrajectoryLayer(scene, "gt", GT_RGB, with_origin=True)
         self.prediction = TrajectoryLayer(scene, "pred", PRED_RGB, with_origin=True)
         self.comparison = TrajectoryLayer(scene, "compare", COMPARE_RGB, with_origin=True)
         self.samples = scene.add_line_segments("/traj/samples", np.zeros((0, 2, 3), np.float32), (150, 200, 255),
                                                thickness=1.5, thickness_units="screen", visible=False)
+        ground = {"side": "double", "cast_shadow": False, "receive_shadow": False, "visible": False}
+        empty_v, empty_f = np.zeros((3, 3), np.float32), np.zeros((1, 3), np.uint32)
+        self.map_drivable = scene.add_mesh_simple("/map/drivable_area", empty_v, empty_f, color=MAP_DRIVABLE_RGB,
+                                                  opacity=MAP_OPACITY["drivable"], **ground)
+        self.map_crossings = scene.add_mesh_simple("/map/ped_crossings", empty_v, empty_f, color=MAP_CROSSING_RGB,
+                                                   opacity=MAP_OPACITY["crossing"], **ground)
+        empty_segs = np.zeros((0, 2, 3), np.float32)
+        self.map_lane_dividers = scene.add_line_segments("/map/lane_dividers", empty_segs, MAP_LANE_DIVIDER_RGB,
+                                                         thickness=0.15, visible=False)
+        self.map_road_dividers = scene.add_line_segments("/map/road_dividers", empty_segs, MAP_ROAD_DIVIDER_RGB,
+                                                         thickness=0.25, visible=False)
+        self._map_of: FrameView | None = None  # the view whose map the nodes hold
+        self.collision = scene.add_line_segments("/collision/box", empty_segs, COLLISION_RGB, thickness=6.0,
+                                                 thickness_units="screen", visible=False)
+        self.collision_box: Box3D | None = None  # the box drawn, at the step of the first collision
 
     def show_frame(self, view: FrameView, s: LayerSettings, detections: list[Box3D] | None = None) -> None:
         f = view.frame
@@ -129,20 +218,47 @@ class SceneLayers:
         self.lidar.colors = view.point_colors(s.color_mode)
         self.lidar.point_size = s.point_size_m
         self.lidar.visible = s.lidar and len(view.points_xyz) > 0
-        segs, cols = box_segments(f.gt_boxes)
+        self.shown_gt_boxes = shown_boxes(f.gt_boxes, s.box_min_visibility_pct, s.box_range_m)
+        segs, cols = box_segments(self.shown_gt_boxes)
         self.gt_boxes.points, self.gt_boxes.colors = segs, cols
         self.gt_boxes.visible = s.gt_boxes and len(segs) > 0
-        self._label_boxes(f.gt_boxes, s.gt_boxes and s.box_labels)
+        self._label_boxes(self.shown_gt_boxes, s.gt_boxes and s.box_labels)
         self.show_detections(detections or [], s)
-        self._show_frustum(view, s.frustum)
+        self._show_frustum(view, s.frustum and self.frustum_allowed)
         self.ego.visible = s.ego_car
+        self._show_map(view, s)
         m = view.motion
         self.past.update(m.past_xy, s.past, False, False)
         self.gt_future.update(m.future_xy, s.gt_future, s.corridor, s.time_labels, m.future_t_s)
+        self._place_time_labels()
+
+    def _show_map(self, view: FrameView, s: LayerSettings) -> None:
+        """The map's nodes: geometry sent only when the keyframe changed, visibility on every call."""
+        meshes = view.map_meshes
+        if meshes is not None and self._map_of is not view:
+            for node, mesh, z in ((self.map_drivable, meshes.drivable, MAP_DRIVABLE_Z_M),
+                                  (self.map_crossings, meshes.crossings, MAP_CROSSING_Z_M)):
+                if not mesh.empty:
+                    node.vertices, node.faces = _ground_vertices(mesh, z), mesh.faces
+            self.map_lane_dividers.points = dashed(_on_ground(meshes.lane_dividers_xy), *LANE_DIVIDER_DASH_M)
+            self.map_road_dividers.points = _on_ground(meshes.road_dividers_xy)
+        self._map_of = view
+        on = meshes is not None
+        self.map_drivable.visible = on and s.map_drivable and not meshes.drivable.empty
+        self.map_crossings.visible = on and s.map_crossings and not meshes.crossings.empty
+        self.map_lane_dividers.visible = on and s.map_dividers and len(meshes.lane_dividers_xy) > 0
+        self.map_road_dividers.visible = on and s.map_dividers and len(meshes.road_dividers_xy) > 0
+
+    def show_collision(self, box: Box3D | None) -> None:
+        """A thick red wireframe of the object the shown run first collides with, where it is then."""
+        self.collision_box = box
+        if box is not None:
+            self.collision.points = box_segments([box])[0]
+        self.collision.visible = box is not None
 
     def show_detections(self, boxes: list[Box3D], s: LayerSettings) -> None:
-        segs, _ = box_segments(boxes)
-        self.detections.points = segs
+        segs, _ = box_segments(shown_boxes(boxes, max_distance_m=s.box_range_m))
+        self.detections.points = dashed(segs, *DETECTION_DASH_M)
         self.detections.visible = s.detections and len(segs) > 0
 
     def show_runs(self, pred_xy: np.ndarray | None, compare_xy: np.ndarray | None, s: LayerSettings,
@@ -156,13 +272,36 @@ class SceneLayers:
                  if len(xy))]
         self.samples.points = np.concatenate(segs).astype(np.float32) if segs else np.zeros((0, 2, 3), np.float32)
         self.samples.visible = s.prediction and bool(segs)
+        self._place_time_labels()
+
+    def _place_time_labels(self) -> None:
+        """Time labels of the prediction, the comparison, then the ground truth, thinned together."""
+        layers = (self.prediction, self.comparison, self.gt_future)
+        spots = [(label, xy) for layer in layers for label, xy in zip(layer.labels, layer.label_spots)]
+        shown = [(label, xy) for label, xy in spots if xy is not None]
+        keep = thin_labels([xy for _, xy in shown])
+        for label, _ in spots:
+            label.visible = False
+        for (label, xy), ok in zip(shown, keep):
+            if ok:
+                label.position = (float(xy[0]), float(xy[1]), 0.5)
+                label.visible = True
 
     def _label_boxes(self, boxes: list[Box3D], visible: bool) -> None:
-        order = sorted(boxes, key=lambda b: float(np.hypot(*b.center[:2])))[:LABELLED_BOXES]
+        """One label per group of nearby boxes, nearest first; "barrier ×3" for three barriers side by side."""
+        order = sorted(boxes, key=lambda b: float(np.hypot(*b.center[:2]))) if visible else []
+        labelled: list[list[Box3D]] = []  # boxes under each label, the labelled one first
+        for b in order:
+            near = [g for g in labelled if np.hypot(*(b.center[:2] - g[0].center[:2])) < LABEL_SPACING_M]
+            if near:
+                if near[0][0].category == b.category:
+                    near[0].append(b)
+            elif np.hypot(*b.center[:2]) >= EGO_CLEAR_M and len(labelled) < LABELLED_BOXES:
+                labelled.append([b])
         for i, label in enumerate(self.box_labels):
-            if visible and i < len(order):
-                b = order[i]
-                label.text = b.category.split(".")[-1]
+            if i < len(labelled):
+                b, n = labelled[i][0], len(labelled[i])
+                label.text = b.category.split(".")[-1] + (f" ×{n}" if n > 1 else "")
                 label.position = (float(b.center[0]), float(b.center[1]), float(b.center[2] + b.wlh[2] / 2 + 0.2))
                 label.visible = True
             else:

@@ -2,8 +2,10 @@
 self-contained HTML page around it, and a camera-path video captured from a browser.
 
 The `.viser` file is made without any browser: a private viser server with no clients draws the
-same SceneLayers the inspector uses while a scene serializer records the messages, one keyframe
-every 1/fps seconds, with the intent and L2s as an in-scene label.
+same SceneLayers the inspector uses (the map among them) while a scene serializer records the
+messages, one keyframe every 1/fps seconds, with the intent and L2s as an in-scene label. A recording
+holds no GUI, so that label is a scene node: it hangs in the sky far ahead (REASONING_LABEL_EGO_M), at
+the top of the player's starting chase view, above the road and everything on it.
 """
 from __future__ import annotations
 
@@ -11,14 +13,15 @@ import base64
 import contextlib
 import io
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import viser
 
 from openemma.data import Dataset
+from openemma.data.maps import MapLayer
 from openemma.evaluation.records import RunRecord
 from openemma.geometry import wxyz_of
 from openemma.render.composition import l2_text
@@ -27,7 +30,10 @@ from openemma.render.video import VideoWriter
 from .frames import build_view
 from .layers import LayerSettings, SceneLayers
 
-CHASE = dict(position=(-18.0, -0.01, 14.0), look_at=(18.0, 0.0, 0.0), up=(0.0, 0.0, 1.0))
+CHASE = {"position": (-18.0, -0.01, 14.0), "look_at": (18.0, 0.0, 0.0), "up": (0.0, 0.0, 1.0)}
+# Far ahead and high: seen from CHASE it sits just above the horizon, with the sky above it for its
+# text (anchored at the top), never over the road, the boxes or the trajectories.
+REASONING_LABEL_EGO_M = (120.0, 0.0, 26.0)
 _CLIENT_HTML = Path(viser.__file__).parent / "client" / "build" / "index.html"
 
 
@@ -53,10 +59,11 @@ def record_viser(ds: Dataset, scene_name: str, records: dict[str, RunRecord], ou
         server.initial_camera.look_at = CHASE["look_at"]
         serializer = server.get_scene_serializer()
         layers = SceneLayers(server.scene)
-        label = server.scene.add_label("/reasoning", "", position=(8.0, 0.0, 6.0), font_screen_scale=1.1,
-                                       anchor="bottom-center")
+        label = server.scene.add_label("/reasoning", "", position=REASONING_LABEL_EGO_M, font_screen_scale=1.1,
+                                       anchor="top-center")
+        maps = MapLayer(ds)
         for i, token in enumerate(tokens):
-            view = build_view(ds, token)
+            view = build_view(ds, token, maps=maps)
             rec = records.get(token)
             pred = np.asarray(rec.trajectory_xy, float).reshape(-1, 2) if rec else None
             layers.show_frame(view, settings)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import itertools
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,10 +32,17 @@ class Run:
 
     @property
     def label(self) -> str:
+        """The label of a run no variant names (one from a results file): named by its experiment."""
+        r = self.record
+        return self.label_as(f"{r.backbone} · {r.method} · {r.prompt_hash[:6]}")
+
+    def label_as(self, variant_name: str) -> str:
+        """'#id <variant> · HH:MM · L2 x.xx m'; the id keeps two runs of one variant apart."""
         r = self.record
         avg = format_m(r.l2.get("avg"))
-        score = r.status if avg == "–" else f"L2 {avg} m"
-        return f"#{self.run_id} {r.backbone} · {r.method} · {r.prompt_hash[:6]} · {score}"
+        made = time.strftime("%H:%M", time.localtime(r.created_unix)) if r.created_unix > 0 else ""
+        return " · ".join(p for p in (f"#{self.run_id} {variant_name}", made,
+                                      r.status if avg == "–" else f"L2 {avg} m") if p)
 
 
 @dataclass

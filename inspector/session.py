@@ -23,26 +23,36 @@ from .controllers.detection import LatestDetection
 from .controllers.planning import Planning, RunJob
 from .controllers.play import PlayChain
 from .controllers.recording import Recording
+from .controllers.scene_run import SceneRun
 from .frames import FrameView
 from .layers import LayerSettings, SceneLayers
+from .layout import AdaptiveCameraColumn
+from .messages import describe_failure, toast_text
 from .panels.backbone_panel import BackbonePanel
 from .panels.image_panel import ImagePanel
 from .panels.imported_panel import ImportedPanel
 from .panels.inputs_panel import InputsPanel
 from .panels.layers_panel import LayersPanel
+from .panels.messages_panel import MessagesPanel
+from .panels.prompt_editor import PromptLab
 from .panels.prompt_panel import PromptPanel, Stage1Editor
 from .panels.record_panel import RecordPanel
 from .panels.results_file_panel import ResultsFilePanel
 from .panels.results_panel import ResultsPanel
 from .panels.runs_panel import RunsPanel
+from .panels.scene_panel import KeyframeStrip, ScenePanel
 from .panels.timeline import TimelinePanel
 from .run_store import OpenedResults, Run, RunStore
+from .shortcuts import Shortcuts
 from .untrusted import as_html
 
 VIEWS = {
     "Chase": dict(position=(-18.0, -0.01, 14.0), look_at=(18.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
     "Bird's-eye": dict(position=(18.0, 0.0, 75.0), look_at=(18.0, 0.0, 0.0), up=(1.0, 0.0, 0.0)),
-    "Front": dict(position=(1.7, 0.0, 1.6), look_at=(20.0, 0.0, 1.0), up=(0.0, 0.0, 1.0)),
+    # CAM_FRONT's viewpoint (x 1.7 m, z 1.5 m) raised 3.5 m and set back over the car's nose, so the road,
+    # the corridors and their time labels ahead spread out as on the image; the frustum image would fill
+    # it, so it is hidden there.
+    "Front": dict(position=(0.0, 0.0, 5.0), look_at=(30.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
 }
 
 
@@ -67,6 +77,7 @@ class Session:
         self.closed = False
         self.planning, self.play, self.recording = Planning(self), PlayChain(self), Recording(self)
         self.detection = LatestDetection(self)
+        self.scene_run = SceneRun(self)
         gui = client.gui
         gui.configure_theme(control_width="large", show_share_button=False, brand_color=(30, 140, 255))
         gui.main_panel.dock_right()
@@ -77,26 +88,40 @@ class Session:
         with camera.add_tab("Front camera", icon=viser.Icon.CAMERA):
             self.image_panel = ImagePanel(gui, self.redraw)
         camera.dock_left()
-        camera.set_width(700)
+        self.camera_column = AdaptiveCameraColumn(client, camera)
         reasoning = gui.add_panel()
-        with reasoning.add_tab("Reasoning and results", icon=viser.Icon.BULB):
+        with reasoning.add_tab("Results", icon=viser.Icon.BULB):
             self.results = ResultsPanel(gui)
         reasoning.dock_below(camera)
 
         self.run_button = gui.add_button("Run", icon=viser.Icon.PLAYER_PLAY, hint="plan this keyframe")
         self.stage2_button = gui.add_button("Run stage 2 only", icon=viser.Icon.PLAYER_TRACK_NEXT, color="cyan",
                                             hint="reuse the stage-1 texts of the Prompts tab, edited or not")
+        self.scene_run_button = gui.add_button("Run scene", icon=viser.Icon.PLAYER_SKIP_FORWARD, color="teal",
+                                               hint="plan every keyframe of the scene (Scene › Scene runs says which "
+                                                    "keyframes); runs made before with these inputs are reused")
         self.cancel_button = gui.add_button("Cancel", icon=viser.Icon.PLAYER_STOP, color="red", disabled=True)
         self.progress = gui.add_progress_bar(0.0, visible=False)
         self.run_blocked = gui.add_html("")
         self.run_status = gui.add_markdown("")
+        self.messages = MessagesPanel(gui)
         self.run_button.on_click(lambda _: self.planning.start(stage2_only=False))
         self.stage2_button.on_click(lambda _: self.planning.start(stage2_only=True))
         self.cancel_button.on_click(lambda _: self.planning.cancel())
+        self.scene_run_button.on_click(lambda _: self.scene_run.start())
+        self.cancel_button.on_click(lambda _: self.scene_run.cancel())
 
         tabs = self._tabs = gui.add_tab_group()
         with tabs.add_tab("Scene", icon=viser.Icon.ROAD):
             self.timeline = TimelinePanel(gui, app.scenes, self.request_keyframe, self.play.step)
+            self.shortcuts = Shortcuts(gui, {"arrowleft": lambda: self.timeline.step(-1),
+                                             "arrowright": lambda: self.timeline.step(1),
+                                             "space": self.timeline.toggle_play,
+                                             "R": lambda: self.planning.start(stage2_only=False),
+                                             "C": self.compare_previous})
+            self.strip = KeyframeStrip(gui, lambda scene, i: self.timeline.set_position(scene, i))
+            with gui.add_folder("Scene runs", expand_by_default=False):
+                self.scene_panel = ScenePanel(gui, app.scenes, self.scene_run_button)
             with gui.add_folder("Layers"):
                 self.layers_panel = LayersPanel(gui, self.settings, self.redraw, self.set_view)
         with tabs.add_tab("Model", icon=viser.Icon.CPU):
@@ -104,12 +129,14 @@ class Session:
             self.backbone_panel.temperature.on_update(lambda _: self.settings_changed())
         with tabs.add_tab("Prompts", icon=viser.Icon.PENCIL):
             self.prompt_panel = PromptPanel(gui, self.settings_changed, self.notify, app.cache_dir / "prompts")
+            self.prompt_lab = PromptLab(self, gui, app.cache_dir / "variants")
             with gui.add_folder("Planner inputs", expand_by_default=False):
                 self.inputs = InputsPanel(gui, self.settings_changed, app.detector_note)
             with gui.add_folder("Stage-1 text for 'Run stage 2 only'", expand_by_default=False):
                 self.stage1_editor = Stage1Editor(gui)
         with tabs.add_tab("Runs", icon=viser.Icon.HISTORY):
-            self.runs_panel = RunsPanel(gui, self.pick_run, self.pick_compare)
+            self.runs_panel = RunsPanel(gui, self.pick_run, self.pick_compare, self.prompt_lab.run_label,
+                                        self.prompt_lab.show_run)
             with gui.add_folder("Results file (openemma-eval)"):
                 self.results_file = ResultsFilePanel(gui, app.offers, self.open_results_path,
                                                      self.open_results_upload, self.jump_to_run)
@@ -134,6 +161,8 @@ class Session:
             cam.up_direction = v["up"]
             cam.position = v["position"]
             cam.look_at = v["look_at"]
+        self.layers.frustum_allowed = name != "Front"
+        self.redraw()
 
     # --- keyframes -----------------------------------------------------------------------------------
     def request_keyframe(self, scene_name: str, index: int) -> None:
@@ -151,7 +180,7 @@ class Session:
                 self.show_keyframe(*target)
             except Exception as exc:  # noqa: BLE001 - one bad frame must not end the session
                 traceback.print_exc()
-                self.notify("Could not show keyframe", f"{type(exc).__name__}: {exc}", True)
+                self.notify("Could not show keyframe", describe_failure(exc), True)
 
     def show_keyframe(self, scene_name: str, index: int) -> None:
         tokens = self.app.dataset.sample_tokens(scene_name)
@@ -245,6 +274,20 @@ class Session:
         self._compare_experiment = run.record.experiment if run is not None else None
         self.redraw()
 
+    def compare_previous(self) -> None:
+        """Compare with the newest run of this keyframe before the shown one; stop comparing if comparing."""
+        if self.compare is not None or self.view is None:
+            self.pick_compare(None)
+            return
+        earlier = [r for r in self.history(self.view.frame.sample_token) if r is not self.shown]
+        if self.shown is not None:
+            earlier = [r for r in earlier if r.run_id < self.shown.run_id] or earlier
+        if not earlier:
+            self.notify("Nothing to compare", "This keyframe has no other run yet: press Run with other prompts "
+                        "or another backbone first.", False)
+            return
+        self.pick_compare(earlier[-1])
+
     # --- results files ------------------------------------------------------------------------------
     def open_results_path(self, label: str) -> None:
         """Open a results file the server offers (by its label in the list)."""
@@ -253,7 +296,7 @@ class Session:
             records, skipped = read_records(path)
             self._list_results(self.app.add_results(label, records, self.own_runs, self.own_imported, skipped))
         except OSError as exc:
-            self.notify("Could not open results", f"{label}: {exc.strerror or exc}", True)
+            self.notify("Could not open results", f"{label}: {describe_failure(exc)}", True)
         except ValueError as exc:
             self.notify("Could not open results", str(exc), True)
 
@@ -267,6 +310,7 @@ class Session:
             self.notify("Could not open results", str(exc), True)
 
     def _list_results(self, opened: OpenedResults) -> None:
+        self.scene_panel.set_results(opened)
         self.results_file.show(opened, lambda r: self.app.dataset.sample_tokens(
             r.record.scene_name).index(r.record.sample_token))
         if opened.imported:
@@ -307,6 +351,13 @@ class Session:
         with self._redraw_lock:
             self._redraw()
 
+    def show_strip(self) -> None:
+        """The keyframe strip of the scene on screen, from its runs with the current inputs."""
+        view = self.view
+        if view is not None:
+            scene = view.frame.scene_name
+            self.strip.show(scene, self.scene_run.cells(scene), view.frame.index_in_scene)
+
     def _redraw(self) -> None:
         view = self.view
         if view is None:
@@ -322,15 +373,20 @@ class Session:
         samples = [np.asarray(xy, float) for xy in rec.samples_xy] if rec else []
         xyxy = np.array([lb.box_xyxy for lb in det.lifted]) * view.K_image[0, 0] / view.frame.K[0, 0] \
             if det is not None and det.lifted else None
+        hit = view.collision_box(rec.collision) if rec else None  # what the shown run first collides with
         with self.client.atomic():
             self.layers.show_frame(view, self.settings, boxes)
             self.layers.show_runs(pred_xy, cmp_xy, self.settings, samples)
+            self.layers.show_collision(hit if self.settings.prediction else None)
+            self.layers_panel.show_map_available(view.map is not None)
             self.image_panel.render(view, pred_xy, cmp_xy, samples, boxes, xyxy if boxes else None,
-                                    [lb.box.category.split(".")[-1] for lb in det.lifted] if boxes else None)
+                                    [lb.box.category.split(".")[-1] for lb in det.lifted] if boxes else None,
+                                    self.settings.box_min_visibility_pct, self.settings.box_range_m, hit)
             self.results.show(view, rec, cmp, running, det.quality if det is not None else None,
                               self.app.detector.is_demo)
             self.runs_panel.set_history(self.history(view.frame.sample_token), self.shown, self.compare)
             self.stage1_editor.fill(rec)
+            self.show_strip()
 
     # --- runs (the controllers report here) ------------------------------------------------------------
     @property
@@ -347,9 +403,10 @@ class Session:
 
     def update_run_buttons(self, running: bool | None = None) -> None:
         """Run is off while a run is in progress, or while a prompt on screen is invalid (with the reason)."""
-        running = self.job is not None if running is None else running
+        running = bool(running) or self.job is not None or self.scene_run.busy
         problem = self.prompt_panel.problem
-        self.run_button.disabled = self.stage2_button.disabled = running or problem is not None
+        off = running or problem is not None
+        self.run_button.disabled = self.stage2_button.disabled = self.scene_run_button.disabled = off
         self.run_blocked.content = "" if problem is None else (
             f"<div style='font-size:0.8em;color:#c62828'>Run is off until the prompt is fixed: {as_html(problem)}"
             "</div>")
@@ -362,9 +419,11 @@ class Session:
 
     # --- misc ------------------------------------------------------------------------------------------
     def notify(self, title: str, body: str, error: bool = False) -> None:
+        """A toast with the start of `body`; the whole text goes to the Messages folder."""
+        self.messages.add(title, body, error)
         try:
-            self.client.add_notification(title, body, color="red" if error else "blue", with_close_button=True,
-                                         auto_close_seconds=None if error else 5.0)
+            self.client.add_notification(title, toast_text(body), color="red" if error else "blue",
+                                         with_close_button=True, auto_close_seconds=None if error else 6.0)
         except Exception:  # noqa: BLE001 - the client may have disconnected
             pass
 

@@ -84,6 +84,11 @@ class ChatServer:
         self.httpd.server_close()
 
 
+def user_text(body: dict) -> str:
+    """The text of a request's last user turn (its images come before it, see OpenAICompatibleBackbone)."""
+    return next(c["text"] for c in reversed(body["messages"][-1]["content"]) if c["type"] == "text")
+
+
 def error(status: int, message: str, headers: dict | None = None) -> tuple[int, dict, dict]:
     return status, {"error": {"message": message, "type": "test", "code": status}}, headers or {}
 

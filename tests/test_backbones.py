@@ -21,7 +21,7 @@ from openemma.backbones import (BACKBONES, BackboneError, Cancelled, GenerationR
                                 load_backbone)
 from openemma.parsing import parse_speed_curvature
 
-from .chat_server import chat_server, error, raw  # noqa: F401  (fixture)
+from .chat_server import chat_server, error, raw, user_text  # noqa: F401  (fixture)
 from .plan_frames import road_image
 from .tiny_vlms import build_tiny_vlm, tiny_vlm, tiny_vlm_root  # noqa: F401  (fixtures)
 
@@ -229,8 +229,8 @@ def test_requests_carry_model_messages_and_a_jpeg_data_url(chat_server, api_key)
     assert body["model"] == "served-model" and body["max_tokens"] == 77 and body["temperature"] == 0.0
     system, user = body["messages"]
     assert system == {"role": "system", "content": "You drive."}
-    assert user["role"] == "user" and user["content"][0] == {"type": "text", "text": "Describe the scene."}
-    url = user["content"][1]["image_url"]["url"]
+    assert user["role"] == "user" and user["content"][1] == {"type": "text", "text": "Describe the scene."}
+    url = user["content"][0]["image_url"]["url"]  # the image before the question (a shared prefix)
     assert url.startswith("data:image/jpeg;base64,")
     decoded = Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1])))
     assert decoded.format == "JPEG" and decoded.size == (640, 360)
@@ -239,7 +239,7 @@ def test_requests_carry_model_messages_and_a_jpeg_data_url(chat_server, api_key)
 
 def test_a_batch_runs_concurrently_up_to_the_limit(chat_server, api_key):
     chat_server.delay_s = 0.3
-    chat_server.reply = lambda body: body["messages"][-1]["content"][0]["text"].upper()
+    chat_server.reply = lambda body: user_text(body).upper()
     bb = _api(chat_server, max_concurrency=3)
     t0 = time.perf_counter()
     gens = bb.generate([GenerationRequest(f"q{i}") for i in range(6)])
@@ -272,7 +272,7 @@ def test_errors_are_clear_and_never_show_the_key(chat_server, api_key, caplog):
     with pytest.raises(BackboneError, match="model 'served-model' not found at http://127.0.0.1"):
         bb.generate([GenerationRequest("plan")])
     chat_server.script = [error(400, "bad image")]
-    with pytest.raises(BackboneError, match=r"answered HTTP 400 .*bad image") as bad:
+    with pytest.raises(BackboneError, match=r"answered HTTP 400: 'bad image'") as bad:
         bb.generate([GenerationRequest("plan")])
     (g,) = bb.generate([GenerationRequest("plan", images=[IMAGE])])
     shown = [str(auth.value), str(bad.value), repr(bb), str(vars(bb)), json.dumps(g.__dict__), caplog.text]
@@ -299,7 +299,7 @@ def test_a_body_that_is_not_a_chat_completion_names_the_server_and_quotes_it(cha
 
 def test_an_http_error_quotes_what_the_server_said(chat_server, api_key):
     chat_server.script = [raw(400, "prompt is 9000 tokens; this model takes 4096", "text/plain")]
-    with pytest.raises(BackboneError, match=r"at http://127.0.0.1:\d+/v1 answered HTTP 400 .*: "
+    with pytest.raises(BackboneError, match=r"at http://127.0.0.1:\d+/v1 answered HTTP 400: "
                                             r"'prompt is 9000 tokens; this model takes 4096'$"):
         _api(chat_server).generate([GenerationRequest("plan")])
     page = "<html><body>" + "upstream timed out " * 100 + "</body></html>"
@@ -307,6 +307,18 @@ def test_an_http_error_quotes_what_the_server_said(chat_server, api_key):
     with pytest.raises(BackboneError) as err:
         _api(chat_server, max_retries=0).generate([GenerationRequest("plan")])
     assert str(err.value).endswith(f"answered HTTP 504 (1 tries at most): {page[:200]!r}...")
+
+
+@pytest.mark.parametrize("body", [
+    {"detail": "Found total 32 <|image_pad|> tokens and 1 images"},  # FastAPI: transformers serve
+    {"error": {"message": "Found total 32 <|image_pad|> tokens and 1 images", "type": "BadRequestError"}},  # vLLM
+    {"detail": [{"loc": ["body", "messages"], "msg": "Found total 32 <|image_pad|> tokens and 1 images"}]},
+])
+def test_a_json_error_shows_the_servers_own_message(chat_server, api_key, body):
+    chat_server.script = [(400, body, {})]
+    with pytest.raises(BackboneError) as err:
+        _api(chat_server).generate([GenerationRequest("plan")])
+    assert str(err.value).endswith("answered HTTP 400: 'Found total 32 <|image_pad|> tokens and 1 images'")
 
 
 def test_connection_refused_and_timeouts(chat_server, api_key):

@@ -47,7 +47,7 @@ def session(app):
 
 
 def test_page_loads_with_every_panel(page, app):
-    for text in ("OpenEMMA Inspector", "Front camera", "Reasoning and results"):
+    for text in ("OpenEMMA Inspector", "Front camera", "Results"):
         page.get_by_text(text).first.wait_for(timeout=30_000)
     for tab in ("Scene", "Model", "Prompts", "Runs"):
         assert page.get_by_role("tab", name=tab).is_visible()
@@ -348,7 +348,7 @@ def test_the_comparison_follows_to_the_next_keyframe(page, app):
     first = s.shown
     page.get_by_role("tab", name="Runs").click()
     page.get_by_label("Compare with").click()
-    page.get_by_role("option", name=first.label).click()
+    page.get_by_role("option", name=s.runs_panel.label_of(first)).click()
     wait_until(lambda: s.compare is first, what="the comparison")
     page.get_by_role("tab", name="Scene").click()
     page.get_by_role("button", name="Next ▶").click()

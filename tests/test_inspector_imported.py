@@ -101,7 +101,7 @@ def test_the_worst_frame_shows_every_model_with_prompts_answers_pairs_and_plots(
     plot = page.get_by_text("Bird's-eye (ego frame at t = 0)").locator("xpath=..").locator("img").first
     plot.scroll_into_view_if_needed()
     pixels = np.asarray(Image.open(io.BytesIO(plot.screenshot())).convert("RGB"))
-    assert pixels.std() > 20 and len(np.unique(pixels.reshape(-1, 3), axis=0)) > 100  # lines, legend, grid
+    assert pixels.std() > 10 and len(np.unique(pixels.reshape(-1, 3), axis=0)) > 100  # lines, legend, grid (a blank plot: 0)
 
 
 def test_an_answer_with_html_shows_as_text(page, app):

@@ -12,12 +12,13 @@ REPO = Path(__file__).resolve().parents[1]
 # but metrics integrates pairs with kinematics to score them.
 ALLOWED = {
     "paths": set(), "categories": set(), "geometry": set(), "kinematics": set(), "metrics": {"kinematics"},
-    "parsing": set(), "prompts": set(), "backbones": set(),
-    "data": {"geometry"},
+    "parsing": set(), "prompts": set(), "backbones": set(), "safety": set(),
+    "data": {"geometry", "paths"},
     "demo": {"categories", "data", "geometry", "paths"},
     "detection": {"categories", "data", "geometry", "paths"},
     "planner": {"backbones", "data", "kinematics", "parsing", "prompts"},
-    "evaluation": {"backbones", "data", "kinematics", "metrics", "parsing", "planner", "detection", "paths"},
+    "evaluation": {"backbones", "data", "kinematics", "metrics", "parsing", "planner", "detection", "paths",
+                   "safety"},
     "render": {"data", "geometry", "metrics", "evaluation"},
     "cli": {"backbones", "data", "detection", "evaluation", "metrics", "paths", "planner", "prompts", "render"},
 }

@@ -13,7 +13,7 @@ from openemma.metrics import ALL_CONVENTIONS
 from openemma.planner import METHOD_SPECS, METHODS, PlanItem, Planner
 from openemma.prompts import PromptSet
 
-from .chat_server import chat_server  # noqa: F401  (fixture)
+from .chat_server import chat_server, user_text  # noqa: F401  (fixture)
 from .plan_frames import CURVS, SPEEDS, ds, write_planning_dataroot  # noqa: F401  (fixture)
 from .plan_frames import at_keyframe as _at
 from .tiny_vlms import build_tiny_vlm, tiny_vlm_root  # noqa: F401  (fixture)
@@ -137,7 +137,7 @@ def test_the_server_sees_the_chain_in_order_and_retries_the_pairs(ds, chat_serve
     monkeypatch.setenv(KEY_ENV, "sk-test-lightemma")
     bb = load_backbone("openai-compatible", model="m", base_url=chat_server.url, api_key_env=KEY_ENV, backoff_s=0.01)
     r = Planner(bb, method="lightemma", retries=2).plan(frame, motion)
-    texts = [q["body"]["messages"][-1]["content"][0]["text"] for q in chat_server.requests]
+    texts = [user_text(q["body"]) for q in chat_server.requests]
     assert len(texts) == 4 and texts[0].startswith("You are looking through") and "described" not in texts[0]
     assert "like this: A truck waits at the light." in texts[1] and "Final answer:" not in texts[1]
     assert "A truck waits at the light." in texts[2] and "What you decided to do: Stop behind the truck." in texts[2]

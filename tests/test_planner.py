@@ -16,7 +16,7 @@ from openemma.planner import PlanItem, Planner, StageOutput
 from openemma.evaluation.records import dumps, plan_record
 from openemma.prompts import STAGE1_KEYS, PromptSet
 
-from .chat_server import chat_server  # noqa: F401  (fixture)
+from .chat_server import chat_server, user_text  # noqa: F401  (fixture)
 from .dataroots import write_motion_dataroot
 from .plan_frames import CURVS, SPEEDS, ds, write_planning_dataroot  # noqa: F401  (fixture)
 from .plan_frames import at_keyframe as _at
@@ -122,7 +122,7 @@ def _api(server, monkeypatch):
 
 
 def _stage_of(body):
-    text = body["messages"][-1]["content"][0]["text"]
+    text = user_text(body)
     return "trajectory" if "Final answer:" in text else "stage1"
 
 
@@ -154,7 +154,7 @@ def test_a_restated_history_is_not_taken_as_the_plan(ds, chat_server, monkeypatc
     frame, motion = _at(ds, 12)
 
     def echo_then_answer(body):
-        history = re.search(r"apart: (\[\[.*?\]\])\n", body["messages"][-1]["content"][0]["text"]).group(1)
+        history = re.search(r"apart: (\[\[.*?\]\])\n", user_text(body)).group(1)
         return f"You drove {history}. {ANSWER.replace('Final answer: ', 'So I plan ')}"
     chat_server.reply = echo_then_answer
     r = Planner(_api(chat_server, monkeypatch), method="zero-shot").plan(frame, motion)
@@ -227,7 +227,7 @@ def test_self_consistency_takes_the_per_step_median_of_known_samples(ds, chat_se
                     [(4.0, -0.01)] * 10])
 
     def reply(body):
-        text = body["messages"][-1]["content"][0]["text"]
+        text = user_text(body)
         if "Final answer:" not in text:  # stage 1
             return "A quiet road."
         a = next(answers)
@@ -236,7 +236,7 @@ def test_self_consistency_takes_the_per_step_median_of_known_samples(ds, chat_se
     chat_server.reply = reply
     bb = _api(chat_server, monkeypatch)
     r = Planner(bb, n_samples=5, sample_temperature=0.9, retries=0).plan(frame, motion)
-    sent = [q["body"] for q in chat_server.requests if "Final answer:" in q["body"]["messages"][-1]["content"][0]["text"]]
+    sent = [q["body"] for q in chat_server.requests if "Final answer:" in user_text(q["body"])]
     assert len(sent) == 5 and all(b["temperature"] == 0.9 for b in sent)
     known = np.array([[(5.0, 0.00)] * 10, [(7.0, 0.02)] * 10, [(6.0, 0.01)] * 9 + [(9.0, 0.03)], [(4.0, -0.01)] * 10])
     np.testing.assert_allclose(r.pairs, np.median(known, axis=0))
@@ -265,7 +265,7 @@ def test_several_images_reach_the_server_in_order(ds, chat_server, monkeypatch):
         for g, w in zip(got, want):
             small = np.asarray(Image.fromarray(w).resize(g.shape[1::-1]))
             assert np.abs(g.astype(int) - small.astype(int)).mean() < 12  # JPEG noise, same picture
-        assert "The 4 images are the front camera" in parts[0]["text"]
+        assert "The 4 images are the front camera" in user_text(q["body"])
 
 
 def test_a_one_image_backbone_gets_the_current_frame_and_a_note(ds, tiny_vlm_root):

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import threading
 
+from ..messages import describe_failure
+
 
 class LatestDetection:
     def __init__(self, session):
@@ -37,7 +39,7 @@ class LatestDetection:
             try:
                 found = s.app.detector.get(view.frame)
             except Exception as exc:  # noqa: BLE001 - no boxes for this frame; the rest stays
-                s.notify("Detector failed", f"{type(exc).__name__}: {exc}", True)
+                s.notify("Detector failed", describe_failure(exc), True)
                 continue
             if s.view is view and not s.closed:
                 s.detected = found

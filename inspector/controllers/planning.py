@@ -12,10 +12,12 @@ from dataclasses import dataclass, field
 
 from openemma.backbones import Cancelled
 from openemma.evaluation.records import plan_record
+from openemma.evaluation.safety_scores import sample_safety
 from openemma.planner import METHOD_SPECS, Planner
 from openemma.planner.settings import RunSettings
 
 from ..backbone_manager import BackboneChanged, LoadedBackbone
+from ..messages import describe_failure
 from ..run_store import Run
 
 
@@ -49,11 +51,13 @@ class Planning:
         method = s.prompt_panel.method_name
         reasoning = {st.name for st in METHOD_SPECS[method].reasoning}
         if stage2_only and not reasoning:
-            s.notify("Nothing to reuse", f"Method '{method}' has no stage 1; pick 'openemma' or 'lightemma'.", True)
+            s.notify("Nothing to reuse", f"The {method} method has no stage 1 to reuse. Pick openemma or lightemma as "
+                     "Method in the Prompts tab, or press Run.", True)
             return None
         stage1 = {k: v for k, v in s.stage1_editor.values().items() if k in reasoning} if stage2_only else None
         if stage2_only and not any(t.strip() for t in stage1.values()):
-            s.notify("No stage-1 text", "Run the whole pipeline once, or type the stage-1 texts.", True)
+            s.notify("No stage-1 text", "Press Run once for this keyframe, or type the stage-1 texts under "
+                     "Prompts › Stage-1 text for 'Run stage 2 only'.", True)
             return None
         settings = s.run_settings(carried=prev_intent is not None)
         seen = s.app.backbones.current
@@ -90,8 +94,8 @@ class Planning:
             if s.view is not None and s.view.frame.sample_token == job.sample_token:
                 s.shown = run
             else:
-                s.notify("Run finished", f"keyframe {view.frame.index_in_scene} of {view.frame.scene_name}: "
-                         f"{result.status}; it shows when you go back there.", False)
+                s.notify("Run finished", f"Keyframe {view.frame.index_in_scene} of {view.frame.scene_name}: "
+                         f"{result.status}. It shows when you go back there.", False)
         except Cancelled:
             s.report_run("cancelled")
             s.notify("Run cancelled", "Nothing was stored.", False)
@@ -100,8 +104,8 @@ class Planning:
             s.notify("Run not started", str(exc), True)
         except Exception as exc:  # noqa: BLE001 - a failed run is reported, the session goes on
             traceback.print_exc()
-            s.report_run(f"failed: {type(exc).__name__}", error=True)
-            s.notify("Run failed", f"{type(exc).__name__}: {exc}", True)
+            s.report_run(f"failed: {describe_failure(exc)}", error=True)
+            s.notify("Run failed", describe_failure(exc), True)
         finally:
             self.job = None
             job.future.set_result(intent)
@@ -136,8 +140,10 @@ class Planning:
             manager.lock.release()
         for note in result.notes:
             s.notify("Note", note, False)
+        # collision and off-road as openemma-eval computes them (off-road where the keyframe has a map)
+        safety = sample_safety(s.app.dataset, view.frame, result.trajectory_xy, view.motion.future_xy, s.app.maps)
         record = plan_record(view.frame.sample_token, view.frame.scene_name, view.motion, result,
-                             settings.identity(), previous_intent=prev_intent, **extra)
+                             settings.identity(), previous_intent=prev_intent, safety=safety, **extra)
         return s.app.runs.add(record), result
 
     def close(self) -> None:

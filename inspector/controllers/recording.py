@@ -13,6 +13,9 @@ from typing import Literal
 from openemma.backbones import Cancelled
 from openemma.evaluation.records import RunRecord
 
+from ..messages import describe_failure
+from .scene_run import plan_keyframes
+
 RecordingKind = Literal["video", "screenshot", "camera_path", "viser"]
 
 
@@ -45,14 +48,14 @@ class Recording:
             files = make(scene_name)
             for f in files:
                 s.client.send_file_download(f.name, f.read_bytes())
-            s.notify("Recorded", ", ".join(str(f) for f in files), False)
+            s.notify("Recorded", "Downloaded and saved as " + " and ".join(str(f) for f in files) + ".", False)
             panel.status.content = "<small>" + "<br>".join(f"<code>{f}</code>" for f in files) + "</small>"
         except Cancelled:
             panel.status.content = "<small>cancelled; nothing was written</small>"
             s.notify("Recording cancelled", "No file was written; the runs planned so far are kept.", False)
         except Exception as exc:  # noqa: BLE001 - a failed recording is reported, nothing else changes
             traceback.print_exc()
-            s.notify("Recording failed", f"{type(exc).__name__}: {exc}", True)
+            s.notify("Recording failed", describe_failure(exc), True)
         finally:
             panel.set_busy(False)
             s.report_run("")
@@ -79,7 +82,8 @@ class Recording:
                 for i, token in enumerate(tokens):
                     self._check()
                     view = s.app.frames.get(token)
-                    video.write(compose(view.frame, view.motion, records.get(token), layout=Layout(w, h)))
+                    video.write(compose(view.frame, view.motion, records.get(token), layout=Layout(w, h),
+                                        frame_map=view.map))
                     panel.report(i + 1, len(tokens), "frames")
         except Cancelled:
             out.unlink(missing_ok=True)
@@ -112,17 +116,13 @@ class Recording:
         return [out, export_html(out, out.with_suffix(".html"))]
 
     def scene_records(self, scene_name: str) -> dict[str, RunRecord]:
-        """The run of every keyframe of a scene with the current inputs, planning the missing ones if asked."""
+        """The run of every keyframe of a scene with the current inputs, planning the missing ones if asked
+        (a keyframe that fails to plan is drawn without a run, and said)."""
         s = self.s
-        prompts, method, settings = s.prompt_panel.prompts, s.prompt_panel.method_name, s.run_settings()
-        tokens = s.app.dataset.sample_tokens(scene_name)
-        records = {}
-        for i, token in enumerate(tokens):
-            self._check()
-            run = s.lookup(s.run_key(token))
-            if run is None and s.record_panel.plan_missing.value:
-                run, _ = s.planning.plan(s.app.frames.get(token), prompts, method, settings)
-            if run is not None:
-                records[token] = run.record
-            s.record_panel.report(i + 1, len(tokens), "runs")
-        return records
+        planned = plan_keyframes(s, s.app.dataset.sample_tokens(scene_name), self._cancel,
+                                 lambda done, total, _: s.record_panel.report(done, total, "runs"),
+                                 plan_missing=s.record_panel.plan_missing.value)
+        if planned.errors:
+            s.notify("Some keyframes were not planned", f"{len(planned.errors)} keyframes are drawn without a run; "
+                     f"the first: {next(iter(planned.errors.values()))}", True)
+        return {token: run.record for token, run in planned.runs.items()}

@@ -1,15 +1,17 @@
-"""The front camera with trajectories and boxes drawn on the road, as in the paper's figures."""
+"""The front camera with trajectories and boxes drawn on the road, as in the paper's figures, and the
+map projected under them when asked (off by default: the 3D view shows it)."""
 from __future__ import annotations
 
 import html
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import viser
 
-from openemma.render.drawing import draw_front_overlays
+from openemma.render.drawing import draw_front_overlays, shown_boxes
 
 from ..frames import FrameView
+from .layers_panel import boxes_legend, map_legend, trajectories_legend
 
 
 class ImagePanel:
@@ -18,7 +20,7 @@ class ImagePanel:
     def __init__(self, gui: viser.GuiApi, on_change: Callable[[], None]):
         self.image = gui.add_image(np.zeros((720, 1280, 3), np.uint8), format="jpeg", jpeg_quality=85)
         self.caption = gui.add_html("")
-        self.enabled = {"GT": True, "Prediction": True, "GT boxes": False, "Detections": True}
+        self.enabled = {"GT": True, "Prediction": True, "GT boxes": False, "Detections": True, "Map": False}
         self.toggles = {}
         with gui.add_folder("Overlays", expand_by_default=False):
             for name, on in self.enabled.items():
@@ -27,24 +29,32 @@ class ImagePanel:
                 self.toggles[name] = box
 
     def render(self, view: FrameView, pred_xy=None, compare_xy=None, samples_xy=(), detections=(),
-               detections_xyxy=None, detection_labels=None) -> None:
+               detections_xyxy=None, detection_labels=None, min_visibility_pct: int = 0,
+               max_box_distance_m: float = 80.0, collision_box=None) -> None:
+        """Redraw; ground-truth boxes less than `min_visibility_pct` % visible, and boxes farther than
+        `max_box_distance_m`, stay off the image (the Layers panel's box filters); `collision_box`, the
+        object the shown run first hits, in red where it is then."""
         on = self.enabled
         image = view.image_rgb.copy()
+        f = view.frame
+        gt_boxes = shown_boxes(f.gt_boxes, min_visibility_pct, max_box_distance_m)
         draw_front_overlays(
-            image, view.K_image, view.frame.T_cam_ego,
+            image, view.K_image, f.T_cam_ego,
             gt_future_xy=view.motion.future_xy if on["GT"] else None,
             pred_xy=pred_xy if on["Prediction"] else None,
             compare_xy=compare_xy if on["Prediction"] else None,
             samples_xy=samples_xy if on["Prediction"] else (),
-            gt_boxes=view.frame.gt_boxes if on["GT boxes"] else (),
+            gt_boxes=gt_boxes if on["GT boxes"] else (),
             detections=detections if on["Detections"] else (),
             detections_xyxy=detections_xyxy if on["Detections"] else None,
-            detection_labels=detection_labels)
+            detection_labels=detection_labels, max_box_distance_m=max_box_distance_m,
+            frame_map=view.map if on["Map"] else None,
+            collision_box=collision_box if on["Prediction"] else None)
         self.image.image = image
-        f = view.frame
         note = f"<br><b style='color:#d33'>⚠ {html.escape(view.error)}</b>" if view.error else ""
+        shown = (f"{len(gt_boxes)} of {len(f.gt_boxes)} ground-truth boxes at least {min_visibility_pct} % "
+                 f"visible within {max_box_distance_m:.0f} m" + ("" if on["GT boxes"] else " (off under Overlays)"))
         self.caption.content = (
-            f"<div style='font-size:0.85em'>CAM_FRONT · {html.escape(f.scene_name)} · keyframe "
-            f"{f.index_in_scene} &nbsp; <span style='color:#28c85a'>■ ground truth</span> "
-            f"<span style='color:#1e8cff'>■ prediction</span> <span style='color:#eb3cc8'>■ comparison</span>"
-            f"{note}</div>")
+            f"<div style='font-size:0.8em;line-height:1.5'>CAM_FRONT · {html.escape(f.scene_name)} · keyframe "
+            f"{f.index_in_scene} · {shown}.<br>{trajectories_legend(past=False)}{boxes_legend()}"
+            f"{'<br>' + map_legend() if on['Map'] and view.map is not None else ''}{note}</div>")

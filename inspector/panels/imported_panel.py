@@ -13,13 +13,13 @@ from __future__ import annotations
 import math
 import threading
 from collections import Counter
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import viser
-import viser.uplot as uplot
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from viser import uplot
 
 from openemma.evaluation.records import Experiment, RunRecord
 from openemma.kinematics import estimate_curvature
@@ -30,7 +30,14 @@ from openemma.render.drawing import path_with_origin
 from ..run_store import Run
 from ..untrusted import as_html, as_markdown
 from .results_file_panel import MAX_LISTED
-from .results_panel import DT_S, STAGE_TITLES, STATUS_STYLE, y_range
+from .results_panel import (
+    DT_S,
+    PLOT_PADDING,
+    STAGE_TITLES,
+    STATUS_STYLE,
+    value_axis,
+    y_range,
+)
 
 NONE = "(pick a frame)"
 EVERY_MODEL = "every model"
@@ -314,9 +321,10 @@ class ImportedPanel:
                   *(uplot.Series(label=name, stroke=c, width=2) for name, c, _ in named))
         x = uplot.Scale(time=False, auto=False, range=(float(t[0]), max(float(t[-1]), float(t[0]) + DT_S)))
         for title, data, pad in (("Speed (m/s)", speed, 0.5), ("Curvature (1/m, left +)", curvature, 0.005)):
-            gui.add_uplot((t, *data), series, title=title, aspect=2.0,
-                          scales={"x": x, "y": uplot.Scale(auto=False, range=y_range(data, pad))},
-                          axes=(uplot.Axis(label="t (s)"), uplot.Axis()))
+            lo, hi = y_range(data, pad)
+            gui.add_uplot((t, *data), series, title=title, aspect=1.6, padding=PLOT_PADDING,
+                          scales={"x": x, "y": uplot.Scale(auto=False, range=(lo, hi))},
+                          axes=(uplot.Axis(label="t (s)"), value_axis(lo, hi)))
         for name, colour, rec in named:
             with gui.add_folder(name):
                 self._model(rec, colour)

@@ -3,14 +3,21 @@ from __future__ import annotations
 
 import html
 import re
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import viser
 
 from openemma.evaluation.records import RunRecord
 from openemma.planner import METHOD_SPECS, METHODS, Method
-from openemma.prompts import PLACEHOLDER_HELP, PLACEHOLDERS, PROMPT_KEYS, STAGE1_KEYS, PromptError, PromptSet
+from openemma.prompts import (
+    PLACEHOLDER_HELP,
+    PLACEHOLDERS,
+    PROMPT_KEYS,
+    STAGE1_KEYS,
+    PromptError,
+    PromptSet,
+)
 
 TITLES = {"system": "System", "scene_description": "Stage 1 · scene description",
           "critical_objects": "Stage 1 · critical objects", "driving_intent": "Stage 1 · driving intent",
@@ -41,6 +48,7 @@ class PromptPanel:
         self.gui = gui
         self.prompts = PromptSet.default()
         self._on_change, self.notify, self.save_dir = on_change, notify, save_dir
+        self._listeners: list[Callable[[], None]] = []  # told of every edit, valid or not (the prompt lab)
         self._suspend = False
         self.method = gui.add_dropdown("Method", list(METHODS), initial_value="openemma")
         self.method.on_update(lambda _: self._method_changed())
@@ -85,6 +93,18 @@ class PromptPanel:
     def method_name(self) -> Method:
         return self.method.value
 
+    def add_listener(self, listener: Callable[[], None]) -> None:
+        self._listeners.append(listener)
+
+    def _changed(self) -> None:
+        self._on_change()
+        for listener in self._listeners:
+            listener()
+
+    def problem_of(self, key: str) -> str | None:
+        """Why the editor of `key` holds a text that cannot be sent, or None."""
+        return self._problems.get(key)
+
     @property
     def problem(self) -> str | None:
         """Why the prompts on screen cannot be sent (the first invalid editor), or None."""
@@ -99,13 +119,13 @@ class PromptPanel:
         except PromptError as exc:
             self.errors[key].content = f"<small style='color:#c62828'>⚠ {html.escape(str(exc))}</small>"
             self._problems[key] = str(exc)
-            self._on_change()
+            self._changed()
             return
         self.errors[key].content = ""
         self._problems.pop(key, None)
         self.prompts = new
         self._update_mark()
-        self._on_change()
+        self._changed()
 
     def set_prompts(self, prompts: PromptSet) -> None:
         self._suspend = True
@@ -118,7 +138,7 @@ class PromptPanel:
             self._suspend = False
         self.prompts = prompts
         self._update_mark()
-        self._on_change()
+        self._changed()
 
     def _update_mark(self) -> None:
         changed = self.prompts.changed_from_default()
@@ -137,23 +157,9 @@ class PromptPanel:
             self.notify("Could not save prompts", str(exc), True)
             return
         if (self.save_dir / name).exists():
-            self._confirm_replace(name, client)
+            confirm_replace(self.gui, name, "A prompt set", lambda: self._write(name, client))
         else:
             self._write(name, client)
-
-    def _confirm_replace(self, name: str, client) -> None:
-        with self.gui.add_modal(f"Replace {name}?") as modal:
-            self.gui.add_markdown(f"A prompt set named <code>{html.escape(name)}</code> is saved already.")
-            replace = self.gui.add_button("Replace it", color="red")
-            keep = self.gui.add_button("Keep the saved one", color="gray")
-
-        def decide(write: bool) -> None:
-            modal.close()
-            if write:
-                self._write(name, client)
-
-        replace.on_click(lambda _: decide(True))
-        keep.on_click(lambda _: decide(False))
 
     def _write(self, name: str, client) -> None:
         path = self.save_dir / name
@@ -174,6 +180,22 @@ class PromptPanel:
             return
         self.set_prompts(prompts)
         self.notify("Prompts loaded", f"{name} (hash {prompts.hash})", False)
+
+
+def confirm_replace(gui: viser.GuiApi, name: str, what: str, replace_it: Callable[[], None]) -> None:
+    """Ask before a save replaces the saved file `name` ("`what` named <name> is saved already")."""
+    with gui.add_modal(f"Replace {name}?") as modal:
+        gui.add_markdown(f"{what} named <code>{html.escape(name)}</code> is saved already.")
+        replace = gui.add_button("Replace it", color="red")
+        keep = gui.add_button("Keep the saved one", color="gray")
+
+    def decide(write: bool) -> None:
+        modal.close()
+        if write:
+            replace_it()
+
+    replace.on_click(lambda _: decide(True))
+    keep.on_click(lambda _: decide(False))
 
 
 class Stage1Editor:

@@ -1,4 +1,5 @@
-"""What the model thought and how well it did: stage outputs, parsed pairs, L2s, speed/curvature plot.
+"""What the model thought and how well it did: stage outputs, parsed pairs, L2s, collision and off-road
+in words, speed/curvature plot.
 
 Everything here is drawn from a results record (`openemma.evaluation.records`), so a fresh run, a cached
 run and a run read from a results file look the same.
@@ -7,11 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 import viser
-import viser.uplot as uplot
+from viser import uplot
 
 from openemma.evaluation.records import RunRecord
 from openemma.metrics import finite, format_m
 from openemma.planner import METHOD_SPECS, past_steps
+from openemma.render.composition import safety_text
 
 from ..untrusted import as_html, as_markdown
 
@@ -21,6 +23,36 @@ STATUS_STYLE = {"complete": ("#1a7f37", "parsed: 10 of 10 pairs"), "partial": ("
                 "none": ("#c62828", "no answer found"), "invalid": ("#c62828", "invalid values")}
 DT_S = 0.5
 X_SCALE = {"x": uplot.Scale(time=False, auto=False, range=(-5.0, 5.0))}
+
+
+# uPlot's y axis is 50 px whatever its labels say, with no padding at the panel's edges: "-0.025" loses its
+# minus sign on the left and a tick near the top loses its upper half. The plots pick their own ticks and
+# size the axis for the longest label (uPlot's 12 px font is under 8 px a character).
+PLOT_PADDING = (10, 24, 0, 6)  # top, right, bottom, left in CSS pixels
+AXIS_TICK_GAP_PX = 16  # uPlot's tick length and gap between tick and label
+LABEL_CHAR_PX = 8
+MAX_Y_TICKS = 4
+
+
+def value_axis(lo: float, hi: float) -> uplot.Axis:
+    """A y axis with round ticks inside (lo, hi), labelled with as many decimals as the step needs."""
+    span = max(hi - lo, 1e-9)
+    exponent = int(np.floor(np.log10(span / MAX_Y_TICKS)))
+    steps = [(mantissa * 10.0 ** e, max(0, extra - e)) for e in (exponent, exponent + 1)
+             for mantissa, extra in ((1.0, 0), (2.0, 0), (2.5, 1), (5.0, 0))]
+    step, decimals = next((step, d) for step, d in steps if span / step < MAX_Y_TICKS)
+    ticks = np.arange(np.ceil(lo / step), np.floor(hi / step) + 1) * step
+    labels = tuple(tick_label(v, decimals) for v in ticks)
+    width = AXIS_TICK_GAP_PX + LABEL_CHAR_PX * max((len(label) for label in labels), default=1)
+    return uplot.Axis(splits=tuple(float(v) for v in ticks), values=labels, size=width)
+
+
+def tick_label(value: float, decimals: int) -> str:
+    """'-0.025', '0', '2.5': the decimals the step needs, without trailing zeros or a '-0'."""
+    text = f"{value:.{decimals}f}"
+    if "." in text:
+        text = text.rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
 
 
 def y_range(series, pad: float) -> tuple[float, float]:
@@ -49,13 +81,29 @@ def metrics_html(runs: list[tuple[str, str, RunRecord | None]]) -> str:
                 + "".join(f"<td>{format_m(l2.get(h))}</td>" for h in ("1s", "2s", "3s", "avg"))
                 + f"<td>{'<b style=color:#c62828>FAILED</b>' if failed else 'ok' if failed is not None else '–'}</td>"
                 + (f"<td rowspan=2 style='color:{status_colour}'>{as_html(status_text)}"
-                   f"{' · %d retries' % rec.retries if rec.retries else ''}</td>" if conv == "ST-P3" else "")
+                   f"{f' · {rec.retries} retries' if rec.retries else ''}</td>" if conv == "ST-P3" else "")
                 + "</tr>")
     if not rows:
         return ""
     head = ("<tr><th></th><th>conv.</th><th>L2 1 s</th><th>2 s</th><th>3 s</th><th>avg</th><th>&gt;10 m @1 s</th>"
             "<th>parse</th></tr>")
     return (f"<table style='font-size:0.8em;border-collapse:collapse;width:100%'>{head}{''.join(rows)}</table>")
+
+
+def safety_html(view, runs: list[tuple[str, str, RunRecord | None]]) -> str:
+    """Collision and off-road of each (name, colour, record), in words, with how far from the ego now
+    the object hit is at that step (from the keyframe's future boxes)."""
+    lines = []
+    for name, colour, rec in runs:
+        if rec is None:
+            continue
+        box = view.collision_box(rec.collision)
+        distance = float(np.hypot(*box.center[:2])) if box is not None else None
+        unsafe = (rec.collision or {}).get("first_step") or (rec.off_road or {}).get("first_step")
+        text = as_html(safety_text(rec, distance))
+        lines.append(f"<div><span style='color:{colour}'>■ {as_html(name)}</span> "
+                     + (f"<b style='color:#c62828'>{text}</b>" if unsafe else text) + "</div>")
+    return f"<div style='font-size:0.8em'>{''.join(lines)}</div>" if lines else ""
 
 
 def spread_html(rec: RunRecord | None) -> str:
@@ -129,6 +177,7 @@ class ResultsPanel:
         self.gui = gui
         self.header = gui.add_html("<i>No run yet.</i>")
         self.metrics = gui.add_html("")
+        self.safety = gui.add_html("")
         self.spread = gui.add_html("")
         self.detection = gui.add_html("")
         self.speed_plot = self._plot("Speed (m/s)")
@@ -148,9 +197,9 @@ class ResultsPanel:
                   uplot.Series(label="ground truth", stroke="#28c85a", width=2),
                   uplot.Series(label="prediction", stroke="#1e8cff", width=2),
                   uplot.Series(label="comparison", stroke="#eb3cc8", width=2, dash=(6, 4)))
-        return self.gui.add_uplot((t, empty, empty, empty, empty), series, title=title, aspect=2.4,
-                                  scales=X_SCALE,
-                                  axes=(uplot.Axis(label="t (s)"), uplot.Axis()))
+        return self.gui.add_uplot((t, empty, empty, empty, empty), series, title=title, aspect=1.6,
+                                  scales=X_SCALE, padding=PLOT_PADDING,
+                                  axes=(uplot.Axis(label="t (s)"), value_axis(-1.0, 1.0)))
 
     def show(self, view, rec: RunRecord | None, compare: RunRecord | None, running: str | None = None,
              detection_quality: dict | None = None, demo_weights: bool = False) -> None:
@@ -159,9 +208,13 @@ class ResultsPanel:
         data = plot_series(rec, past_v, past_k, m.future_speed_mps, m.future_curvature_per_m, compare)
         for plot, key, pad in ((self.speed_plot, "v", 0.5), (self.curv_plot, "k", 0.005)):
             series = (data[f"hist_{key}"], data[f"gt_{key}"], data[f"pred_{key}"], data[f"cmp_{key}"])
+            lo, hi = y_range(series, pad)
             plot.data = (data["t"], *series)
-            plot.scales = {**X_SCALE, "y": uplot.Scale(auto=False, range=y_range(series, pad))}
-        self.metrics.content = metrics_html([("prediction", "#1e8cff", rec), ("comparison", "#eb3cc8", compare)])
+            plot.scales = {**X_SCALE, "y": uplot.Scale(auto=False, range=(lo, hi))}
+            plot.axes = (plot.axes[0], value_axis(lo, hi))
+        runs = [("prediction", "#1e8cff", rec), ("comparison", "#eb3cc8", compare)]
+        self.metrics.content = metrics_html(runs)
+        self.safety.content = safety_html(view, runs)
         if running:
             self.header.content = f"<b style='color:#1e8cff'>⏳ {as_html(running)}</b>"
         elif rec is None:

@@ -13,7 +13,14 @@ PLAY_RATES_HZ = {"2 Hz (real time)": 2.0, "4 Hz": 4.0, "8 Hz": 8.0, "1 Hz": 1.0}
 
 
 class TimelinePanel:
-    """Calls `on_change(scene_name, index)` whenever the shown keyframe should change."""
+    """Calls `on_change(scene_name, index)` whenever the shown keyframe should change.
+
+    viser runs each browser event's callback in a thread pool, so a scene switch and a keyframe
+    typed right after it can run in either order or at once. Only browser events (client_id set)
+    are handled here; code that moves the timeline emits itself. A scene switch resets the keyframe
+    to 0 only when the user has not picked one since the switch arrived, so input typed during a
+    scene load is applied, never dropped.
+    """
 
     def __init__(self, gui: viser.GuiApi, scenes: list[SceneInfo], on_change: Callable[[str, int], None],
                  on_play_step: Callable[[], None] | None = None):
@@ -21,7 +28,7 @@ class TimelinePanel:
         self._on_change = on_change
         self._on_play_step = on_play_step
         self._playing = threading.Event()
-        self._suspend = False
+        self._lock = threading.RLock()
         first = scenes[0]
         self.scene = gui.add_dropdown("Scene", [s.name for s in scenes], initial_value=first.name)
         self.description = gui.add_markdown(self._describe(first))
@@ -29,8 +36,8 @@ class TimelinePanel:
         self.steps = gui.add_button_group("Step", ["◀ Prev", "Next ▶"])
         self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
         self.rate = gui.add_dropdown("Play rate", list(PLAY_RATES_HZ), initial_value="2 Hz (real time)")
-        self.scene.on_update(lambda _: self._scene_changed())
-        self.slider.on_update(lambda _: self._emit())
+        self.scene.on_update(lambda e: e.client_id is not None and self._scene_changed())
+        self.slider.on_update(lambda e: e.client_id is not None and self._emit())
         self.steps.on_click(lambda e: self.step(-1 if e.target.value.startswith("◀") else 1))
         self.play.on_click(lambda _: self.toggle_play())
         self._configure_slider(first)
@@ -50,15 +57,12 @@ class TimelinePanel:
 
     def set_position(self, scene_name: str, index: int) -> None:
         """Jump to a keyframe from code (e.g. a results file row); emits one change."""
-        self._suspend = True
-        try:
+        with self._lock:
             if scene_name != self.scene.value:
                 self.scene.value = scene_name
                 self._configure_slider(self.scenes[scene_name])
             self.slider.value = index
-        finally:
-            self._suspend = False
-        self._emit()
+            self._emit()
 
     def _configure_slider(self, s: SceneInfo) -> None:
         """A scene of one keyframe gets no slider (a 0..1 slider whose 1 shows keyframe 0 misleads)."""
@@ -67,18 +71,14 @@ class TimelinePanel:
         self.slider.visible = self.steps.visible = self.play.visible = s.n_keyframes > 1
 
     def _scene_changed(self) -> None:
-        if self._suspend:
-            return
-        self._suspend = True
-        try:
+        with self._lock:
             self._configure_slider(self.scenes[self.scene.value])
-            self.slider.value = 0
-        finally:
-            self._suspend = False
-        self._emit()
+            if self.slider.update_timestamp <= self.scene.update_timestamp:  # no keyframe typed since the switch
+                self.slider.value = 0
+            self._emit()
 
     def _emit(self) -> None:
-        if not self._suspend:
+        with self._lock:
             self._on_change(self.scene_name, min(self.index, self.scenes[self.scene_name].n_keyframes - 1))
 
     def step(self, delta: int) -> bool:
@@ -87,7 +87,9 @@ class TimelinePanel:
         new = self.index + delta
         if not 0 <= new < n:
             return False
-        self.slider.value = new  # triggers on_update -> _emit
+        with self._lock:
+            self.slider.value = new
+            self._emit()
         return True
 
     def toggle_play(self) -> None:

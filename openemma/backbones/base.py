@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import abc
+import re
 import threading
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
@@ -43,11 +45,50 @@ class Generation:
     finish_reason: str | None = None  # "stop", "length", or what the server said
 
 
+# The chat and vision markers of the common open model families, for a backbone whose tokenizer is unknown (an
+# API server): any <|...|> (Qwen, Llama 3, Phi), DeepSeek's <｜...｜>, Llama 2 / Mistral / LLaVA's <s> </s> <unk>
+# <pad> [INST] [/INST] <<SYS>> <</SYS>> <image>, Pixtral's [IMG] [IMG_BREAK] [IMG_END], Gemma's <bos> <eos>
+# <start_of_turn> <end_of_turn> <start_of_image> <end_of_image> <image_soft_token>, InternVL's <img> </img>
+# <IMG_CONTEXT>, and <video> / <audio>. Ordinary answers about driving never contain them; a server that finds one
+# of its image markers in a prompt's text refuses the request (HTTP 400, "Found 32 <|image_pad|> tokens and 1
+# images").
+COMMON_SPECIAL_TOKENS = re.compile(
+    r"<\|[^|<>\s]{1,40}\|>|<｜[^｜<>\s]{1,40}｜>|</?s>|<unk>|<pad>|\[/?INST\]|<</?SYS>>|<image>|<video>|<audio>"
+    r"|\[IMG(?:_BREAK|_END)?\]|<bos>|<eos>|<(?:start|end)_of_(?:turn|image)>|<image_soft_token>|</?img>|<IMG_CONTEXT>")
+
+
+def special_tokens_pattern(tokens) -> re.Pattern | None:
+    """A pattern matching exactly these token strings (longest first, so <|im_end|> wins over a prefix)."""
+    tokens = sorted({t for t in tokens if t}, key=len, reverse=True)
+    return re.compile("|".join(map(re.escape, tokens))) if tokens else None
+
+
+def remove_special_tokens(text: str, pattern: re.Pattern | None) -> tuple[str, dict[str, int]]:
+    """`text` without the tokens `pattern` matches, and how many of each were removed.
+
+    A run of tokens and the spaces around it becomes one space inside a line, so words and numbers on
+    either side stay apart ("5.0<|im_end|>6" is "5.0 6", not 5.06), and nothing at a line's ends."""
+    if pattern is None or not text:
+        return text, {}
+    found = Counter(pattern.findall(text))
+    if not found:
+        return text, {}
+    run = re.compile(rf"[ \t]*(?:{pattern.pattern})(?:[ \t]*(?:{pattern.pattern}))*[ \t]*")
+
+    def gap(m: re.Match) -> str:
+        inner = 0 < m.start() and m.end() < len(text) and "\n" not in (text[m.start() - 1], text[m.end()])
+        return " " if inner else ""
+    return run.sub(gap, text), dict(found)
+
+
 class Backbone(abc.ABC):
     """A multimodal model behind `generate`; `close()` gives its memory back (GPU memory included)."""
     name: str = "backbone"
     uses_images: bool = True  # False: callers need not decode images for it
     max_images: int = 1  # images one request may carry (the planner sends fewer, with a note, beyond it)
+    # the model's own special tokens as they appear in text, removed from answers before they are reused in a
+    # prompt; the common families' markers unless the backbone knows its tokenizer's exact set
+    special_tokens: re.Pattern | None = COMMON_SPECIAL_TOKENS
 
     @abc.abstractmethod
     def generate(self, requests: Sequence[GenerationRequest],

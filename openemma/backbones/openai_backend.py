@@ -6,13 +6,16 @@ errors or written to results. Images go as base64 JPEG data URLs. Requests run c
 most `max_concurrency` in flight per backbone across all threads and batches (so an evaluation
 with N workers never has more than N requests at the server); 429 and 5xx answers and timeouts are retried
 with exponential backoff (honouring Retry-After), other failures raise a BackboneError at once. An
-error names the server and quotes what it answered (HTTP status, the start of the body), since a
-proxy's HTML page or a server's own error text says more than the client library's exception.
+error names the server and quotes what it answered (HTTP status, and the message of a JSON error
+body -- FastAPI's `detail`, OpenAI's `error.message` -- or the start of any other body), since a
+proxy's HTML page or a server's own error text says more than the client library's exception
+("Error code: 400").
 """
 from __future__ import annotations
 
 import base64
 import io
+import json
 import os
 import threading
 import time
@@ -30,6 +33,25 @@ NO_KEY = "EMPTY"  # what local servers started without --api-key accept
 def _excerpt(body: str, n: int = 200) -> str:
     """The start of a response body for an error message: quoted, on one line."""
     return repr(body[:n]) + ("..." if len(body) > n else "")
+
+
+def server_message(body: str, n: int = 500) -> str:
+    """What an HTTP error body says, quoted: the message of a JSON error (`{"detail": ...}` from FastAPI
+    servers such as `transformers serve`, `{"error": {"message": ...}}` from OpenAI, vLLM and SGLang,
+    `{"message": ...}`), else the start of the body."""
+    try:
+        data = json.loads(body)
+    except ValueError:
+        data = None
+    if isinstance(data, dict):
+        error = data.get("error")
+        for text in (data.get("detail"), error.get("message") if isinstance(error, dict) else error,
+                     data.get("message")):
+            if isinstance(text, list):  # FastAPI's validation errors: [{"loc": ..., "msg": ...}, ...]
+                text = "; ".join(str(e.get("msg", e)) if isinstance(e, dict) else str(e) for e in text)
+            if isinstance(text, str) and text.strip():
+                return _excerpt(text.strip(), n)
+    return _excerpt(body)
 
 
 def image_data_url(image, quality: int = 90) -> str:
@@ -70,12 +92,15 @@ class OpenAICompatibleBackbone(Backbone):
         return NO_KEY
 
     def _messages(self, request: GenerationRequest, urls: dict[int, str]) -> list[dict]:
-        """Chat messages; `urls` caches each image's data URL by id, as a batch often shares one image."""
-        content = [{"type": "text", "text": request.user}]
+        """Chat messages: the system text, then the images, then the question, so that the requests of one keyframe
+        share their longest prefix in a server's prefix cache (vLLM, SGLang) and the image is encoded once.
+        `urls` caches each image's data URL by id, as a batch often shares one image."""
+        content = []
         for im in request.images:
             if id(im) not in urls:
                 urls[id(im)] = image_data_url(im, self.jpeg_quality)
             content.append({"type": "image_url", "image_url": {"url": urls[id(im)]}})
+        content.append({"type": "text", "text": request.user})
         messages = [{"role": "system", "content": request.system}] if request.system else []
         return messages + [{"role": "user", "content": content}]
 
@@ -92,7 +117,7 @@ class OpenAICompatibleBackbone(Backbone):
         status = getattr(exc, "status_code", None)
         detail = str(getattr(exc, "message", exc))[:300]
         if isinstance(exc, openai.APIStatusError):  # str(exc) is often just "Error code: 400"
-            detail = _excerpt(exc.response.text)
+            detail = server_message(exc.response.text)
         if isinstance(exc, (openai.AuthenticationError, openai.PermissionDeniedError)):
             text = (f"the server at {self.url} refused the API key from ${self.api_key_env} (HTTP {status}): "
                     f"check that variable")
@@ -104,8 +129,10 @@ class OpenAICompatibleBackbone(Backbone):
             cause = exc.__cause__ or exc
             text = (f"could not connect to {self.url}: {type(cause).__name__}: {str(cause)[:200]}. "
                     f"Is the server (vLLM, SGLang, Ollama) running at that base_url?")
-        elif isinstance(exc, openai.APIStatusError):
+        elif isinstance(exc, (openai.RateLimitError, openai.InternalServerError)):
             text = f"the server at {self.url} answered HTTP {status} ({self.max_retries + 1} tries at most): {detail}"
+        elif isinstance(exc, openai.APIStatusError):  # refused outright: not retried
+            text = f"the server at {self.url} answered HTTP {status}: {detail}"
         else:
             text = f"request to {self.url} failed: {type(exc).__name__}: {detail}"
         return self._error(text, key)

@@ -3,10 +3,17 @@
 AutoProcessor + AutoModelForImageTextToText, the processor's own chat template, left padding for
 batches, greedy decoding unless a request asks for a temperature. Hub ids are read from the local
 Hugging Face cache only (no surprise 16 GB downloads); a missing model says how to get it.
+
+A batch whose requests carry the same image (OpenEMMA's three stage-1 questions about one keyframe)
+runs the vision encoder once per distinct image, not once per request: the features go to `generate`
+as `mm_encoder_outputs`, transformers' own way in for precomputed image features (Qwen2-VL,
+Qwen2.5-VL, LLaVA-NeXT). Mllama (Llama-3.2-Vision) feeds images through cross-attention and takes no
+such input, so it encodes each request's image as before.
 """
 from __future__ import annotations
 
 import gc
+import hashlib
 import importlib.util
 import re
 import threading
@@ -16,8 +23,10 @@ from typing import Any, Mapping, Sequence
 
 import torch
 from transformers import AutoModelForImageTextToText, AutoProcessor, StoppingCriteria, StoppingCriteriaList
+from transformers.modeling_outputs import BaseModelOutputWithPooling
 
-from openemma.backbones.base import Backbone, BackboneError, Cancelled, Generation, GenerationRequest, check_cancel, to_pil
+from openemma.backbones.base import (Backbone, BackboneError, Cancelled, Generation, GenerationRequest, check_cancel,
+                                     special_tokens_pattern, to_pil)
 from openemma.backbones.memory import check_fits, count_parameters
 
 _HUB_ID = re.compile(r"[\w.\-]+/[\w.\-]+")
@@ -62,6 +71,13 @@ def resolve_model_dir(model: str, cache_dir: str | None = None, revision: str | 
     if not (snapshot / "config.json").is_file():
         raise BackboneError(missing_model_message(model, cache_dir) + f" (the cached snapshot {snapshot} is incomplete)")
     return snapshot
+
+
+def _image_key(image) -> bytes:
+    """What tells two images apart: their size and a digest of their pixels (the planner's requests of one keyframe
+    may carry equal images in distinct arrays, e.g. each resized anew)."""
+    pil = to_pil(image)
+    return repr(pil.size).encode() + hashlib.blake2b(pil.tobytes(), digest_size=16).digest()
 
 
 class _CancelCriteria(StoppingCriteria):
@@ -126,11 +142,20 @@ class TransformersBackbone(Backbone):
             self.close()
             raise BackboneError(f"{model!r} has no chat template in its processor: use an instruct/chat checkpoint")
         self._system_role = self._template_keeps_system()
+        self.special_tokens = special_tokens_pattern(self._special_token_strings())
         self.max_images = MULTI_IMAGE_FAMILIES.get(getattr(self.model.config, "model_type", ""), 1)
         gen = self.model.generation_config
         eos = gen.eos_token_id
         self._eos = set(eos if isinstance(eos, (list, tuple)) else [] if eos is None else [eos])
         self._pad = gen.pad_token_id if gen.pad_token_id is not None else self.processor.tokenizer.pad_token_id
+
+    def _special_token_strings(self) -> list[str]:
+        """The tokenizer's special tokens and the processor's markers (image, video, ...), as text: a prompt that
+        carries one as text gets the token itself (an image marker with no image makes the processor raise)."""
+        tok = self.processor.tokenizer
+        added = [t.content for t in getattr(tok, "added_tokens_decoder", {}).values() if t.special]
+        markers = [v for a, v in vars(self.processor).items() if a.endswith("_token") and isinstance(v, str)]
+        return [*tok.all_special_tokens, *added, *markers]
 
     def _template_keeps_system(self) -> bool:
         """Some chat templates reject or silently drop a system turn; then it goes into the user text."""
@@ -153,13 +178,40 @@ class TransformersBackbone(Backbone):
         messages.append({"role": "user", "content": content})
         return messages
 
+    def _encode_images_once(self, inputs, keys: list[bytes]) -> dict | None:
+        """`mm_encoder_outputs` for a batch that repeats an image (`keys`: one per image, in prompt order): each
+        distinct image through the vision encoder once, its features given to every request that shows it. None
+        where nothing repeats or the model or its pixel layout takes no precomputed features."""
+        if len(set(keys)) == len(keys) or "pixel_values" not in inputs or not self.model._supports_mm_encoder_outputs():
+            return None
+        first: dict[bytes, int] = {}  # each distinct image's first place in the batch
+        for i, key in enumerate(keys):
+            first.setdefault(key, i)
+        unique = list(first.values())
+        pixels = inputs["pixel_values"]
+        if "image_grid_thw" in inputs and len(inputs["image_grid_thw"]) == len(keys):  # Qwen: all patches as rows
+            grid = inputs["image_grid_thw"]
+            rows = torch.split(pixels, grid.prod(-1).tolist())
+            encoder_inputs = {"pixel_values": torch.cat([rows[i] for i in unique]), "image_grid_thw": grid[unique]}
+        elif "image_sizes" in inputs and len(pixels) == len(keys):  # LLaVA-NeXT: one entry per image
+            encoder_inputs = {"pixel_values": pixels[unique], "image_sizes": inputs["image_sizes"][unique]}
+        else:
+            return None
+        features = dict(zip(first, self.model.get_image_features(**encoder_inputs, return_dict=True).pooler_output))
+        return {"image": BaseModelOutputWithPooling(pooler_output=tuple(features[k] for k in keys))}
+
     def _run(self, requests: Sequence[GenerationRequest], temperature: float, max_new: int,
              cancel: threading.Event | None) -> list[Generation]:
         t0 = time.perf_counter()
         inputs = self.processor.apply_chat_template(
             [self._conversation(r) for r in requests], add_generation_prompt=True, tokenize=True,
             return_dict=True, return_tensors="pt", processor_kwargs={"padding": True, "padding_side": "left"})
-        inputs = inputs.to(self.model.device, dtype=self.dtype)
+        inputs = dict(inputs.to(self.model.device, dtype=self.dtype))
+        with torch.inference_mode():
+            encoded = self._encode_images_once(inputs, [_image_key(im) for r in requests for im in r.images])
+        if encoded is not None:
+            del inputs["pixel_values"]
+            inputs["mm_encoder_outputs"] = encoded
         kwargs = {"max_new_tokens": max_new, "do_sample": temperature > 0, "pad_token_id": self._pad,
                   **self.generate_kwargs}
         if temperature > 0:

@@ -5,12 +5,14 @@
     openemma-eval --dataroot /data/nuscenes --version v1.0-trainval --split val \\
         --backbone openai-compatible --model Qwen/Qwen2-VL-7B-Instruct \\
         --base-url http://127.0.0.1:8000/v1 --concurrency 16 --out runs/qwen2vl
+    openemma-eval ... --base-url http://node1:8000/v1 --base-url http://node2:8000/v1 --concurrency 16
     openemma-eval compare runs/kinematic runs/qwen2vl
     openemma-eval import lightemma ../shared/lightemma-runs --out runs/lightemma
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 from pathlib import Path
 from typing import Annotated, Literal, TypeVar
@@ -20,9 +22,11 @@ import tyro
 from openemma.backbones import BACKBONES, BackboneError, load_backbone
 from openemma.evaluation.compare import Baseline, compare_all, load_runs
 from openemma.data import DatasetError, open_dataset
+from openemma.data.maps import MapLayer
 from openemma.evaluation.records import Experiment, RunKey, RunRecord
 from openemma.evaluation.results_file import ERRORS, RESULTS, ErrorsFile, ResultsFile
-from openemma.evaluation.runner import plan_within, run_samples
+from openemma.evaluation.runner import Group, ServerPool, plan_within, run_samples
+from openemma.evaluation.safety_scores import CollisionGeometry, sample_safety
 from openemma.evaluation.samples import eligible_samples, select_scenes
 from openemma.evaluation.summary import DEFAULT_PRINTED, summary_markdown, unresolved_errors, write_summary
 from openemma.metrics import ConventionName
@@ -53,7 +57,9 @@ class EvalArgs:
     """Explicit scene names (instead of --split); neither: every scene of the dataroot."""
     backbone: str = "kinematic"
     model: str | None = None
-    base_url: str | None = None
+    base_url: Annotated[tuple[str, ...], tyro.conf.UseAppendAction] = ()
+    """API backbones: the server's base URL; give it once per server of the same model (one vLLM server per
+    node, ...) to spread the samples over them, --concurrency on each."""
     api_key_env: str | None = None
     max_new_tokens: int | None = None
     timeout: float | None = None
@@ -68,7 +74,8 @@ class EvalArgs:
     prompts: Path | None = None
     """A prompt-set YAML file; default: the built-in set."""
     concurrency: int = 1
-    """API backends: requests in flight (and samples planned at once). Local models run one batch at a time."""
+    """API backends: requests in flight (and samples planned at once) per server. Local models run one batch at a
+    time."""
     batch_size: int | None = None
     """Samples batched into one generate per stage (local models; default 8 for transformers, else 1)."""
     retries: int = 2
@@ -99,14 +106,23 @@ class EvalArgs:
     openemma-reference."""
     implausible: Literal["score", "exclude"] = "score"
     """Samples with implausible values (negative speed, ...): scored as written like every peer does, or excluded."""
+    collision: CollisionGeometry = "polygon"
+    """Collision and off-road checks of each plan against the true future boxes (and the map's drivable area):
+    polygon (the exact ego footprint with its heading against each box, as SparseDrive's evaluation checks;
+    README, Definitions) or none."""
 
 
 class UsageError(ValueError):
     """A command line that names something that does not exist (exit status 2, as for a bad option)."""
 
 
-def _backbone_options(args: EvalArgs) -> dict:
-    opts = dict(model=args.model, base_url=args.base_url, api_key_env=args.api_key_env,
+def base_urls(args: EvalArgs) -> tuple[str, ...]:
+    """The --base-url values (a library caller may give one URL as a plain string)."""
+    return (args.base_url,) if isinstance(args.base_url, str) else tuple(args.base_url)
+
+
+def _backbone_options(args: EvalArgs, base_url: str | None) -> dict:
+    opts = dict(model=args.model, base_url=base_url, api_key_env=args.api_key_env,
                 max_new_tokens=args.max_new_tokens, timeout_s=args.timeout, max_retries=args.max_retries)
     if BACKBONES[args.backbone].backend == "openai-compatible":  # --concurrency N = N requests in flight
         opts["max_concurrency"] = args.concurrency
@@ -160,43 +176,66 @@ def run(args: Flags[EvalArgs]) -> int:
     min_future = spec.n_future if args.min_future is None else args.min_future
     elig = eligible_samples(ds, scenes, min_past, min_future)
     samples = elig.samples[: args.limit] if args.limit else elig.samples
-    backbone = load_backbone(args.backbone, **_backbone_options(args))
+    urls = base_urls(args)
+    api = BACKBONES[args.backbone].backend == "openai-compatible"
+    if len(urls) > 1 and not api:
+        raise UsageError(f"several --base-url need an OpenAI-compatible backbone, not {args.backbone!r}")
+    backbones = []
     try:
+        for url in urls or (None,):  # one client per server, each with its own --concurrency
+            backbones.append(load_backbone(args.backbone, **_backbone_options(args, url)))
+        backbone = backbones[0]
         run_settings = RunSettings(args.n_images, args.detections, args.n_samples, args.temperature,
                                    args.sample_stage1, args.carry_intent, args.decoding_temperature)
-        planner = Planner(backbone, prompts, args.method, retries=args.retries, **run_settings.planner_options())
+        planners = [Planner(b, prompts, args.method, retries=args.retries, **run_settings.planner_options())
+                    for b in backbones]
         settings = run_settings.identity()
         detect = make_detector(args.detector_weights) if args.detections == "detector" else None
         results, errors = ResultsFile(args.out / RESULTS), ErrorsFile(args.out / ERRORS)
         experiment = Experiment.of(backbone.name, args.method, prompts.hash, settings)
         print(f"{len(scenes)} scenes, {elig.n_keyframes} keyframes, {len(elig.samples)} eligible "
               f"(>= {min_past} past and >= {min_future} future keyframes), planning {len(samples)} "
-              f"with {backbone.name} / {args.method} / prompts {prompts.hash}", flush=True)
+              f"with {backbone.name} / {args.method} / prompts {prompts.hash}"
+              + (f" on {len(urls)} servers" if len(urls) > 1 else ""), flush=True)
 
-        def plan_group(group: list[tuple[str, str]]) -> list[RunRecord]:
+        maps = MapLayer(ds) if args.collision != "none" else None
+
+        def safety(item, plan) -> dict | None:
+            if args.collision == "none":
+                return None
+            return sample_safety(ds, item.frame, plan.trajectory_xy, item.motion.future_xy, maps)
+
+        def plan_group(group: Group, planner: Planner) -> list[RunRecord]:
             built = [run_settings.plan_item(ds, token, backbone.uses_images, detect) for _, token in group]
             if not args.carry_intent:
                 plans = plan_within(planner, [it for it, _ in built], args.sample_deadline)
-                return [plan_record(token, scene, it.motion, plan, settings, **extra)
+                return [plan_record(token, scene, it.motion, plan, settings, safety=safety(it, plan), **extra)
                         for (scene, token), (it, extra), plan in zip(group, built, plans)]
             records = []  # one scene in time order: each keyframe gets the previous one's intent
             prev = carried_intent(ds, results, experiment, group[0][1])
             for (scene, token), (it, extra) in zip(group, built):
                 it.prev_intent = prev
                 plan = plan_within(planner, [it], args.sample_deadline)[0]
-                records.append(plan_record(token, scene, it.motion, plan, settings, previous_intent=prev, **extra))
+                records.append(plan_record(token, scene, it.motion, plan, settings, previous_intent=prev,
+                                           safety=safety(it, plan), **extra))
                 prev = plan.intent
             return records
 
         local = BACKBONES[args.backbone].backend == "transformers"
         group = args.batch_size or (8 if local else 1)
         workers = 1 if local else args.concurrency  # one model, one batch at a time
-        totals = run_samples(samples, plan_group, results, experiment, workers, group, args.progress,
+        if api and urls:  # each sample whole to one server, --concurrency samples at most on each
+            pool = ServerPool(urls, args.concurrency)
+            plan, workers = pool.spread(lambda i, g: plan_group(g, planners[i])), pool.concurrency
+        else:
+            plan = functools.partial(plan_group, planner=planners[0])
+        totals = run_samples(samples, plan, results, experiment, workers, group, args.progress,
                              by_scene=args.carry_intent, errors=errors)
         results.close()
         errors.close()
     finally:
-        backbone.close()
+        for b in backbones:
+            b.close()
     rows = write_summary(args.out, results.records, errors.records, args.implausible == "exclude")
     print(summary_markdown(rows, unresolved_errors(results.records, errors.records), args.conventions))
     stage = ", ".join(f"{k} {v:.1f} s" for k, v in totals.stage_seconds.items()) or "–"

@@ -21,6 +21,8 @@ from openemma.paths import inspector_runs_path
 from openemma.evaluation.compare import load_results
 from openemma.render.composition import Layout, compose
 from openemma.data import Dataset, DatasetError, open_dataset
+from openemma.data.maps import MapLayer
+from openemma.evaluation.safety_scores import sample_safety
 from openemma.planner import Planner
 from openemma.prompts import PromptError, PromptSet
 from openemma.evaluation.records import RunRecord, plan_record
@@ -79,13 +81,19 @@ def stored_runs(args: RecordArgs, ds: Dataset) -> dict[str, RunRecord]:
     return {r.sample_token: r for r in records}
 
 
-def records_for(ds: Dataset, tokens: list[str], runs: dict[str, RunRecord], planner: Planner | None):
+def records_for(ds: Dataset, tokens: list[str], runs: dict[str, RunRecord], planner: Planner | None,
+                maps: MapLayer):
+    """Each keyframe's frame, ego motion, run (stored or planned now, with its collision and off-road
+    checks) and map (None without a map expansion)."""
     for token in tokens:
         frame, motion = ds.frame(token), ds.ego_motion(token)
+        frame_map = maps.frame_map(frame)
         record = runs.get(token)
         if record is None and planner is not None:
-            record = plan_record(token, frame.scene_name, motion, planner.plan(frame, motion))
-        yield frame, motion, record
+            plan = planner.plan(frame, motion)
+            record = plan_record(token, frame.scene_name, motion, plan,
+                                 safety=sample_safety(ds, frame, plan.trajectory_xy, motion.future_xy, maps))
+        yield frame, motion, record, frame_map
 
 
 def run(args: RecordArgs) -> Path:
@@ -98,22 +106,23 @@ def run(args: RecordArgs) -> Path:
     planner = Planner(backbone, PromptSet.load(args.prompts) if args.prompts else None, args.method) \
         if backbone else None
     layout = Layout(args.width, args.height, args.strip, bev=not args.no_bev, gt_boxes=args.gt_boxes)
+    maps = MapLayer(ds)
     try:
         if args.out.suffix.lower() == ".png":
             if not 0 <= args.keyframe < len(tokens):
                 raise ValueError(f"--keyframe {args.keyframe} is outside {args.scene} (0..{len(tokens) - 1})")
-            ((frame, motion, record),) = records_for(ds, [tokens[args.keyframe]], runs, planner)
+            ((frame, motion, record, frame_map),) = records_for(ds, [tokens[args.keyframe]], runs, planner, maps)
             from PIL import Image
             args.out.parent.mkdir(parents=True, exist_ok=True)
-            Image.fromarray(compose(frame, motion, record, layout=layout)).save(args.out)
+            Image.fromarray(compose(frame, motion, record, layout=layout, frame_map=frame_map)).save(args.out)
             return args.out
         last = len(tokens) - 1 if args.to_keyframe is None else min(args.to_keyframe, len(tokens) - 1)
         chosen = tokens[args.from_keyframe:last + 1]
         if not chosen:
             raise ValueError(f"no keyframes between {args.from_keyframe} and {last} in {args.scene}")
         with VideoWriter(args.out, args.fps, (args.width, args.height)) as video:
-            for i, (frame, motion, record) in enumerate(records_for(ds, chosen, runs, planner)):
-                video.write(compose(frame, motion, record, layout=layout))
+            for i, (frame, motion, record, frame_map) in enumerate(records_for(ds, chosen, runs, planner, maps)):
+                video.write(compose(frame, motion, record, layout=layout, frame_map=frame_map))
                 print(f"\r{args.out}: frame {i + 1}/{len(chosen)}", end="", flush=True)
         print(f"\nwrote {args.out} ({len(chosen)} frames, {video.codec}, {args.width}x{args.height} at {args.fps:g} fps)")
         return args.out

@@ -1,7 +1,9 @@
-"""nuScenes access through the official devkit, in the frames and names of DESIGN.md.
+"""nuScenes access in the frames and names of DESIGN.md, from a compact index of the tables.
 
-`open_dataset` validates the dataroot before handing it to `nuscenes.NuScenes`, so that a wrong
-path or version says what was found instead of an AssertionError.
+`open_dataset` validates the dataroot (so that a wrong path or version says what was found), then
+opens the index of `openemma.data.index` (built once per dataroot and version): frames, ego motion
+and boxes come from it, equal to what the devkit gives. The devkit stays the reference and loads
+only when something asks for `Dataset.nusc` (maps, its rendering helpers).
 """
 from __future__ import annotations
 
@@ -9,20 +11,18 @@ import contextlib
 import io
 import os
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
-from nuscenes.nuscenes import NuScenes
 
-from openemma.geometry import T_from_pose, invert, rotation_matrices, yaw_of
 from openemma.data.ego_motion import EgoMotion, ego_motion_at
 from openemma.data.errors import DatasetError
 from openemma.data.frame import Box3D, Frame, LidarSweep
+from openemma.data.index import CAMERA, LIDAR, TableIndex, load_index
+from openemma.geometry import T_from_pose, invert, rotation_matrices, yaw_of
 
 TABLES = ("category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose",
           "log", "scene", "sample", "sample_data", "sample_annotation", "map")
-CAMERA = "CAM_FRONT"
-LIDAR = "LIDAR_TOP"
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,7 @@ def _check_dataroot(dataroot: str, version: str) -> None:
         raise DatasetError(f"{table_root!r} is missing nuScenes tables: {', '.join(t + '.json' for t in missing)}")
 
 
-def open_dataset(dataroot: str | None, version: str = "v1.0-mini") -> "Dataset":
+def open_dataset(dataroot: str | None, version: str = "v1.0-mini") -> Dataset:
     """Open a nuScenes dataroot (the folder holding `version/`, `samples/`, `sweeps/`, `maps/`);
     None opens the bundled demo dataset (built on first use)."""
     if dataroot is None:
@@ -61,33 +61,42 @@ def open_dataset(dataroot: str | None, version: str = "v1.0-mini") -> "Dataset":
         dataroot, version = demo_dataroot(), VERSION
     dataroot = os.path.abspath(os.path.expanduser(str(dataroot)))
     _check_dataroot(dataroot, version)
-    try:
-        with contextlib.redirect_stdout(io.StringIO()):
-            nusc = NuScenes(version=version, dataroot=dataroot, verbose=False)
-    except Exception as exc:  # the devkit asserts or raises KeyError on inconsistent tables
-        raise DatasetError(f"the nuScenes devkit could not load {version!r} from {dataroot!r}: "
-                           f"{type(exc).__name__}: {exc}") from exc
-    return Dataset(nusc)
+    return Dataset(load_index(dataroot, version), dataroot, version)
 
 
 class Dataset:
-    """Keyframes, frames and ego motion of one nuScenes version; `nusc` is the devkit object."""
+    """Keyframes, frames and ego motion of one nuScenes version; `nusc` is the devkit object, loaded on first use."""
 
-    def __init__(self, nusc: NuScenes):
-        self.nusc = nusc
-        self.dataroot = nusc.dataroot
-        self.version = nusc.version
-        self._scene_by_name = {s["name"]: s for s in nusc.scene}
+    def __init__(self, index: TableIndex, dataroot: str, version: str):
+        self.index = index
+        self.dataroot = dataroot
+        self.version = version
+        self._scene_by_name = {s["name"]: s for s in index.scenes}
         self._sample_tokens: dict[str, list[str]] = {}
         self._poses = lru_cache(maxsize=64)(self._scene_poses)
 
+    @cached_property
+    def nusc(self):
+        """The devkit's `NuScenes` of this dataroot (slow and large on trainval: only for what needs it)."""
+        from nuscenes.nuscenes import NuScenes
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):
+                return NuScenes(version=self.version, dataroot=self.dataroot, verbose=False)
+        except Exception as exc:  # the devkit asserts or raises KeyError on inconsistent tables
+            raise DatasetError(f"the nuScenes devkit could not load {self.version!r} from {self.dataroot!r}: "
+                               f"{type(exc).__name__}: {exc}") from exc
+
     # --- scenes and keyframes -------------------------------------------------------------
     def scenes(self) -> list[SceneInfo]:
-        return [SceneInfo(s["name"], s["token"], s["description"], len(self.sample_tokens(s["name"])))
-                for s in sorted(self.nusc.scene, key=lambda s: s["name"])]
+        return [SceneInfo(s["name"], s["token"], s["description"], s["count"])
+                for s in sorted(self.index.scenes, key=lambda s: s["name"])]
 
     def scene_of(self, sample_token: str) -> str:
-        return self.nusc.get("scene", self._sample(sample_token)["scene_token"])["name"]
+        return self.index.scenes[int(self.index.sample_scene[self._sample(sample_token)])]["name"]
+
+    def location_of(self, sample_token: str) -> str:
+        """The map location of the keyframe's scene (its log's `location`)."""
+        return self.index.scenes[int(self.index.sample_scene[self._sample(sample_token)])]["location"]
 
     def sample_tokens(self, scene_name: str) -> list[str]:
         """Keyframe tokens of a scene in time order."""
@@ -96,70 +105,83 @@ class Dataset:
             if scene is None:
                 raise DatasetError(f"no scene {scene_name!r} in {self.version}; "
                                    f"scenes: {sorted(self._scene_by_name)[:10]}...")
-            tokens, token = [], scene["first_sample_token"]
-            while token:
-                tokens.append(token)
-                token = self.nusc.get("sample", token)["next"]
-            self._sample_tokens[scene_name] = tokens
+            rows = self.index.sample_token[scene["first"]:scene["first"] + scene["count"]]
+            self._sample_tokens[scene_name] = [t.decode() for t in rows]
         return self._sample_tokens[scene_name]
 
-    def _sample(self, sample_token: str) -> dict:
-        try:
-            return self.nusc.get("sample", sample_token)
-        except KeyError:
-            raise DatasetError(f"no sample with token {sample_token!r} in {self.version}") from None
+    @cached_property
+    def _sample_row(self) -> dict[str, int]:
+        return {t.decode(): i for i, t in enumerate(self.index.sample_token)}
+
+    def _sample(self, sample_token: str) -> int:
+        """The keyframe's row in the index."""
+        row = self._sample_row.get(sample_token)
+        if row is None:
+            raise DatasetError(f"no sample with token {sample_token!r} in {self.version}")
+        return row
+
+    def _sensor_data(self, sample_token: str, channel: str) -> int:
+        """The index row of the keyframe's sample_data of a channel (CAMERA or LIDAR)."""
+        sd = int((self.index.sample_cam if channel == CAMERA else self.index.sample_lidar)[self._sample(sample_token)])
+        if sd < 0:
+            raise DatasetError(f"keyframe {sample_token!r} of {self.version} has no {channel} sample_data")
+        return sd
 
     # --- frames ------------------------------------------------------------------------------
-    def _T_world_ego(self, sample_data: dict) -> np.ndarray:
-        pose = self.nusc.get("ego_pose", sample_data["ego_pose_token"])
-        return T_from_pose(pose["translation"], pose["rotation"])
+    def _T_world_ego(self, sd: int) -> np.ndarray:
+        return T_from_pose(np.array(self.index.sd_translation[sd]), np.array(self.index.sd_rotation[sd]))
 
-    def _T_ego_sensor(self, sample_data: dict) -> tuple[np.ndarray, dict]:
-        cs = self.nusc.get("calibrated_sensor", sample_data["calibrated_sensor_token"])
-        return T_from_pose(cs["translation"], cs["rotation"]), cs
+    def _T_ego_sensor(self, sd: int) -> np.ndarray:
+        cs = int(self.index.sd_cs[sd])
+        return T_from_pose(np.array(self.index.cs_translation[cs]), np.array(self.index.cs_rotation[cs]))
 
     def frame(self, sample_token: str, n_sweeps: int = 1) -> Frame:
         """The keyframe's CAM_FRONT, LiDAR (the keyframe sweep and up to n_sweeps - 1 earlier ones)
         and ground-truth boxes, all in the CAM_FRONT keyframe's ego frame."""
-        sample = self._sample(sample_token)
-        cam = self.nusc.get("sample_data", sample["data"][CAMERA])
+        ix = self.index
+        cam = self._sensor_data(sample_token, CAMERA)
         T_world_ego = self._T_world_ego(cam)
         T_ego_world = invert(T_world_ego)
-        T_ego_cam, cam_cs = self._T_ego_sensor(cam)
+        cam_us = int(ix.sd_timestamp_us[cam])
 
-        sweeps, lidar = [], self.nusc.get("sample_data", sample["data"][LIDAR])
-        while lidar is not None and len(sweeps) < max(1, n_sweeps):
-            T_ego_lidar = T_ego_world @ self._T_world_ego(lidar) @ self._T_ego_sensor(lidar)[0]
-            sweeps.append(LidarSweep(os.path.join(self.dataroot, lidar["filename"]), T_ego_lidar,
-                                     (cam["timestamp"] - lidar["timestamp"]) * 1e-6))
-            lidar = self.nusc.get("sample_data", lidar["prev"]) if lidar["prev"] else None
+        sweeps, lidar = [], self._sensor_data(sample_token, LIDAR)
+        while lidar >= 0 and len(sweeps) < max(1, n_sweeps):
+            T_ego_lidar = T_ego_world @ self._T_world_ego(lidar) @ self._T_ego_sensor(lidar)
+            sweeps.append(LidarSweep(os.path.join(self.dataroot, ix.filename(lidar)), T_ego_lidar,
+                                     (cam_us - int(ix.sd_timestamp_us[lidar])) * 1e-6))
+            lidar = int(ix.sd_prev[lidar])
 
         scene_name = self.scene_of(sample_token)
+        width, height = (int(v) for v in ix.sd_wh[cam])
         return Frame(
             sample_token=sample_token, scene_name=scene_name,
-            index_in_scene=self.sample_tokens(scene_name).index(sample_token),
-            timestamp_us=int(cam["timestamp"]), image_path=os.path.join(self.dataroot, cam["filename"]),
-            image_size_wh=(int(cam["width"]), int(cam["height"])),
-            K=np.array(cam_cs["camera_intrinsic"], dtype=float), T_ego_cam=T_ego_cam, T_world_ego=T_world_ego,
-            gt_boxes=self._boxes_ego(sample, T_ego_world), sweeps=sweeps)
+            index_in_scene=self._sample(sample_token) - self._scene_by_name[scene_name]["first"],
+            timestamp_us=cam_us, image_path=os.path.join(self.dataroot, ix.filename(cam)),
+            image_size_wh=(width, height), K=np.array(ix.cs_intrinsic[int(ix.sd_cs[cam])], dtype=float),
+            T_ego_cam=self._T_ego_sensor(cam), T_world_ego=T_world_ego,
+            gt_boxes=self._boxes_ego(sample_token, T_ego_world), sweeps=sweeps)
 
-    def _boxes_ego(self, sample: dict, T_ego_world: np.ndarray) -> list[Box3D]:
-        anns = [self.nusc.get("sample_annotation", t) for t in sample["anns"]]
-        if not anns:
+    def _boxes_ego(self, sample_token: str, T_ego_world: np.ndarray) -> list[Box3D]:
+        """The keyframe's annotations in the ego frame that `T_ego_world` maps into."""
+        ix, row = self.index, self._sample(sample_token)
+        lo, hi = int(ix.sample_ann_start[row]), int(ix.sample_ann_start[row + 1])
+        if lo == hi:
             return []
-        center_world = np.array([a["translation"] for a in anns], dtype=float)
-        R_world_box = rotation_matrices([a["rotation"] for a in anns])
+        center_world = np.array(ix.ann_translation[lo:hi], dtype=float)
+        R_world_box = rotation_matrices(ix.ann_rotation[lo:hi])
         R_ego_world = T_ego_world[:3, :3]
         center_ego = center_world @ R_ego_world.T + T_ego_world[:3, 3]
-        R_ego_box = R_ego_world[None] @ R_world_box
-        yaw = yaw_of(R_ego_box)
+        yaw = yaw_of(R_ego_world[None] @ R_world_box)
+        sizes, velocities = np.array(ix.ann_size[lo:hi], dtype=float), np.array(ix.ann_velocity[lo:hi])
         boxes = []
-        for a, c, y in zip(anns, center_ego, yaw):
-            v_world = self.nusc.box_velocity(a["token"])
-            boxes.append(Box3D(center=c, wlh=np.array(a["size"], dtype=float), yaw=float(y),
-                               category=a["category_name"], token=a["token"], instance_token=a["instance_token"],
-                               velocity_xy_mps=(R_ego_world @ v_world)[:2],
-                               num_lidar_pts=int(a.get("num_lidar_pts", -1))))
+        for k, (c, y) in enumerate(zip(center_ego, yaw)):
+            a = lo + k
+            boxes.append(Box3D(center=c, wlh=sizes[k], yaw=float(y), category=ix.categories[ix.ann_category[a]],
+                               token=ix.ann_token[a].decode(),
+                               instance_token=ix.instance_token[ix.ann_instance[a]].decode(),
+                               velocity_xy_mps=(R_ego_world @ velocities[k])[:2],
+                               num_lidar_pts=int(ix.ann_num_lidar_pts[a]),
+                               visibility=ix.visibilities[ix.ann_visibility[a]]))
         return boxes
 
     def history_images(self, sample_token: str, n_images: int) -> list[np.ndarray]:
@@ -171,12 +193,9 @@ class Dataset:
 
     # --- ego motion ----------------------------------------------------------------------------
     def _scene_poses(self, scene_name: str) -> tuple[np.ndarray, np.ndarray]:
-        poses, stamps = [], []
-        for token in self.sample_tokens(scene_name):
-            cam = self.nusc.get("sample_data", self.nusc.get("sample", token)["data"][CAMERA])
-            poses.append(self._T_world_ego(cam))
-            stamps.append(cam["timestamp"])
-        return np.stack(poses), np.array(stamps, dtype=np.int64)
+        cams = [self._sensor_data(t, CAMERA) for t in self.sample_tokens(scene_name)]
+        poses = [self._T_world_ego(cam) for cam in cams]
+        return np.stack(poses), np.array([self.index.sd_timestamp_us[cam] for cam in cams], dtype=np.int64)
 
     def ego_motion(self, sample_token: str) -> EgoMotion:
         """Past (up to 5 s) and future (up to 5 s) of the ego car in this keyframe's ego frame."""

@@ -10,8 +10,12 @@ from functools import cached_property
 
 import numpy as np
 
-from openemma.geometry import box_corners, invert, transform_points
 from openemma.data.files import read_image_rgb, read_lidar_bin
+from openemma.geometry import box_corners, invert, transform_points
+
+# The least visible percentage of each nuScenes visibility token (bins 0-40, 40-60, 60-80, 80-100 %
+# of the object seen across the six cameras).
+VISIBILITY_MIN_PCT = {"1": 0, "2": 40, "3": 60, "4": 80}
 
 
 @dataclass
@@ -26,6 +30,11 @@ class Box3D:
     velocity_xy_mps: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
     num_lidar_pts: int = -1
     score: float = 1.0
+    visibility: str = ""  # nuScenes visibility token "1".."4"; "" when unknown (detections, unlabelled)
+
+    def visible_at_least(self, min_pct: int) -> bool:
+        """Whether the annotation is at least `min_pct` % visible (an unknown visibility passes)."""
+        return VISIBILITY_MIN_PCT.get(self.visibility, 100) >= min_pct
 
     def corners(self) -> np.ndarray:
         """(8, 3) corners in the box's frame, in the devkit's `Box.corners()` order."""

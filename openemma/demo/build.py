@@ -1,4 +1,4 @@
-"""Write the demo scenes as a nuScenes dataroot: sensor files and all 13 tables.
+"""Write the demo scenes as a nuScenes dataroot: sensor files, all 13 tables and the map expansion.
 
 Per scene: LIDAR_TOP sweeps at 20 Hz (every 10th a keyframe in `samples/`, the others in
 `sweeps/` with `is_key_frame` false, as in nuScenes), a CAM_FRONT image per keyframe exposed
@@ -8,8 +8,10 @@ the keyframe sweep, visibility from the fraction of the agent's LiDAR rays that 
 """
 from __future__ import annotations
 
+import itertools
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -19,6 +21,7 @@ from openemma.demo.writer import NuScenesWriter
 from openemma.demo import rig
 from openemma.demo.camera import Camera
 from openemma.demo.lidar import Lidar, MaterialMap, points_in_boxes
+from openemma.demo.map_expansion import write_map_expansion
 from openemma.demo.scenarios import FIRST_KEYFRAME_S, N_KEYFRAMES, SCENES, Scenario, build_scenarios
 from openemma.demo.world import pose_matrix
 
@@ -149,7 +152,7 @@ class _SceneRecorder:
                                   _yaw_quaternion(yaws[i] + world_yaw), int(n_pts), _visibility_token(visible),
                                   _attributes(agent, t_s))
 
-    def record(self) -> None:
+    def record(self, on_keyframe: Callable[[], None] | None = None) -> None:
         tl = timeline(self.rng)
         spans = self._annotation_spans(tl)
         key_cols = np.arange(0, self.lidar.n_columns, KEYFRAME_COLUMN_STEP)
@@ -163,6 +166,8 @@ class _SceneRecorder:
             sweep = self._sweep(sample, key_us, key_cols, key=True)
             self._image(sample, int(cam_us), frame_seed=int(self.rng.integers(1 << 31)))
             self._annotate(sample, k, key_us, spans, sweep)
+            if on_keyframe:
+                on_keyframe()
 
 
 def _attributes(agent, t_s: float) -> tuple[str, ...]:
@@ -181,11 +186,13 @@ def make_camera(seed: int) -> Camera:
     return Camera(rig.K(), rig.T_ego_cam(), rig.IMAGE_WH, seed)
 
 
-def generate(dataroot: str, seed: int = DEMO_SEED, scenes=None) -> str:
+def generate(dataroot: str, seed: int = DEMO_SEED, scenes=None,
+             progress: Callable[[int, int], None] | None = None) -> str:
     """Write the demo scenes (all, or those named in `scenes`) into `dataroot` as nuScenes v1.0-mini.
 
     The same seed writes the same bytes; each scene's sensor files depend only on the seed and the
-    scene, so a subset has the same images and sweeps as the full set (the tokens differ)."""
+    scene, so a subset has the same images and sweeps as the full set (the tokens differ).
+    progress(done, total) is called after each keyframe is written (a progress bar's feed)."""
     scenarios = build_scenarios(seed, scenes)
     if scenes is not None and len(scenarios) != len(set(scenes)):
         raise ValueError(f"unknown scene names in {list(scenes)}")
@@ -196,8 +203,11 @@ def generate(dataroot: str, seed: int = DEMO_SEED, scenes=None) -> str:
     lidar_cs = writer.add_calibrated_sensor("LIDAR_TOP", rig.LIDAR_TOP_TRANSLATION, rig.LIDAR_TOP_ROTATION_WXYZ)
     camera = make_camera(seed)
     lidar = Lidar(rig.T_ego_lidar(), LIDAR_COLUMNS)
+    written, total = itertools.count(1), len(scenarios) * N_KEYFRAMES
+    keyframe_written = (lambda: progress(next(written), total)) if progress else None
     for sc in scenarios:
         index = [name for name, *_ in SCENES].index(sc.name)
         rng = np.random.default_rng([seed, 1000 + index])  # a scene's own stream: subsets give the same files
-        _SceneRecorder(writer, camera, lidar, cam_cs, lidar_cs, sc, rng).record()
+        _SceneRecorder(writer, camera, lidar, cam_cs, lidar_cs, sc, rng).record(keyframe_written)
+    write_map_expansion(dataroot, scenarios, writer.token)
     return writer.write()

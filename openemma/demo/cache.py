@@ -11,6 +11,7 @@ any mismatch: a deleted or truncated file is noticed, not served.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -82,8 +83,23 @@ def problems(root: Path, key: str) -> list[str]:
     return out
 
 
+@contextlib.contextmanager
+def _progress_bar():
+    """A keyframe progress bar on a terminal's stderr (none when stderr is a file or pipe); yields the
+    `progress(done, total)` feed that `generate` calls."""
+    from tqdm.auto import tqdm
+    # delay: first drawn once the first keyframe has set the total (tqdm draws at once otherwise)
+    with tqdm(desc="openemma: demo dataset", unit="keyframe", file=sys.stderr, disable=None, dynamic_ncols=True,
+              delay=0.5) as bar:
+        def feed(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+        yield feed
+
+
 def demo_dataroot(seed: int = DEMO_SEED) -> str:
-    """Path of the synthetic demo dataroot (nuScenes v1.0-mini), generated on first use (about 20 s on 2 cores)."""
+    """Path of the synthetic demo dataroot (nuScenes v1.0-mini), generated on first use (about 45 s on two busy
+    cores, with a progress bar on a terminal)."""
     root = cache_root()
     key = content_key(seed)
     final = root / f"demo-{key}"
@@ -97,13 +113,14 @@ def demo_dataroot(seed: int = DEMO_SEED) -> str:
         if not found:  # another process built it while we waited
             return str(final)
         why = "" if not final.exists() else f" (the cached copy is damaged: {'; '.join(found[:3])})"
-        print(f"openemma: building the synthetic demo dataset in {final}{why}; about 20 s (more on a busy machine)",
+        print(f"openemma: building the synthetic demo dataset in {final}{why}; about 45 s on two busy cores",
               file=sys.stderr)
         for leftover in root.glob(f".demo-{key}.*"):  # from a build that died; we hold the lock
             shutil.rmtree(leftover, ignore_errors=True)
         tmp = root / f".demo-{key}.building-{os.getpid()}"
         start = time.perf_counter()
-        generate(str(tmp), seed)
+        with _progress_bar() as bar:
+            generate(str(tmp), seed, progress=bar)
         write_manifest(tmp, key, seed)
         if final.exists():
             stale = root / f".demo-{key}.stale-{os.getpid()}"

@@ -58,18 +58,24 @@ class Road:
         return out
 
 
-def strip(path: Path, left0_m: float, left1_m: float, s0: float, s1: float) -> list[np.ndarray]:
-    """Quads covering lateral offsets left0..left1 along s0..s1: a new quad every 0.05 rad of
-    heading change or 40 m, so straight stretches cost one polygon and curves stay smooth."""
+def knots(path: Path, s0: float, s1: float, max_turn_rad: float = 0.05, max_step_m: float = 40.0) -> np.ndarray:
+    """Arc lengths from s0 to s1 (both included, on a 0.5 m grid), a new one each time the heading
+    has turned max_turn_rad or max_step_m have passed: few on straights, enough on curves."""
     fine = np.append(np.arange(s0, s1, 0.5), s1)
     yaw_fine = path.at(fine)[2]
     keep, last_s, last_yaw = [0], fine[0], yaw_fine[0]
     for i in range(1, len(fine) - 1):
-        if abs(yaw_fine[i] - last_yaw) > 0.05 or fine[i] - last_s > 40.0:
+        if abs(yaw_fine[i] - last_yaw) > max_turn_rad or fine[i] - last_s > max_step_m:
             keep.append(i)
             last_s, last_yaw = fine[i], yaw_fine[i]
     keep.append(len(fine) - 1)
-    s = fine[keep]
+    return fine[keep]
+
+
+def strip(path: Path, left0_m: float, left1_m: float, s0: float, s1: float) -> list[np.ndarray]:
+    """Quads covering lateral offsets left0..left1 along s0..s1: a new quad at each of `knots`,
+    so straight stretches cost one polygon and curves stay smooth."""
+    s = knots(path, s0, s1)
     x, y, yaw = path.at(s)
     p = np.stack([x, y], 1)
     n = np.stack([-np.sin(yaw), np.cos(yaw)], 1)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from openemma.demo import roads, shapes
+from openemma.demo.map_expansion import MappedRoad
 from openemma.demo.profiles import Motion, Path, Piecewise, lane_change, turn
 from openemma.demo.roads import Road
 from openemma.demo.world import Agent, GroundPolygon, Lighting, Prop, World
@@ -53,6 +54,7 @@ class _Builder:
         self.agents: list[Agent] = []
         self.props: list[Prop] = []
         self.lamps: list[np.ndarray] = []
+        self.roads: list[MappedRoad] = []
 
     def pick(self, options):
         return options[self.rng.integers(len(options))]
@@ -122,6 +124,7 @@ class _Builder:
 
     # --- ground and furniture ----------------------------------------------------------------
     def add_road(self, road: Road, crosswalks=(), stop_lines=()) -> None:
+        self.roads.append(MappedRoad(road, tuple(crosswalks), tuple(stop_lines)))
         self.layers["asphalt"] += roads.asphalt(road)
         self.layers["patch"] += roads.patches(road, self.rng)
         self.layers["sidewalk"] += roads.sidewalks(road)
@@ -163,7 +166,7 @@ class _Builder:
         sun = np.asarray(sun_dir, float)
         lighting = Lighting(self.night, sun / np.linalg.norm(sun),
                             np.concatenate(self.lamps) if self.lamps else np.zeros((0, 3)))
-        return World(ground, self.agents, self.props, lighting)
+        return World(ground, self.agents, self.props, lighting, self.roads)
 
 
 def _drive(path: Path, speeds: Piecewise, s0: float = 0.0) -> Motion:

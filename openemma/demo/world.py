@@ -8,11 +8,15 @@ shapes at the same poses; `World.objects_at` is the one place that poses them.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from openemma.demo.profiles import Motion
 from openemma.demo.shapes import Shape
+
+if TYPE_CHECKING:
+    from openemma.demo.map_expansion import MappedRoad
 
 # name -> (sRGB albedo in [0, 1], LiDAR intensity of a head-on return, 0-255)
 MATERIALS = {
@@ -71,6 +75,7 @@ class World:
     agents: list[Agent]
     props: list[Prop]
     lighting: Lighting
+    roads: list[MappedRoad] = field(default_factory=list)  # what the map expansion describes
 
     def agent_boxes_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """(A, 3) box centres and (A,) yaws of every agent at scene time t_s."""

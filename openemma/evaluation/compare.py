@@ -23,6 +23,7 @@ from typing import Literal
 
 from openemma.evaluation.records import Experiment, RunRecord
 from openemma.evaluation.results_file import read_records, results_path
+from openemma.evaluation.safety_scores import SAFETY_CONVENTIONS, safety_columns
 from openemma.metrics import (CONVENTIONS_BY_NAME, ConventionName, ScoreSummary, finite, format_m, score,
                               summarize_scores)
 
@@ -89,6 +90,7 @@ class Run:
     scores: dict[str, dict]
     frames: dict[str, str]  # sample token -> the frame's name
     convention: ConventionName
+    plans_recorded: bool = True  # whether the records' collision and off-road fields are this run's plans'
 
     @classmethod
     def of(cls, name: str, records: list[RunRecord], convention: ConventionName) -> Run:
@@ -142,7 +144,7 @@ def kinematic_baseline(runs: list[Run]) -> Run:
             records.setdefault(t, r)
     convention = runs[0].convention
     return Run(KINEMATIC_NAME, records, {t: kinematic_score(r, convention) for t, r in records.items()},
-               {t: n for run in reversed(runs) for t, n in run.frames.items()}, convention)
+               {t: n for run in reversed(runs) for t, n in run.frames.items()}, convention, plans_recorded=False)
 
 
 @dataclass
@@ -211,6 +213,7 @@ class RunRow:
     summary: ScoreSummary  # over the frames scored (with `common`: those every run parsed)
     n_frames: int  # the run's frames
     n_unparsed: int  # of those, the ones whose score does not reach 3 s
+    safety: dict  # summary.safety_columns over the frames scored ({} for the baseline: its plans have no checks)
 
 
 @dataclass
@@ -228,16 +231,34 @@ class Table:
         scope = (f"every run scored on the {self.n_common} frames that every run parsed (of {self.n_frames})"
                  if self.n_common is not None else f"each run scored on the frames it parsed ({self.n_frames} in all)")
         rate_title = "Miss rate (2 m)" if miss else "Failure rate"
+        safety = self.convention in SAFETY_CONVENTIONS
         lines = [f"Convention: {conv.name} ({conv.source}); {scope}; best (lowest L2 avg) first.", "",
                  (f"| Run | L2 1 s (m) | L2 2 s (m) | L2 3 s (m) | L2 avg (m) | {rate_title} | Frames scored "
-                  "| Frames unparsed |"), "|---" * 8 + "|"]
+                  "| Frames unparsed |" + (" Collision 1 / 2 / 3 s | Off-road 1 / 2 / 3 s |" if safety else "")),
+                 "|---" * (8 + 2 * safety) + "|"]
         for r in self.rows:
             s = r.summary
             rate = finite(s.miss_rate_2m if miss else s.failure_rate)
             lines.append(f"| {r.name} | {format_m(s.l2_1s)} | {format_m(s.l2_2s)} | {format_m(s.l2_3s)} | "
-                         f"{format_m(s.l2_avg)} | {'–' if rate is None else f'{100 * rate:.1f}%'} | {s.n_scored} | "
-                         f"{r.n_unparsed} of {r.n_frames} |")
+                         f"{format_m(s.l2_avg)} | {_percent(rate)} | {s.n_scored} | {r.n_unparsed} of {r.n_frames} |"
+                         + (f" {_rates(r.safety, 'collision')} | {_rates(r.safety, 'off_road')} |" if safety else ""))
+        if safety:
+            lines += ["", "Collision and off-road: the share of frames whose plan hits a true future box (leaves the "
+                      "drivable area) where the ground truth does not, "
+                      + ("at t" if self.convention == "uniad" else "averaged over the steps up to t")
+                      + "; – where the frames were not checked (the kinematic baseline's plans are not)."]
         return "\n".join(lines + [""] + [c.markdown(top) for c in self.comparisons])
+
+
+def _percent(value) -> str:
+    v = finite(value)
+    return "–" if v is None else f"{100 * v:.1f}%"
+
+
+def _rates(columns: dict, name: str) -> str:
+    """"0.0% / 2.5% / 7.5%" for a metric's 1/2/3 s rates, "–" where it was not checked."""
+    values = [finite(columns.get(f"{name}_{h}")) for h in ("1s", "2s", "3s")]
+    return "–" if all(v is None for v in values) else " / ".join(_percent(v) for v in values)
 
 
 def compare_all(runs: list[Run], common: bool = False, baseline: Baseline | None = None) -> Table:
@@ -249,7 +270,9 @@ def compare_all(runs: list[Run], common: bool = False, baseline: Baseline | None
     shared = set.intersection(*(run.parsed() for run in runs)) if common else None
     scored = [run.only(shared) if common else run for run in runs]
     rows = [RunRow(run.name, summarize_scores(s.scores.values(), run.convention), len(run.records),
-                   len(run.records) - len(run.parsed())) for run, s in zip(runs, scored)]
+                   len(run.records) - len(run.parsed()),
+                   safety_columns(s.records.values(), run.convention) if run.plans_recorded else {})
+            for run, s in zip(runs, scored)]
     order = sorted(range(len(runs)), key=lambda i: (finite(rows[i].summary.l2_avg) is None,
                                                     finite(rows[i].summary.l2_avg) or 0.0))
     comparisons = [compare_runs(scored[0], scored[i]) for i in order if i != 0]

@@ -162,6 +162,8 @@ class RunRecord:
     spread: dict = field(default_factory=dict)
     stage1_chains: list[dict[str, StageOutput]] = field(default_factory=list)
     detection_quality: dict | None = None
+    collision: dict = field(default_factory=dict)  # evaluation.safety_scores.collision_fields ({}: not checked)
+    off_road: dict = field(default_factory=dict)  # evaluation.safety_scores.off_road_fields ({}: no map)
     created_unix: float = 0.0
     extra: dict = field(default_factory=dict)  # fields this version does not know, written back as they came
 
@@ -213,8 +215,10 @@ def scores_by_convention(pairs, gt_future_xy) -> dict:
 
 
 def plan_record(sample_token: str, scene_name: str, motion: EgoMotion, result, settings: Mapping | None = None,
-                previous_intent: str | None = None, detection_quality: dict | None = None) -> RunRecord:
-    """The record of a PlanResult on one keyframe, with L2s in both conventions."""
+                previous_intent: str | None = None, detection_quality: dict | None = None,
+                safety: Mapping | None = None) -> RunRecord:
+    """The record of a PlanResult on one keyframe, with L2s in both conventions (and `safety`'s
+    `collision` and `off_road` fields, as `evaluation.safety_scores.sample_safety` gives them)."""
     l2 = {c: l2_errors(result.trajectory_xy, motion.future_xy, c) for c in CONVENTIONS}
     return RunRecord.from_json(json_safe({
         "sample_token": sample_token, "scene_name": scene_name, "backbone": result.backbone,
@@ -232,5 +236,5 @@ def plan_record(sample_token: str, scene_name: str, motion: EgoMotion, result, s
         "attempts": [asdict(a) for a in result.attempts], "n_images": result.n_images, "notes": result.notes,
         "samples": result.samples, "samples_xy": result.samples_xy, "spread": result.spread,
         "stage1_chains": [{k: asdict(v) for k, v in chain.items()} for chain in result.stage1_chains],
-        "detection_quality": detection_quality, "created_unix": time.time(),
+        "detection_quality": detection_quality, **(safety or {}), "created_unix": time.time(),
     }))

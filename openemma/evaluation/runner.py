@@ -5,6 +5,10 @@ method, prompt hash, settings), so one output folder can hold several backbones 
 by side. A sample whose planning raised (server down, a deadline passed) gets a line in
 `errors.jsonl` instead: it is counted and listed in the summary, and retried by the next run,
 whose results line then supersedes the error.
+
+`ServerPool` spreads the samples over several servers of one model (one vLLM server per GPU node,
+or a deployment behind each URL): each sample goes whole to one server, and a server that fails a
+sample hands it to the next.
 """
 from __future__ import annotations
 
@@ -13,9 +17,9 @@ import time
 from collections import defaultdict
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Sequence
 
-from openemma.backbones import Cancelled
+from openemma.backbones import BackboneError, Cancelled
 from openemma.evaluation.records import Experiment, RunKey, RunRecord
 from openemma.evaluation.results_file import ErrorsFile, ResultsFile
 
@@ -64,6 +68,73 @@ def plan_within(planner, items: list, deadline_s: float | None) -> list:
                                f"(all stages and retries)") from None
     finally:
         timer.cancel()
+
+
+Group = list[tuple[str, str]]  # (scene_name, sample_token) of the samples planned together
+
+
+class ServerPool:
+    """Several servers of one model, `per_server` samples at a time on each (so `concurrency` in all).
+
+    A sample goes whole (every stage, so its keyframe's image and system text stay in one server's prefix
+    cache) to the server with the most free places, servers whose last sample failed last. When its server
+    fails it (a BackboneError: refused, unreachable, HTTP 5xx after the retries, timed out) the sample is
+    planned again on a server that has not failed it, and is an error only once every server has; a missed
+    sample deadline is not retried elsewhere. Records name the server that planned them (`server`).
+    """
+
+    def __init__(self, names: Sequence[str], per_server: int):
+        self.names = list(names)
+        self.per_server = max(1, int(per_server))
+        self._busy = [0] * len(self.names)
+        self._failed_last = [False] * len(self.names)
+        self._changed = threading.Condition()
+
+    @property
+    def concurrency(self) -> int:
+        return self.per_server * len(self.names)
+
+    def _take(self, exclude: set[int]) -> int:
+        with self._changed:
+            while True:
+                free = [i for i in range(len(self.names)) if i not in exclude and self._busy[i] < self.per_server]
+                if free:
+                    i = min(free, key=lambda i: (self._failed_last[i], self._busy[i]))
+                    self._busy[i] += 1
+                    return i
+                self._changed.wait()
+
+    def _give_back(self, i: int, ok: bool) -> None:
+        with self._changed:
+            self._busy[i] -= 1
+            self._failed_last[i] = not ok
+            self._changed.notify_all()
+
+    def spread(self, plan_on: Callable[[int, Group], list[RunRecord]]) -> Callable[[Group], list[RunRecord]]:
+        """A `plan_group` for `run_samples` that plans each group with `plan_on(server index, group)`."""
+        def plan_group(group: Group) -> list[RunRecord]:
+            failed: dict[int, BackboneError] = {}
+            while True:
+                i = self._take(set(failed))
+                try:
+                    records = plan_on(i, group)
+                except BackboneError as exc:
+                    self._give_back(i, ok=False)
+                    failed[i] = exc
+                    if len(failed) == len(self.names):
+                        if len(failed) == 1:
+                            raise
+                        raise BackboneError("every server failed this sample: " + "; ".join(
+                            f"{self.names[j]}: {e}" for j, e in failed.items())) from exc
+                    continue
+                except BaseException:
+                    self._give_back(i, ok=False)
+                    raise
+                self._give_back(i, ok=True)
+                for record in records:
+                    record.extra["server"] = self.names[i]
+                return records
+        return plan_group
 
 
 def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple[str, str]]], list[RunRecord]],

@@ -11,6 +11,7 @@ from typing import Iterable, Mapping
 
 from openemma.evaluation.records import Experiment, RunRecord, json_safe
 from openemma.evaluation.results_file import ERRORS, ErrorsFile
+from openemma.evaluation.safety_scores import SAFETY_CONVENTIONS, SAFETY_KEYS, safety_columns
 from openemma.metrics import (ALL_CONVENTIONS, CONVENTIONS, CONVENTIONS_BY_NAME, ConventionName, finite, format_m,
                               score, summarize, summarize_scores)
 
@@ -42,7 +43,9 @@ def summary_rows(records: list[RunRecord], errors: Iterable[dict] = (), exclude_
     stp3 and uniad score each record's stored trajectory (as every results file since the first);
     the other conventions integrate the pairs their own way (`metrics.score`). Samples whose parsed
     values are implausible (a negative speed, ...) are scored as written, as every peer scores them,
-    and counted (`n_implausible`); `exclude_implausible` leaves them out of every mean instead."""
+    and counted (`n_implausible`); `exclude_implausible` leaves them out of every mean instead.
+    Each row has the collision and off-road rates at 1/2/3 s (`safety_columns`: in stp3 and uniad,
+    NaN in the others and where no record has them)."""
     failed = unresolved_errors(records, errors)
     groups: dict[Experiment, list[RunRecord]] = defaultdict(list)
     for r in records:
@@ -67,7 +70,7 @@ def summary_rows(records: list[RunRecord], errors: Iterable[dict] = (), exclude_
                    "implausible_excluded": exclude_implausible}
             if "ade" in CONVENTIONS_BY_NAME[conv].metrics:
                 row.update(ade=s.ade, fde=s.fde, miss_rate_2m=s.miss_rate_2m)
-            rows.append(row)
+            rows.append({**row, **safety_columns(recs, conv)})
     return rows
 
 
@@ -90,6 +93,24 @@ TITLES = {"stp3": "ST-P3 convention (the paper's: mean L2 up to t)", "uniad": "U
           "openemma-reference": "The original OpenEMMA code's convention (its integration and slicing; not 0 "
                                 "for a perfect plan)"}
 DEFAULT_PRINTED = ("stp3", "uniad")
+
+
+SAFETY_HOW = {"stp3": "mean of the per-step rates up to t", "uniad": "rate at t"}
+
+
+def _safety_table(rows: list[dict], conv: ConventionName) -> list[str]:
+    """The collision and off-road columns of a convention's rows, as a table of their own."""
+    out = [f"Collision and off-road ({SAFETY_HOW[conv]}):", "",
+           ("| Method | Backbone | Prompts | Settings | Collision 1 s | Collision 2 s | Collision 3 s | Off-road 1 s "
+            "| Off-road 2 s | Off-road 3 s | Checked | GT collides | GT off-road |"), "|---" * 13 + "|"]
+    for r in rows:
+        if r["convention"] != conv:
+            continue
+        names = _experiment(r["backbone"], r["method"], r["prompt_hash"], r["settings"])
+        gt_off = r["n_gt_off_road"] if r["n_off_road_scored"] else "–"
+        out.append(f"| {' | '.join(names)} | " + " | ".join(_cell(r[k], True) for k in SAFETY_KEYS)
+                   + f" | {r['n_collision_scored']} | {r['n_gt_collides']} | {gt_off} |")
+    return out + [""]
 
 
 def summary_markdown(rows: list[dict], errors: Mapping[Experiment, Mapping[str, dict]] | None = None,
@@ -115,13 +136,19 @@ def summary_markdown(rows: list[dict], errors: Mapping[Experiment, Mapping[str, 
                        f"| {_cell(r['failure_rate'], True)} | {r['n_samples']} | {r['n_failed']} | {r['n_unparsed']} "
                        f"| {r['n_errors']} | {r['n_implausible']} |")
         out.append("")
+        if conv in SAFETY_CONVENTIONS:
+            out += _safety_table(rows, conv)
     out.append("L2 is averaged over samples that were parsed, reach 3 s and did not fail; a sample fails when its "
                "L2 at 1 s exceeds 10 m; failure rate = failed / scored; unparsed samples (no or invalid answer, "
                "or shorter than 3 s) are counted on their own and enter no average. Errors: samples whose planning "
                "failed with an error (listed below; they are not among the samples, and the next run retries them). "
                "Implausible: samples whose answer has values no car drives (a negative speed, a curvature beyond "
                "0.5 1/m), scored as written unless --implausible exclude. The LightEMMA and original-OpenEMMA "
-               "conventions average failed samples too, as their code does.")
+               "conventions average failed samples too, as their code does. Collision and off-road: the share of "
+               "samples whose plan hits a true future box (leaves the drivable area) where the ground truth does not, "
+               "at 1 / 2 / 3 s in UniAD's convention, averaged over the steps up to then in ST-P3's; a step where the "
+               "ground truth itself collides (is off-road) counts against no plan; – where not checked (no map, "
+               "no future boxes).")
     for experiment, failed in sorted((errors or {}).items()):
         names = _experiment(experiment.backbone, experiment.method, experiment.prompt_hash, experiment.settings)
         out += ["", f"### Samples that failed with an error: {' / '.join(names)}", ""]

@@ -8,7 +8,10 @@ stage sends the motion history and those answers and parses [speed, curvature] p
 retried, with sampling, only while the answer does not parse completely. Across the items of
 `plan_batch`, every step is one `generate`. Every prompt sent and every output received is kept
 in the result; an output longer than MAX_OUTPUT_CHARS (a runaway generation) is cut there on
-arrival, before it is parsed, stored or shown, and the result's notes say so.
+arrival, before it is parsed, stored or shown, and the result's notes say so. The backbone's special
+tokens (`Backbone.special_tokens`: `<|image_pad|>`, `<image>`, ...) are taken out of every answer and
+every edited stage-1 text at the same point, also with a note: answers go verbatim into later prompts,
+where an image marker with no image makes the processor or server refuse the request.
 
 The kinematic backbone and any other backbone that ignores images are never handed the image,
 so planning with them does not decode it.
@@ -22,7 +25,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from openemma.backbones import Backbone, BackboneError, GenerationRequest
-from openemma.backbones.base import check_cancel
+from openemma.backbones.base import check_cancel, remove_special_tokens
 from openemma.kinematics import METHODS as INTEGRATION_METHODS, integrate
 from openemma.parsing import MAX_OUTPUT_CHARS, ParseResult, parse_speed_curvature
 from openemma.planner.images import MAX_IMAGES, MULTI_IMAGE_LONG_SIDE_PX, MULTI_IMAGE_NOTE, cap_long_side
@@ -122,14 +125,20 @@ class Planner:
         check_cancel(cancel)
         return gens
 
-    @staticmethod
-    def _stage(request: GenerationRequest, gen) -> StageOutput:
-        """The one place a backbone's answer enters a result, so the one place it is cut to size."""
+    def _stage(self, request: GenerationRequest, gen) -> StageOutput:
+        """The one place a backbone's answer enters a result, so the one place it is cut to size and
+        loses the special tokens that would break the prompts it goes into."""
         text, cut_from = gen.text, None
         if len(text) > MAX_OUTPUT_CHARS:
             text, cut_from = text[:MAX_OUTPUT_CHARS], len(text)
+        text, removed = remove_special_tokens(text, self.backbone.special_tokens)
         return StageOutput(request.user, text, gen.seconds, request.system, gen.prompt_tokens,
-                           gen.completion_tokens, gen.finish_reason, cut_from_chars=cut_from)
+                           gen.completion_tokens, gen.finish_reason, cut_from_chars=cut_from, removed_tokens=removed)
+
+    def _edited(self, text: str) -> StageOutput:
+        """A stage-1 text the user gave, without the backbone's special tokens (as the model's answers)."""
+        text, removed = remove_special_tokens(str(text), self.backbone.special_tokens)
+        return StageOutput("", text, 0.0, edited=True, removed_tokens=removed)
 
     # --- stages -----------------------------------------------------------------------------------
     def _reasoning(self, items: Sequence["PlanItem"], base: list[dict], n_chains: int, cancel,
@@ -153,7 +162,7 @@ class Planner:
             missing = [name for name in names if name not in it.stage1]
             if missing:
                 raise ValueError(f"stage1 texts lack {missing}; give all of {names}")
-            chains.append([{name: StageOutput("", str(it.stage1[name]), 0.0, edited=True) for name in names}])
+            chains.append([{name: self._edited(it.stage1[name]) for name in names}])
         steps: list[tuple[StageSpec, ...]] = [(st,) for st in reasoning] if self.spec.chained else [reasoning]
         for step in steps:
             batch = [(i, k, self._request(st.prompt_key(bool(items[i].prev_intent)), st.name, items[i],
@@ -252,7 +261,7 @@ class Planner:
             trajectory = np.zeros((0, 2))
         intent = chains[0]["driving_intent"].output.strip() if "driving_intent" in chains[0] else None
         _, note = self.images_for(item)
-        notes = ([note] if note else []) + _cut_notes(chains, attempts)
+        notes = ([note] if note else []) + _cut_notes(chains, attempts) + _removed_notes(chains, attempts)
         return PlanResult(self.method, self.backbone.name, self.prompts.hash, stages, pairs, status, message,
                           trajectory, intent, max(0, len(attempts) - self.n_samples), [a for a, _ in attempts],
                           time.perf_counter() - t0, samples=[list(map(tuple, c)) for c in complete],
@@ -267,11 +276,30 @@ def _answers(chain: dict[str, StageOutput]) -> dict[str, str]:
     return {name: out.output.strip() or "(no answer)" for name, out in chain.items()}
 
 
-def _cut_notes(chains: list[dict[str, StageOutput]], attempts: list[tuple[StageOutput, ParseResult]]) -> list[str]:
-    """A note for every answer of a plan that arrived longer than MAX_OUTPUT_CHARS and was cut."""
+def _named(chains: list[dict[str, StageOutput]],
+           attempts: list[tuple[StageOutput, ParseResult]]) -> list[tuple[str, StageOutput]]:
+    """Every answer of a plan with the name its notes give it."""
     named = [(name if k == 0 else f"{name} (chain {k + 1})", out)
              for k, chain in enumerate(chains) for name, out in chain.items()]
-    named += [(TRAJECTORY if len(attempts) == 1 else f"{TRAJECTORY} (answer {j} of {len(attempts)})", out)
-              for j, (out, _) in enumerate(attempts, 1)]
+    return named + [(TRAJECTORY if len(attempts) == 1 else f"{TRAJECTORY} (answer {j} of {len(attempts)})", out)
+                    for j, (out, _) in enumerate(attempts, 1)]
+
+
+def _cut_notes(chains: list[dict[str, StageOutput]], attempts: list[tuple[StageOutput, ParseResult]]) -> list[str]:
+    """A note for every answer of a plan that arrived longer than MAX_OUTPUT_CHARS and was cut."""
     return [f"stage {name} answer cut from {out.cut_from_chars:,} to {MAX_OUTPUT_CHARS:,} characters"
-            for name, out in named if out.cut_from_chars]
+            for name, out in _named(chains, attempts) if out.cut_from_chars]
+
+
+def _removed_notes(chains: list[dict[str, StageOutput]],
+                   attempts: list[tuple[StageOutput, ParseResult]]) -> list[str]:
+    """A note for every answer (or edited text) that had the backbone's special tokens taken out."""
+    notes = []
+    for name, out in _named(chains, attempts):
+        if out.removed_tokens:
+            n = sum(out.removed_tokens.values())
+            counts = ", ".join(f"{token} x{count}" for token, count in out.removed_tokens.items())
+            what = "edited text" if out.edited else "answer"
+            notes.append(f"stage {name} {what}: {n} special token{'s' * (n != 1)} of the model removed ({counts}), "
+                         f"so that no later prompt carries them.")
+    return notes

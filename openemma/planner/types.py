@@ -22,6 +22,7 @@ class StageOutput:
     status: Status | None = None  # stage 2 only: the parse status of this output
     message: str = ""
     cut_from_chars: int | None = None  # the output's length before it was cut to MAX_OUTPUT_CHARS
+    removed_tokens: dict[str, int] = field(default_factory=dict)  # special tokens taken out of it, by count
 
 
 @dataclass

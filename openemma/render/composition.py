@@ -1,8 +1,12 @@
 """One keyframe as a paper figure or video frame: front camera with corridors and boxes, a
-bird's-eye panel, and a strip with the intent, an excerpt of the reasoning and the L2s.
+bird's-eye panel with the map when there is one, and a strip with the intent, the L2s, collision and
+off-road in words, and an excerpt of the reasoning.
 
 Drawn from a Frame, its EgoMotion and an optional results record, with no browser. Text uses
-matplotlib's bundled DejaVu Sans through PIL, so figures look the same on every machine.
+matplotlib's bundled DejaVu Sans through PIL, so figures look the same on every machine. Everything
+drawn (text, lines, dots) is sized for a 1080-row frame and scaled with the output's height, so a 4K
+figure looks like the 1080p one, only sharper. The camera fills the top panel edge to edge (the
+bird's-eye panel takes the width left over) and the strip is as tall as its text.
 """
 from __future__ import annotations
 
@@ -18,22 +22,36 @@ from PIL import Image, ImageDraw, ImageFont
 from openemma.evaluation.records import RunRecord
 from openemma.metrics import finite, format_m
 from openemma.render.bev import BevWindow, render_bev
-from openemma.render.drawing import COMPARE_RGB, GT_RGB, PAST_RGB, PRED_RGB, draw_front_overlays, scale_intrinsics
+from openemma.render.drawing import (
+    COMPARE_RGB,
+    GT_RGB,
+    PAST_RGB,
+    PRED_RGB,
+    draw_front_overlays,
+    scale_intrinsics,
+    shown_boxes,
+)
 
 BACKGROUND = (16, 18, 22)
 TEXT = (235, 235, 235)
 MUTED = (160, 165, 175)
 
 
+REFERENCE_HEIGHT_PX = 1080  # the output height that overlays and text are designed at
+BEV_WIDTH_RANGE = (0.45, 0.85)  # the bird's-eye panel's width, as shares of the top panel's height
+
+
 @dataclass(frozen=True)
 class Layout:
-    """Output size and the share of the height given to the text strip."""
+    """Output size and the largest share of the height the text strip may take."""
     width_px: int = 1920
     height_px: int = 1080
     strip_frac: float = 0.30
     bev: bool = True
     gt_boxes: bool = False  # all annotated boxes on the image (busy on real data)
     bev_range_m: float = 52.0
+    min_visibility_pct: int = 40  # ground-truth boxes less visible stay off, as in the inspector
+    map_on_image: bool = False  # the map projected onto the camera image too (it is always on the bird's-eye)
 
 
 @lru_cache(maxsize=8)
@@ -41,24 +59,33 @@ def font(size: int, bold: bool = False) -> ImageFont.FreeTypeFont:
     return ImageFont.truetype(font_manager.findfont(f"DejaVu Sans{':bold' if bold else ''}"), size)
 
 
-def _fit(image: np.ndarray, width: int, height: int) -> tuple[np.ndarray, float]:
-    scale = min(width / image.shape[1], height / image.shape[0])
-    size = (max(1, int(image.shape[1] * scale)), max(1, int(image.shape[0] * scale)))
-    return cv2.resize(image, size, interpolation=cv2.INTER_AREA), scale
+def _cover(image: np.ndarray, K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """The image scaled to fill width x height, the overflow cut evenly from both sides, and its K."""
+    scale = max(width / image.shape[1], height / image.shape[0])
+    size = (max(width, round(image.shape[1] * scale)), max(height, round(image.shape[0] * scale)))
+    resized = cv2.resize(image, size, interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+    x0, y0 = (size[0] - width) // 2, (size[1] - height) // 2
+    K_crop = scale_intrinsics(K, size[0] / image.shape[1], size[1] / image.shape[0])
+    K_crop[0, 2] -= x0
+    K_crop[1, 2] -= y0
+    return np.ascontiguousarray(resized[y0:y0 + height, x0:x0 + width]), K_crop
 
 
 def _excerpt(record: RunRecord | None, max_chars: int) -> str:
-    """The start of the reasoning: the scene and critical objects (stage 1) or stage 2's own words."""
+    """The start of the reasoning: the scene, then the critical objects (stage 1), then stage 2's own
+    words; a stage that says what an earlier one said (the kinematic baseline's) is left out."""
     if not record:
         return "No stored run for this keyframe."
-    parts = []
-    for key, label in (("critical_objects", "Critical objects"), ("scene_description", "Scene"),
+    parts, seen = [], set()
+    for key, label in (("scene_description", "Scene"), ("critical_objects", "Critical objects"),
                        ("trajectory", "Reasoning")):
         text = record.stages[key].output.strip() if key in record.stages else ""
         if key == "trajectory":
             text = text.split("Final answer")[0].strip()
-        if text:
-            parts.append(f"{label}: " + " ".join(text.split()))
+        text = " ".join(text.split())
+        if text and text not in seen:
+            seen.add(text)
+            parts.append(f"{label}: {text}")
     text = "  ".join(parts) or "(no reasoning text)"
     return text if len(text) <= max_chars else text[: max_chars - 1].rsplit(" ", 1)[0] + " …"
 
@@ -76,59 +103,101 @@ def l2_text(record: RunRecord | None) -> str:
     return f"L2 (ST-P3)  1 s {m('1s')}   2 s {m('2s')}   3 s {m('3s')}   avg {m('avg')}{fail}"
 
 
+def _when(fields: dict, prefix: str) -> str:
+    """'at 1.5 s (step 3)' of a safety field's first unsafe step, or 'none within 5.0 s'."""
+    step = fields.get(f"{prefix}first_step")
+    if step is None:
+        return f"none within {len(fields.get(f'{prefix}steps') or ()) * 0.5:.1f} s"
+    t_s = fields.get(f"{prefix}first_t_s")
+    return f"at {t_s if t_s is not None else step * 0.5:.1f} s (step {step})"
+
+
+def safety_text(record: RunRecord | None, object_distance_m: float | None = None) -> str:
+    """Collision and off-road of a record in words, the plan's then the ground truth's; '–' where not
+    checked. `object_distance_m`: how far from the ego now the object hit is at that step."""
+    if record is None:
+        return "Collision: –. Off-road: –."
+    col, off = record.collision or {}, record.off_road or {}
+    if col:
+        what = _when(col, "")
+        if col.get("first_step") is not None:
+            what += f" with {col.get('object_category') or 'an object'}"
+            if object_distance_m is not None:
+                what += f", {object_distance_m:.1f} m from the ego now"
+        collision = f"Collision: {what}; ground truth {_when(col, 'gt_')}."
+    else:
+        collision = "Collision: – (not checked)."
+    off_road = f"Off-road: {_when(off, '')}; ground truth {_when(off, 'gt_')}." if off else "Off-road: – (no map)."
+    return f"{collision} {off_road}"
+
+
 def compose(frame, motion, record: RunRecord | None = None, compare: RunRecord | None = None, detections=(),
-            layout: Layout = Layout(), title: str | None = None) -> np.ndarray:
-    """HxWx3 uint8 RGB: camera (left), bird's-eye (right), text strip (bottom)."""
+            layout: Layout = Layout(), title: str | None = None, frame_map=None) -> np.ndarray:
+    """HxWx3 uint8 RGB: camera (left), bird's-eye (right), text strip (bottom); `frame_map` (a
+    `data.maps.FrameMap` of the frame) under the bird's-eye panel."""
     W, H = layout.width_px, layout.height_px
+    ui = H / REFERENCE_HEIGHT_PX
     canvas = np.zeros((H, W, 3), np.uint8)
     canvas[:] = BACKGROUND
-    strip_h = int(H * layout.strip_frac)
-    top_h = H - strip_h
-    bev_w = int(top_h * 0.85) if layout.bev else 0
-    cam_w = W - bev_w
     pred = np.asarray(record.trajectory_xy, float).reshape(-1, 2) if record else None
     cmp = np.asarray(compare.trajectory_xy, float).reshape(-1, 2) if compare else None
+
+    head = title or f"{frame.scene_name} · keyframe {frame.index_in_scene}"
+    if record:
+        head += f" · {record.backbone} · {record.method}"
+    strip = _strip(head, record, compare, W, int(H * layout.strip_frac), ui)
+    top_h = H - strip.shape[0]
+    canvas[top_h:] = strip
 
     try:
         image = frame.image_rgb
     except Exception:  # noqa: BLE001 - a damaged image still gives a frame with the rest
         w0, h0 = frame.image_size_wh
         image = np.full((h0, w0, 3), 40, np.uint8)
-    small, scale = _fit(image, cam_w, top_h)
-    small = np.ascontiguousarray(small)
-    draw_front_overlays(small, scale_intrinsics(frame.K, scale), frame.T_cam_ego, gt_future_xy=motion.future_xy,
+    lo, hi = BEV_WIDTH_RANGE
+    bev_w = int(np.clip(W - top_h * image.shape[1] / image.shape[0], lo * top_h, hi * top_h)) if layout.bev else 0
+    cam_w = W - bev_w
+    # overlays are drawn at the size this panel has in a 1080-row frame, then scaled with the frame
+    ref_w, ref_h = max(1, round(cam_w / ui)), max(1, round(top_h / ui))
+    cam, K_cam = _cover(image, frame.K, ref_w, ref_h)
+    draw_front_overlays(cam, K_cam, frame.T_cam_ego, gt_future_xy=motion.future_xy,
                         pred_xy=pred, compare_xy=cmp, gt_boxes=frame.gt_boxes if layout.gt_boxes else (),
-                        detections=detections)
-    y0 = (top_h - small.shape[0]) // 2
-    canvas[y0:y0 + small.shape[0], :small.shape[1]] = small
+                        detections=detections, min_visibility_pct=layout.min_visibility_pct,
+                        frame_map=frame_map if layout.map_on_image else None)
+    canvas[:top_h, :cam_w] = cv2.resize(cam, (cam_w, top_h), interpolation=cv2.INTER_AREA if ui < 1 else
+                                        cv2.INTER_CUBIC)
 
     if layout.bev:
         try:
             points = frame.points_ego
         except Exception:  # noqa: BLE001
             points = None
-        bev = render_bev(points, frame.gt_boxes, motion.past_xy, motion.future_xy, pred, cmp, detections,
+        bev = render_bev(points, shown_boxes(frame.gt_boxes, layout.min_visibility_pct), motion.past_xy,
+                         motion.future_xy, pred, cmp, detections,
                          BevWindow(x_max_m=layout.bev_range_m, half_width_m=(layout.bev_range_m + 12) * bev_w / top_h / 2,
-                                   width_px=bev_w, height_px=top_h))
+                                   width_px=bev_w, height_px=top_h, mark_scale=ui), frame_map=frame_map)
         canvas[:top_h, cam_w:] = bev
+    return canvas
 
-    pil = Image.fromarray(canvas)
+
+def _strip(head: str, record: RunRecord | None, compare: RunRecord | None, W: int, max_h: int,
+           ui: float) -> np.ndarray:
+    """The text strip W wide: title and legend, intent, L2s, then as much reasoning as fits in max_h,
+    and no taller than its text."""
+    pil = Image.new("RGB", (W, max_h), BACKGROUND)
     d = ImageDraw.Draw(pil)
     pad = int(W * 0.012)
-    big, mid = max(14, H // 36), max(12, H // 48)
-    y = top_h + pad // 2
-    head = title or f"{frame.scene_name} · keyframe {frame.index_in_scene}"
-    if record:
-        head += f" · {record.backbone} · {record.method}"
+    big, mid = max(8, round(30 * ui)), max(7, round(22 * ui))
+    y = pad // 2
     d.text((pad, y), head, font=font(big, True), fill=TEXT)
     x = W - pad
     for label, rgb in (("prediction", PRED_RGB), ("ground truth", GT_RGB), ("past", PAST_RGB)) + \
             ((("comparison", COMPARE_RGB),) if compare else ()):
         width = d.textlength(label, font=font(mid))
         x -= width
-        d.text((x, y + 4), label, font=font(mid), fill=rgb)
+        d.text((x, y + mid // 5), label, font=font(mid), fill=rgb)
         x -= int(mid * 1.5)
-        d.rectangle([x, y + 6, x + mid - 4, y + 6 + mid - 4], fill=rgb)
+        d.rectangle([x, y + mid // 4, x + mid - 4, y + mid // 4 + mid - 4], fill=rgb)
         x -= pad
     y += int(big * 1.5)
     intent = ((record.intent if record is not None else None) or "").strip()
@@ -138,9 +207,14 @@ def compose(frame, motion, record: RunRecord | None = None, compare: RunRecord |
     failed = record is not None and record.l2.get("failed")
     d.text((pad, y), l2_text(record), font=font(mid), fill=(255, 120, 120) if failed else TEXT)
     y += int(mid * 1.6)
+    if record is not None:
+        unsafe = (record.collision or {}).get("first_step") or (record.off_road or {}).get("first_step")
+        d.text((pad, y), safety_text(record), font=font(mid), fill=(255, 120, 120) if unsafe else TEXT)
+        y += int(mid * 1.6)
     chars_per_line = int((W - 2 * pad) / (mid * 0.55))
-    lines_left = max(1, (H - y - pad // 2) // int(mid * 1.35))
+    line_h = int(mid * 1.35)
+    lines_left = max(1, (max_h - y - pad // 2) // line_h)
     for line in textwrap.wrap(_excerpt(record, chars_per_line * lines_left), chars_per_line)[:lines_left]:
         d.text((pad, y), line, font=font(mid), fill=MUTED)
-        y += int(mid * 1.35)
-    return np.asarray(pil)
+        y += line_h
+    return np.asarray(pil)[:min(max_h, y + pad // 2)]

@@ -1,15 +1,20 @@
-"""Drawing driving data onto the front camera image: trajectory corridors and boxes.
+"""Drawing driving data onto the front camera image: trajectory corridors, boxes and the map.
 
 Shared by the inspector's image panel and the recorder. Everything is drawn from ego-frame
 geometry through `T_cam_ego` and `K`, so a downscaled image only needs a scaled `K`
 (`scale_intrinsics`). Geometry behind the camera is clipped at a near plane, never wrapped.
+Ground-truth boxes are solid in the devkit's category colours; detected boxes are dashed in a cyan
+that no category uses, so the two never read as one. The map (a `data.maps.FrameMap`) is drawn first,
+translucent, so that boxes and corridors read on top of it.
 """
 from __future__ import annotations
 
-from functools import lru_cache
+from dataclasses import dataclass, field
+from functools import cache
 
 import cv2
 import numpy as np
+import shapely
 from nuscenes.utils.color_map import get_colormap
 
 from openemma.geometry import transform_points
@@ -19,7 +24,18 @@ PAST_RGB: RGB = (190, 190, 190)
 GT_RGB: RGB = (40, 200, 90)
 PRED_RGB: RGB = (30, 140, 255)
 COMPARE_RGB: RGB = (235, 60, 200)
-DETECTION_RGB: RGB = (255, 230, 0)
+DETECTION_RGB: RGB = (0, 210, 240)  # far from every category colour (vehicles are orange-red, people blue)
+COLLISION_RGB: RGB = (230, 20, 20)  # the object a run first collides with
+# The map, the same on the 3D view's light ground, the bird's-eye panel's dark one and the image: filled
+# areas at MAP_FILL_ALPHA, crossings lighter than the road under them, lane dividers white (dashed),
+# road dividers yellow, as painted on US roads.
+MAP_DRIVABLE_RGB: RGB = (110, 115, 125)
+MAP_CROSSING_RGB: RGB = (225, 225, 225)
+MAP_LANE_DIVIDER_RGB: RGB = (250, 250, 250)
+MAP_ROAD_DIVIDER_RGB: RGB = (250, 200, 40)
+MAP_FILL_ALPHA = {"drivable": 0.55, "crossing": 0.7}
+MAP_NEAR_M = 2.0  # map geometry nearer the camera than this is cut off (under the image's bottom edge anyway)
+DASH_PX = (9, 6)  # dash and gap of detected boxes in the image
 EGO_WIDTH_M = 1.73  # nuScenes' Renault Zoe
 NEAR_M = 0.5
 # Box edges as corner index pairs, in the devkit's Box.corners() order.
@@ -27,13 +43,19 @@ BOX_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7
                       [0, 4], [1, 5], [2, 6], [3, 7]])
 
 
-@lru_cache(maxsize=None)
+@cache
 def category_rgb(category: str) -> RGB:
     """The devkit's colour for a nuScenes category (falls back on the parent class, then grey)."""
     cmap = get_colormap()
     while category and category not in cmap:
         category = category.rpartition(".")[0]
     return tuple(int(c) for c in cmap.get(category, (200, 200, 200)))
+
+
+def shown_boxes(boxes, min_visibility_pct: int = 0, max_distance_m: float = np.inf) -> list:
+    """The boxes at least `min_visibility_pct` % visible (unknown passes) within `max_distance_m` of the ego."""
+    return [b for b in boxes if b.visible_at_least(min_visibility_pct)
+            and np.hypot(b.center[0], b.center[1]) <= max_distance_m]
 
 
 def scale_intrinsics(K: np.ndarray, sx: float, sy: float | None = None) -> np.ndarray:
@@ -102,9 +124,57 @@ def _pixel_int(uv: np.ndarray) -> np.ndarray:
     return np.clip(np.round(uv), -1e5, 1e5).astype(np.int32)
 
 
+@dataclass
+class LabelSet:
+    """Labels collected while drawing and put on last, rank 0 first, skipping any that would overlap
+    one already placed (two boxes side by side would otherwise print "barrierbarrier")."""
+    items: list = field(default_factory=list)
+
+    def add(self, text: str, org: tuple[int, int], rgb: RGB, scale: float = 0.55, rank: int = 1) -> None:
+        self.items.append((rank, len(self.items), text, org, rgb, scale))
+
+    def draw(self, image: np.ndarray) -> list[str]:
+        """Put the labels on `image`; returns the texts placed."""
+        taken, placed = [], []
+        for _, _, text, (x, y), rgb, scale in sorted(self.items, key=lambda item: item[:2]):
+            (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 4)
+            rect = (x - 2, y - h - 2, x + w + 2, y + base + 2)
+            if any(rect[0] < r[2] and r[0] < rect[2] and rect[1] < r[3] and r[1] < rect[3] for r in taken):
+                continue
+            put_label(image, text, (x, y), rgb, scale)
+            taken.append(rect)
+            placed.append(text)
+        return placed
+
+
+def _put(image: np.ndarray, label_set: LabelSet | None, text: str, org: tuple[int, int], rgb: RGB,
+         scale: float = 0.55, rank: int = 1) -> None:
+    if label_set is None:
+        put_label(image, text, org, rgb, scale)
+    else:
+        label_set.add(text, org, rgb, scale, rank)
+
+
+def _draw_lines(image: np.ndarray, a_px: np.ndarray, b_px: np.ndarray, rgb: RGB, thickness: int,
+                dash_px: tuple[int, int] | None = None) -> None:
+    """Pixel segments a -> b, solid or dashed (`dash_px`: dash and gap lengths)."""
+    if dash_px is None:
+        lines = [np.array([p, q]) for p, q in zip(_pixel_int(a_px), _pixel_int(b_px))]
+    else:
+        dash, gap = dash_px
+        lines = []
+        for p, q in zip(np.asarray(a_px, float), np.asarray(b_px, float)):
+            length = min(float(np.hypot(*(q - p))), 1e4)  # an edge far off-image needs no more dashes
+            starts = np.arange(0.0, length, dash + gap) / max(length, 1e-9)
+            ends = np.minimum(starts + dash / max(length, 1e-9), 1.0)
+            lines += list(_pixel_int(p + np.stack([starts, ends], 1)[..., None] * (q - p)))
+    if lines:
+        cv2.polylines(image, lines, False, rgb, thickness, cv2.LINE_AA)
+
+
 def draw_corridor(image: np.ndarray, future_xy_ego: np.ndarray, T_cam_ego: np.ndarray, K: np.ndarray,
                   rgb: RGB, width_m: float = EGO_WIDTH_M, alpha: float = 0.35, label: str | None = None,
-                  dot_every: int = 1, thickness: int = 2) -> np.ndarray:
+                  dot_every: int = 1, thickness: int = 2, label_set: LabelSet | None = None) -> np.ndarray:
     """Draw a path as a translucent ground corridor with its centre line and a dot per step (in place).
 
     `future_xy_ego` are the positions at t = 0.5, 1.0, ... s; the corridor starts at the ego origin.
@@ -130,7 +200,7 @@ def draw_corridor(image: np.ndarray, future_xy_ego: np.ndarray, T_cam_ego: np.nd
             cv2.circle(image, tuple(uv), thickness + 2, rgb, -1, cv2.LINE_AA)
     if label and visible.any():
         last = _pixel_int(_to_px(steps[visible][-1:], K))[0]
-        put_label(image, label, (int(last[0]) + 8, int(last[1])), rgb)
+        _put(image, label_set, label, (int(last[0]) + 8, int(last[1])), rgb, rank=0)
     return image
 
 
@@ -141,7 +211,8 @@ def put_label(image: np.ndarray, text: str, org: tuple[int, int], rgb: RGB, scal
 
 
 def draw_boxes_3d(image: np.ndarray, boxes, T_cam_ego: np.ndarray, K: np.ndarray, rgb: RGB | None = None,
-                  thickness: int = 2, max_distance_m: float = 80.0, labels: bool = False) -> np.ndarray:
+                  thickness: int = 2, max_distance_m: float = 80.0, labels: bool = False, dashed: bool = False,
+                  label_set: LabelSet | None = None) -> np.ndarray:
     """Draw ego-frame Box3D wireframes (category colours unless `rgb`), clipped at the near plane."""
     K = np.asarray(K, float)
     for box in boxes:
@@ -152,46 +223,98 @@ def draw_boxes_3d(image: np.ndarray, boxes, T_cam_ego: np.ndarray, K: np.ndarray
             continue
         a, b = _clip_segments_near(corners_cam[BOX_EDGES[:, 0]], corners_cam[BOX_EDGES[:, 1]])
         color = rgb or category_rgb(box.category)
-        for p, q in zip(_pixel_int(_to_px(a, K)), _pixel_int(_to_px(b, K))):
-            cv2.line(image, tuple(p), tuple(q), color, thickness, cv2.LINE_AA)
+        _draw_lines(image, _to_px(a, K), _to_px(b, K), color, thickness, DASH_PX if dashed else None)
         if labels:
             front = corners_cam[corners_cam[:, 2] >= NEAR_M]
             top = _pixel_int(_to_px(front, K)).min(axis=0)
-            put_label(image, box.category.split(".")[-1], (int(top[0]), int(top[1]) - 4), color, 0.45)
+            _put(image, label_set, box.category.split(".")[-1], (int(top[0]), int(top[1]) - 4), color, 0.45)
     return image
 
 
 def draw_boxes_2d(image: np.ndarray, boxes_xyxy: np.ndarray, rgbs: list[RGB], labels: list[str] | None = None,
-                  thickness: int = 2) -> np.ndarray:
+                  thickness: int = 2, label_set: LabelSet | None = None) -> np.ndarray:
     """Draw image-space boxes (x_min, y_min, x_max, y_max in pixels of `image`), one colour each."""
     for i, (x0, y0, x1, y1) in enumerate(np.asarray(boxes_xyxy, float).reshape(-1, 4)):
         rgb = rgbs[i]
         cv2.rectangle(image, (int(x0), int(y0)), (int(x1), int(y1)), rgb, thickness, cv2.LINE_AA)
         if labels is not None:
-            put_label(image, labels[i], (int(x0), max(12, int(y0) - 4)), rgb, 0.45)
+            _put(image, label_set, labels[i], (int(x0), max(12, int(y0) - 4)), rgb, 0.45)
+    return image
+
+
+def _ground_px(coords_xy: np.ndarray, T_cam_ego: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(N, 2) ego ground points (z = 0) -> (N, 2) int pixels."""
+    xyz = np.column_stack([coords_xy, np.zeros(len(coords_xy))])
+    return _pixel_int(_to_px(transform_points(T_cam_ego, xyz), K))
+
+
+def draw_map(image: np.ndarray, frame_map, T_cam_ego: np.ndarray, K: np.ndarray, thickness: int = 2) -> np.ndarray:
+    """Project a FrameMap's drivable area, crossings and dividers onto the ground of the image (in place).
+
+    The geometry is cut to the half-plane MAP_NEAR_M ahead of the camera before projection, so that
+    nothing behind it wraps around, and filled areas keep their holes (OpenCV fills contours together)."""
+    K = np.asarray(K, float)
+    T_ego_cam = np.linalg.inv(T_cam_ego)
+    cam_xy, forward = T_ego_cam[:2, 3], T_ego_cam[:2, 2]  # the camera's ground position and heading
+    forward = forward / max(np.hypot(*forward), 1e-9)
+    reach = frame_map.radius_m * 2
+    side = np.array([-forward[1], forward[0]])
+    near = cam_xy + forward * MAP_NEAR_M
+    ahead = shapely.Polygon([near + side * reach, near - side * reach,
+                             near - side * reach + forward * reach, near + side * reach + forward * reach])
+    crossings = shapely.union_all([shapely.Polygon(r) for r in frame_map.ped_crossings if len(r) >= 4])
+    for geom, rgb, alpha in ((frame_map.drivable_area_ego, MAP_DRIVABLE_RGB, MAP_FILL_ALPHA["drivable"]),
+                             (crossings, MAP_CROSSING_RGB, MAP_FILL_ALPHA["crossing"])):
+        contours = [_ground_px(np.asarray(ring.coords)[:, :2], T_cam_ego, K)
+                    for poly in shapely.get_parts(shapely.intersection(geom, ahead)) if poly.geom_type == "Polygon"
+                    for ring in (poly.exterior, *poly.interiors)]
+        if contours:
+            overlay = image.copy()
+            cv2.fillPoly(overlay, contours, rgb, lineType=cv2.LINE_AA)
+            cv2.addWeighted(overlay, alpha, image, 1 - alpha, 0, dst=image)
+    for lines, rgb in ((frame_map.lane_dividers, MAP_LANE_DIVIDER_RGB), (frame_map.road_dividers, MAP_ROAD_DIVIDER_RGB)):
+        clipped = shapely.intersection([shapely.LineString(xy) for xy in lines if len(xy) >= 2], ahead)
+        pieces = [_ground_px(np.asarray(g.coords)[:, :2], T_cam_ego, K)
+                  for g in shapely.get_parts(clipped) if g.geom_type == "LineString" and not g.is_empty]
+        if pieces:
+            cv2.polylines(image, pieces, False, rgb, thickness, cv2.LINE_AA)
     return image
 
 
 def draw_front_overlays(image: np.ndarray, K: np.ndarray, T_cam_ego: np.ndarray, *,
                         gt_future_xy=None, pred_xy=None, compare_xy=None, samples_xy=(),
-                        gt_boxes=(), detections=(), detections_xyxy=None, detection_labels=None) -> np.ndarray:
+                        gt_boxes=(), detections=(), detections_xyxy=None, detection_labels=None,
+                        min_visibility_pct: int = 0, max_box_distance_m: float = 80.0, frame_map=None,
+                        collision_box=None) -> list[str]:
     """The paper-figure view: GT and predicted corridors, optional comparison, boxes (in place).
 
     `samples_xy` are extra predictions (e.g. self-consistency samples) drawn faintly; boxes are
-    ego-frame Box3D; `detections_xyxy` are 2D detector boxes in pixels of `image`.
+    ego-frame Box3D, ground truth kept when at least `min_visibility_pct` % visible; both kinds within
+    `max_box_distance_m`; `detections_xyxy` are 2D detector boxes in pixels of `image`; `frame_map`
+    (a FrameMap) goes under everything; `collision_box`, the object a run first hits at that step, in
+    thick red. Corridors go over the boxes and labels over everything, none over another. Returns the
+    labels placed.
     """
+    labels = LabelSet()
+    if frame_map is not None:
+        draw_map(image, frame_map, T_cam_ego, K)
+    gt_boxes = shown_boxes(gt_boxes, min_visibility_pct)
     if len(gt_boxes):
-        draw_boxes_3d(image, gt_boxes, T_cam_ego, K, thickness=1)
+        draw_boxes_3d(image, gt_boxes, T_cam_ego, K, thickness=1, max_distance_m=max_box_distance_m)
     if len(detections):
-        draw_boxes_3d(image, detections, T_cam_ego, K, rgb=DETECTION_RGB, thickness=2)
+        draw_boxes_3d(image, detections, T_cam_ego, K, rgb=DETECTION_RGB, thickness=2,
+                      max_distance_m=max_box_distance_m, dashed=True)
+    if collision_box is not None:
+        draw_boxes_3d(image, [collision_box], T_cam_ego, K, rgb=COLLISION_RGB, thickness=3)
     if detections_xyxy is not None and len(detections_xyxy):
-        draw_boxes_2d(image, detections_xyxy, [DETECTION_RGB] * len(detections_xyxy), detection_labels)
+        draw_boxes_2d(image, detections_xyxy, [DETECTION_RGB] * len(detections_xyxy), detection_labels,
+                      thickness=1, label_set=labels)
     if gt_future_xy is not None:
-        draw_corridor(image, gt_future_xy, T_cam_ego, K, GT_RGB, label="GT")
+        draw_corridor(image, gt_future_xy, T_cam_ego, K, GT_RGB, label="GT", label_set=labels)
     for xy in samples_xy:
         draw_corridor(image, xy, T_cam_ego, K, PRED_RGB, alpha=0.0, thickness=1, dot_every=100)
     if compare_xy is not None:
-        draw_corridor(image, compare_xy, T_cam_ego, K, COMPARE_RGB, label="B")
+        draw_corridor(image, compare_xy, T_cam_ego, K, COMPARE_RGB, label="B", label_set=labels)
     if pred_xy is not None:
-        draw_corridor(image, pred_xy, T_cam_ego, K, PRED_RGB, label="pred")
-    return image
+        draw_corridor(image, pred_xy, T_cam_ego, K, PRED_RGB, label="pred", label_set=labels)
+    return labels.draw(image)

@@ -1,0 +1,190 @@
+"""Run scene: plan every keyframe of a scene (of several, or of an opened results file) with the current
+inputs, in a worker thread, cancellable, reusing the runs already made; then the scene table.
+
+`plan_keyframes` is the one loop that plans a list of keyframes; the Record tab's videos use it too.
+The strip under the timeline shows, for each keyframe of the scene on screen, its run with the current
+inputs (`cells`); the table scores the runs with the project's Table 1 code (`summary_rows`).
+"""
+from __future__ import annotations
+
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from openemma.backbones import Cancelled
+from openemma.evaluation.records import RunRecord
+from openemma.evaluation.summary import sample_score, summary_rows
+from openemma.metrics import finite
+from openemma.planner import METHOD_SPECS
+
+from ..backbone_manager import BackboneChanged
+from ..messages import describe_failure
+from ..panels.scene_panel import Cell, SceneRow
+from ..run_store import Run
+
+PREFETCH_KEYFRAMES = 2  # frames loaded ahead while one is planned
+
+
+@dataclass
+class PlannedKeyframes:
+    """What `plan_keyframes` gave: the run of each keyframe that has one, the error of each that failed."""
+    runs: dict[str, Run] = field(default_factory=dict)  # sample token -> run
+    errors: dict[str, str] = field(default_factory=dict)  # sample token -> what went wrong, for a person
+    n_planned: int = 0  # runs made now (the others came from the cache)
+
+
+def plan_keyframes(s, tokens: list[str], cancel: threading.Event,
+                   on_progress: Callable[[int, int, PlannedKeyframes], None], plan_missing: bool = True
+                   ) -> PlannedKeyframes:
+    """The run of each keyframe with the inputs on screen when called: the cached one or, with `plan_missing`,
+    one planned now (`Planning.plan`) on the backbone loaded when called.
+
+    Raises Cancelled once `cancel` is set or the tab closes, and BackboneChanged when another tab swaps the
+    backbone; a keyframe whose planning fails otherwise is noted in `errors` and the loop goes on."""
+    prompts, method, settings = s.prompt_panel.prompts, s.prompt_panel.method_name, s.run_settings()
+    seen = s.app.backbones.current
+    keys = [s.run_key(t) for t in tokens]  # fixed now: edits made while it runs do not change what it plans
+    out = PlannedKeyframes()
+    for i, (token, key) in enumerate(zip(tokens, keys)):
+        if cancel.is_set() or s.closed:
+            raise Cancelled("cancelled between keyframes")
+        run = s.lookup(key)
+        if run is None and plan_missing:
+            s.app.frames.prefetch(tokens[i + 1:i + 1 + PREFETCH_KEYFRAMES])
+            try:
+                run, _ = s.planning.plan(s.app.frames.get(token), prompts, method, settings, cancel=cancel,
+                                         expected=seen)
+                out.n_planned += 1
+            except (Cancelled, BackboneChanged):
+                raise
+            except Exception as exc:  # noqa: BLE001 - one keyframe's failure is reported; the others go on
+                traceback.print_exc()
+                out.errors[token] = describe_failure(exc)
+        if run is not None:
+            out.runs[token] = run
+        on_progress(i + 1, len(tokens), out)
+    return out
+
+
+def cell_of(record: RunRecord | None) -> Cell:
+    """A strip cell: the run's L2 at 3 s in its method's convention, failed, unparsed, or short of 3 s (a
+    parsed plan whose ground truth ends first, as at a scene's end; Table 1 counts it unparsed too)."""
+    if record is None:
+        return Cell("none")
+    if not record.trajectory_xy:  # nothing parsed
+        return Cell("unparsed")
+    scores = sample_score(record, record.convention)
+    l2_3s_m = finite(scores.get("3s"))
+    if l2_3s_m is None or finite(scores.get("1s")) is None or finite(scores.get("2s")) is None:
+        return Cell("short")
+    return Cell("failed" if scores.get("failed") else "scored", l2_3s_m)
+
+
+def table_conventions(method: str) -> tuple[str, ...]:
+    """The method's own convention first, then stp3 and uniad (both scored from the stored trajectory)."""
+    own = METHOD_SPECS[method].convention
+    return (own,) + tuple(c for c in ("stp3", "uniad") if c != own)
+
+
+def scene_row(name: str, n_keyframes: int, planned: PlannedKeyframes, conventions: tuple[str, ...]) -> SceneRow:
+    """One line of the scene table: Table 1's columns (`summary_rows`) of the runs, per convention."""
+    records = [r.record for r in planned.runs.values()]
+    by_convention = {r["convention"]: r for r in summary_rows(records) if r["convention"] in conventions}
+    seconds = [rec.seconds for rec in records]
+    return SceneRow(name, n_keyframes, len(records), planned.n_planned, len(planned.errors), by_convention,
+                    float(np.mean(seconds)) if seconds else None)
+
+
+class SceneRun:
+    """The Run scene button: one scene run at a time per tab, in its own thread."""
+
+    def __init__(self, session):
+        self.s = session
+        self.busy = False
+        self._cancel = threading.Event()
+
+    def cancel(self) -> None:
+        self._cancel.set()
+
+    def cells(self, scene_name: str) -> list[Cell]:
+        """The strip of a scene: each keyframe's run with the current inputs (none where there is none)."""
+        s = self.s
+        runs = [s.lookup(s.run_key(t)) for t in s.app.dataset.sample_tokens(scene_name)]
+        return [cell_of(r.record if r is not None else None) for r in runs]
+
+    def start(self) -> None:
+        s = self.s
+        if self.busy or s.job is not None:
+            s.notify("A run is in progress", "Wait for it or press Cancel.", True)
+            return
+        if s.prompt_panel.problem is not None:
+            s.notify("Fix the prompt first", s.prompt_panel.problem, True)
+            return
+        try:
+            groups = s.scene_panel.keyframes(s.timeline.scene_name, s.app.dataset.sample_tokens)
+        except ValueError as exc:
+            s.notify("Nothing to run", str(exc), True)
+            return
+        self.busy = True
+        self._cancel.clear()
+        s.set_running(True)
+        method, settings = s.prompt_panel.method_name, s.run_settings().identity()
+        variant = " · ".join([s.app.backbones.current.label, method, f"prompts {s.prompt_panel.prompts.hash[:8]}"]
+                             + [f"{k}={v}" for k, v in settings.items()])
+        threading.Thread(target=self._run, args=(groups, method, variant), daemon=True,
+                         name=f"scene-run-{s.client.client_id}").start()
+
+    def _run(self, groups: list[tuple[str, list[str]]], method: str, variant: str) -> None:
+        s, t0 = self.s, time.perf_counter()
+        conventions = table_conventions(method)
+        total, done = sum(len(tokens) for _, tokens in groups), 0
+        rows: list[SceneRow] = []
+        merged = PlannedKeyframes()
+        try:
+            for name, tokens in groups:
+                def progress(i: int, n: int, so_far: PlannedKeyframes, name=name, done=done) -> None:
+                    s.report_run(f"Run scene: {name}, keyframe {i} of {n} ({so_far.n_planned} planned, "
+                                 f"{len(so_far.runs) - so_far.n_planned} reused).", 100.0 * (done + i) / total)
+                    if s.view is not None and s.view.frame.scene_name == name:
+                        s.show_strip()
+                planned = plan_keyframes(s, tokens, self._cancel, progress)
+                done += len(tokens)
+                merged.runs.update(planned.runs)
+                merged.errors.update(planned.errors)
+                merged.n_planned += planned.n_planned
+                rows.append(scene_row(name, len(tokens), planned, conventions))
+                s.scene_panel.show_table(rows, self._total(rows, merged, conventions), conventions, variant)
+            reused = len(merged.runs) - merged.n_planned
+            s.report_run(f"Run scene: {total} keyframes in {time.perf_counter() - t0:.1f} s ({merged.n_planned} "
+                         f"planned, {reused} reused, {len(merged.errors)} failed).")
+            if merged.errors:
+                token, error = next(iter(merged.errors.items()))
+                s.notify("Some keyframes were not planned", f"{len(merged.errors)} of {total} keyframes failed; "
+                         f"the first ({token}): {error}", True)
+        except Cancelled:
+            s.report_run("Run scene: cancelled; the runs made so far are kept.")
+            s.notify("Scene run cancelled", "The runs planned so far are kept; the other keyframes were not planned.",
+                     False)
+        except BackboneChanged as exc:
+            s.report_run("Run scene: stopped, the backbone changed.", error=True)
+            s.notify("Scene run stopped", str(exc), True)
+        except Exception as exc:  # noqa: BLE001 - a failed scene run is reported, the session goes on
+            traceback.print_exc()
+            s.report_run(f"Run scene failed: {describe_failure(exc)}", error=True)
+            s.notify("Scene run failed", describe_failure(exc), True)
+        finally:
+            self.busy = False
+            if not s.closed:
+                s.set_running(False)
+                s.settings_changed()  # the keyframe on screen shows the run made for it; the strip follows
+
+    @staticmethod
+    def _total(rows: list[SceneRow], merged: PlannedKeyframes, conventions) -> SceneRow | None:
+        """The table's last line, over every scene of the run (only when there are several)."""
+        if len(rows) < 2:
+            return None
+        return scene_row(f"All {len(rows)} scenes", sum(r.n_keyframes for r in rows), merged, conventions)

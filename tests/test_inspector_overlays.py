@@ -1,0 +1,215 @@
+"""What a new user sees in the overlays: boxes told apart, hidden when unseen, labels that never
+crowd, and a Front view worth picking. Chromium (Playwright) against the app on the demo dataset."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from matplotlib.colors import rgb_to_hsv
+from PIL import Image
+
+from inspector.app import InspectorArgs, serve
+from openemma.render.drawing import DETECTION_RGB, GT_RGB, category_rgb
+
+from .browser import browser, free_port, wait_until  # noqa: F401  (fixture)
+
+pytest.importorskip("playwright")
+
+LABELS_APART_M = 3.0  # two labels closer than this on the ground overlap at the preset views
+CAR_NOSE_M = 3.3  # the ego car's mesh ends 3.23 m ahead of the ego origin: a label nearer sits on the car
+STOPPED_KEYFRAME = 16  # scene-0001: the ego waits behind braking traffic (0.6 m in 5 s)
+BUSY_KEYFRAME = 4  # scene-0001: parked cars, cones and barriers on both sides
+
+
+@pytest.fixture(scope="module")
+def app(demo_root, tmp_path_factory):
+    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(),
+                                      cache_dir=tmp_path_factory.mktemp("inspector-cache")))
+    yield app
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def page(app, browser):  # noqa: F811  (the fixture imported above)
+    page = browser.new_page(viewport={"width": 1700, "height": 1000})
+    page.goto(f"http://127.0.0.1:{app.server.get_port()}")
+    page.get_by_role("button", name="Run", exact=True).wait_for(timeout=60_000)
+    wait_until(lambda: app.sessions, what="a session")
+    client(app).get_render(64, 64)  # returns once the first 3D frame is drawn
+    time.sleep(2.0)
+    return page
+
+
+def session(app):
+    return next(iter(app.sessions.values()))
+
+
+def client(app):
+    return next(iter(app.server.get_clients().values()))
+
+
+def go_to_keyframe(page, app, index: int):
+    s = session(app)
+    page.get_by_role("tab", name="Scene").click()
+    number = page.locator("input.mantine-NumberInput-input").first
+    number.fill(str(index))
+    number.press("Enter")
+    wait_until(lambda: s.view is not None and s.view.frame.index_in_scene == index, what=f"keyframe {index}")
+    assert s.wait_for_target(30.0) is not None  # drawn, not only loaded
+    return s
+
+
+def pairwise_min_m(xy: list) -> float:
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    d = np.hypot(*(xy[:, None] - xy[None]).transpose(2, 0, 1))
+    return float(d[np.triu_indices(len(xy), 1)].min()) if len(xy) > 1 else np.inf
+
+
+def near_rgb(img: np.ndarray, rgb, tol: float = 40.0) -> int:
+    """Pixels of an (H, W, 3+) render within `tol` of `rgb`."""
+    return int((np.linalg.norm(img[..., :3].astype(float) - np.array(rgb, float), axis=-1) < tol).sum())
+
+
+def hue_pixels(img: np.ndarray, lo_deg: float, hi_deg: float) -> int:
+    """Saturated pixels of a render with a hue in [lo_deg, hi_deg] (the 3D view's fog pales colours,
+    so renders are compared by hue family, not by exact colour)."""
+    hsv = rgb_to_hsv(img[..., :3] / 255.0)
+    return int(((hsv[..., 1] > 0.3) & (hsv[..., 0] * 360 >= lo_deg) & (hsv[..., 0] * 360 <= hi_deg)).sum())
+
+
+def toggle(page, s, label: str, name: str, on: bool) -> None:
+    if getattr(s.settings, name) != on:
+        page.get_by_text(label, exact=True).click()
+        wait_until(lambda: getattr(s.settings, name) == on, what=f"{label} {'on' if on else 'off'}")
+
+
+def test_detected_boxes_are_dashed_in_a_colour_no_category_uses_with_a_legend(page, app):
+    s = go_to_keyframe(page, app, BUSY_KEYFRAME)
+    wait_until(lambda: s.detected is not None and s.layers.detections.visible, timeout_s=90, what="detected boxes")
+    gt_colors = {category_rgb(b.category) for b in s.view.frame.gt_boxes}
+    assert min(np.linalg.norm(np.subtract(DETECTION_RGB, c)) for c in gt_colors) > 100  # another hue family
+    dash = np.linalg.norm(np.diff(s.layers.detections.points, axis=1), axis=-1)
+    edge = np.linalg.norm(np.diff(s.layers.gt_boxes.points, axis=1), axis=-1)
+    assert dash.max() < edge.max() / 3  # detected edges are cut into dashes, ground-truth edges are whole
+    # a legend for boxes, trajectories and the LiDAR colours, beside the 3D view and under the image
+    for legend in (page.get_by_text("CAM_FRONT"), page.get_by_text("LiDAR height:")):
+        for entry in ("ground-truth box", "detected box", "ground truth", "prediction", "comparison"):
+            assert legend.filter(has_text=entry).count() == 1, entry
+    page.get_by_label("LiDAR colour").click()
+    page.get_by_role("option", name="distance").click()
+    page.get_by_text("LiDAR distance:").first.wait_for(timeout=30_000)
+    # seen from above without LiDAR: ground-truth boxes in the vehicles' orange family, detected ones cyan
+    page.get_by_role("button", name="Bird's-eye").click()
+    toggle(page, s, "LiDAR", "lidar", False)
+    toggle(page, s, "Detected boxes", "detections", False)
+    time.sleep(1.5)
+    gt_only = client(app).get_render(600, 900)
+    toggle(page, s, "Detected boxes", "detections", True)
+    toggle(page, s, "Ground-truth boxes", "gt_boxes", False)
+    wait_until(lambda: s.layers.detections.visible, timeout_s=60, what="detected boxes again")
+    time.sleep(1.5)
+    detected_only = client(app).get_render(600, 900)
+    Image.fromarray(np.concatenate([gt_only, detected_only], axis=1)).save(app.cache_dir / "boxes_from_above.png")
+    assert hue_pixels(gt_only, 0, 60) > 200  # not white: viser drew per-segment colours as white before
+    assert hue_pixels(detected_only, 170, 200) > 200 and hue_pixels(detected_only, 0, 60) < 20
+    toggle(page, s, "Ground-truth boxes", "gt_boxes", True)
+    toggle(page, s, "LiDAR", "lidar", True)
+    page.get_by_role("button", name="Chase").click()
+
+
+def test_boxes_hidden_when_barely_visible_or_far(page, app):
+    s = go_to_keyframe(page, app, BUSY_KEYFRAME)
+    boxes = s.view.frame.gt_boxes
+    assert {b.visibility for b in boxes} - {"1", "2", "3", "4"} == set()  # the devkit's tokens reach the frame
+
+    def shown():
+        return {b.token for b in s.layers.shown_gt_boxes}
+
+    def expected(min_pct, range_m):
+        levels = {"1": 0, "2": 40, "3": 60, "4": 80}
+        return {b.token for b in boxes if levels[b.visibility] >= min_pct and np.hypot(*b.center[:2]) <= range_m}
+
+    wait_until(lambda: shown() == expected(40, 60.0), what="the default filter: at least 40 % visible, 60 m")
+    assert len(expected(40, 60.0)) < len(boxes)  # some boxes of this keyframe are hidden by default
+    assert len(s.layers.gt_boxes.points) == 12 * len(shown())
+    page.get_by_text(f"{len(shown())} of {len(boxes)} ground-truth boxes at least 40 % visible").wait_for(
+        timeout=30_000)
+    page.get_by_label("Boxes visible at least").click()
+    page.get_by_role("option", name="any").click()
+    wait_until(lambda: shown() == expected(0, 60.0), what="every visibility shown")
+    page.get_by_label("Boxes visible at least").click()
+    page.get_by_role("option", name="80 %").click()
+    wait_until(lambda: shown() == expected(80, 60.0), what="only well-seen boxes")
+    page.get_by_text(f"{len(shown())} of {len(boxes)} ground-truth boxes at least 80 % visible").wait_for(
+        timeout=30_000)
+    slider = page.locator("xpath=//label[normalize-space()='Box range (m)']/ancestor::div[2]//input").last
+    slider.fill("20")
+    slider.press("Enter")
+    wait_until(lambda: shown() == expected(80, 20.0), what="only near boxes")
+    assert len(expected(80, 20.0)) < len(expected(80, 60.0))
+    slider.fill("60")
+    slider.press("Enter")
+    page.get_by_label("Boxes visible at least").click()
+    page.get_by_role("option", name="40 %").click()
+    wait_until(lambda: shown() == expected(40, 60.0), what="the default again")
+
+
+def visible_time_labels(s) -> list:
+    layers = (s.layers.gt_future, s.layers.prediction, s.layers.comparison)
+    return [label.position[:2] for layer in layers for label in layer.labels if label.visible]
+
+
+def test_time_labels_leave_the_stopped_car_and_never_crowd(page, app):
+    s = go_to_keyframe(page, app, STOPPED_KEYFRAME)
+    assert np.hypot(*s.view.motion.future_xy[-1]) < 2.0  # the ego barely moves in these 5 s
+    wait_until(lambda: s.layers.gt_future.line.visible, what="the ground-truth future")
+    for xy in visible_time_labels(s):
+        assert np.hypot(*xy) > CAR_NOSE_M
+    page.get_by_role("button", name="Run", exact=True).click()
+    wait_until(lambda: s.shown is not None and s.job is None, timeout_s=60, what="the kinematic run")
+    s = go_to_keyframe(page, app, STOPPED_KEYFRAME - 10)  # moving: labels of two trajectories, side by side
+    page.get_by_role("button", name="Run", exact=True).click()
+    wait_until(lambda: s.shown is not None and s.job is None and s.layers.prediction.line.visible, timeout_s=60,
+               what="the kinematic run")
+    shown = visible_time_labels(s)
+    assert len(shown) >= 3
+    assert pairwise_min_m(shown) >= LABELS_APART_M
+    assert all(np.hypot(*xy) > CAR_NOSE_M for xy in shown)
+
+
+def crowded_keyframe(app) -> int:
+    """A keyframe of the first scene with two boxes of one category side by side (as a row of barriers)."""
+    tokens = app.dataset.sample_tokens(app.scenes[0].name)
+    for index, token in enumerate(tokens):
+        boxes = [b for b in app.dataset.frame(token).gt_boxes if b.visible_at_least(40) and np.hypot(*b.center[:2]) < 40]
+        if any(a.category == b.category and np.hypot(*(a.center[:2] - b.center[:2])) < LABELS_APART_M
+               for i, a in enumerate(boxes) for b in boxes[i + 1:]):
+            return index
+    pytest.fail("the demo's first scene has no two boxes of one category side by side")
+
+
+def test_box_labels_of_neighbours_never_run_together(page, app):
+    s = go_to_keyframe(page, app, crowded_keyframe(app))
+    wait_until(lambda: any(label.visible for label in s.layers.box_labels), what="box labels")
+    shown = [label for label in s.layers.box_labels if label.visible]
+    assert pairwise_min_m([label.position[:2] for label in shown]) >= LABELS_APART_M
+    crowded = [label.text for label in shown if "×" in label.text]
+    assert crowded  # neighbours of one category share one label ("barrier ×3") rather than none
+    counted = sum(int(t.split("×")[1]) for t in crowded) + len(shown) - len(crowded)
+    assert counted <= len(s.layers.shown_gt_boxes)
+
+
+def test_front_view_looks_down_the_road_with_the_frustum_hidden(page, app):
+    s = go_to_keyframe(page, app, BUSY_KEYFRAME)
+    page.get_by_role("button", name="Front").click()
+    wait_until(lambda: not s.layers.frustum.visible, what="the frustum hidden in the Front view")
+    cam = client(app).camera
+    wait_until(lambda: cam.position[2] > 2.5, what="the camera above the car")
+    assert cam.look_at[0] > cam.position[0] + 10  # looking ahead, down onto the road
+    time.sleep(1.5)
+    front = client(app).get_render(600, 900)
+    Image.fromarray(front).save(app.cache_dir / "front_view.png")
+    assert near_rgb(front, GT_RGB) > 400  # the ground-truth future reads on the road, not edge-on
+    page.get_by_role("button", name="Chase").click()
+    wait_until(lambda: s.layers.frustum.visible, what="the frustum back in the Chase view")
