@@ -7,8 +7,13 @@ Chromium client connected (so every message is serialized and sent). The baselin
 projected into it), each saved to a PNG with matplotlib's Agg backend. Interleaved, one run.
 Then Run scene: every keyframe of a scene not seen before (40 in the demo) planned with the kinematic
 baseline through the session's scene run, frames loaded as it goes, timed from the press to the end.
+Then the same switch with six runs on screen (issue 17, item 4): the scene run's runs shown and five
+other models' runs of a results file compared with them (each drawn in 3D, on the image and in the plots,
+their texts side by side, the scene's better and worse keyframes), interleaved with the switch showing the
+scene run's runs alone.
 Targets: switch / render_sample_data at most 0.1; median switch under 100 ms on 2 cores;
-resident memory with the demo loaded and no model under 1.5 GB; the scene run under 5 s.
+resident memory with the demo loaded and no model under 1.5 GB; the scene run under 5 s; the switch with
+six runs compared under 100 ms.
 
     python benchmarks/inspector_bench.py [--keyframes 20]
 """
@@ -35,6 +40,7 @@ from common import print_result  # noqa: E402
 from inspector.app import InspectorArgs, serve  # noqa: E402
 from openemma.data import demo_dataroot  # noqa: E402
 from tests.browser import free_port, launch_chromium, wait_until  # noqa: E402
+from tests.test_inspector_compare import OTHER_MODELS, other_model_record  # noqa: E402
 
 
 def main() -> None:
@@ -83,6 +89,22 @@ def main() -> None:
             scene_run_s = time.perf_counter() - t0
             planned = sum(session.lookup(session.run_key(t)) is not None for t in app.dataset.sample_tokens(run_scene))
             torch_loaded = "torch" in sys.modules
+            compare_tokens = app.dataset.sample_tokens(run_scene)[: args.keyframes]
+            ours = [session.lookup(session.run_key(t)).record for t in app.dataset.sample_tokens(run_scene)]
+            app.add_results("other models", [other_model_record(r, name, f) for name, f in OTHER_MODELS.items()
+                                             for r in ours], session.own_runs, session.own_imported, 0)
+            for run in session.own_runs.history(compare_tokens[0]):
+                session.add_compare(run)
+            slots = session._compared
+            six, shown_only = [], []
+            for i in range(len(compare_tokens)):
+                for compared, times in ((slots, six), ([], shown_only)):
+                    session._compared = compared
+                    app.frames._views.clear()
+                    t0 = time.perf_counter()
+                    session.show_keyframe(run_scene, i)
+                    times.append(time.perf_counter() - t0)
+                    assert sum(r is not None for r in session.compared) == len(compared)
             browser.close()
         server.stop()
     med = {k: statistics.median(v) for k, v in (("switch", switch), ("render", render), ("lidar", lidar_img))}
@@ -92,14 +114,20 @@ def main() -> None:
     print(f"  devkit render_sample_data(CAM_FRONT):                          median {med['render'] * 1e3:7.1f} ms")
     print(f"  devkit render_pointcloud_in_image(CAM_FRONT):                  median {med['lidar'] * 1e3:7.1f} ms")
     print(f"  resident memory with the demo loaded, no model: {rss_gb:.2f} GB (torch imported: {torch_loaded})")
+    print(f"  keyframe switch with 6 runs (1 shown + {len(slots)} compared), {len(six)} keyframes of {run_scene}: "
+          f"median {statistics.median(six) * 1e3:.1f} ms, max {max(six) * 1e3:.1f} ms "
+          f"(the shown run alone, interleaved: median {statistics.median(shown_only) * 1e3:.1f} ms)")
     print(f"  Run scene, kinematic baseline: {planned} of {n_run} keyframes of {run_scene} planned in {scene_run_s:.2f} s "
           f"({scene_run_s / n_run * 1e3:.0f} ms per keyframe)")
     print_result({"switch_median_s": med["switch"], "switch_max_s": max(switch),
                   "render_sample_data_median_s": med["render"], "render_pointcloud_in_image_median_s": med["lidar"],
                   "switch_vs_render_sample_data_ratio": med["switch"] / med["render"],
                   "switch_vs_render_pointcloud_in_image_ratio": med["switch"] / med["lidar"],
+                  "switch_6_runs_median_s": statistics.median(six), "switch_6_runs_max_s": max(six),
+                  "switch_shown_only_median_s": statistics.median(shown_only),
                   "rss_gb": rss_gb, "scene_run_keyframes": n_run, "scene_run_s": scene_run_s,
-                  "target_ratio_max": 0.1, "target_switch_median_s": 0.1, "target_rss_gb": 1.5, "target_scene_run_s": 5.0})
+                  "target_ratio_max": 0.1, "target_switch_median_s": 0.1, "target_rss_gb": 1.5, "target_scene_run_s": 5.0,
+                  "target_switch_6_runs_median_s": 0.1})
 
 
 if __name__ == "__main__":

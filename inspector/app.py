@@ -34,6 +34,8 @@ from .access import TokenGate, new_token
 from .backbone_manager import BackboneManager
 from .detections import DetectionService
 from .frames import FrameCache
+from .layouts import Layout, LayoutFolder
+from .notes import NoteStore, notes_path
 from .offers import ApiServer, Offers
 from .run_store import OpenedResults, RunStore
 from .session import Session
@@ -76,6 +78,9 @@ class InspectorArgs:
     """YOLO weights for the detected-boxes layer; default: the synthetic demo weights in openemma/assets/detector."""
     cache_dir: Path | None = None
     """Where runs and saved prompts go (default: $OPENEMMA_CACHE or ~/.cache/openemma)."""
+    layout: str | None = None
+    """A layout saved in the page (Scene › Layouts) that every new tab opens on: its scene, keyframe, camera,
+    layers and shown and compared variants."""
 
 
 class InspectorApp:
@@ -92,7 +97,11 @@ class InspectorApp:
         self._all_tokens = {t for s in self.scenes for t in dataset.sample_tokens(s.name)}
         self.cache_dir = Path(args.cache_dir) if args.cache_dir else cache_root()
         self.offers = offers_of(args, self.cache_dir)
-        self.runs = RunStore(inspector_runs_path(dataset.dataroot, dataset.version, self.cache_dir))
+        runs_file = inspector_runs_path(dataset.dataroot, dataset.version, self.cache_dir)
+        self.runs = RunStore(runs_file)
+        self.notes = NoteStore(notes_path(runs_file))  # every tab's notes and bookmarks, beside the runs
+        self.layouts = LayoutFolder(self.cache_dir / "layouts")
+        self.start_layout: Layout | None = self.layouts.load(args.layout) if args.layout else None  # checked now
         self.backbones = BackboneManager()
         self.detector = DetectionService(args.detector_weights)
         self.detector_note = self.detector.note

@@ -19,11 +19,11 @@ import trimesh
 import viser
 
 from openemma.data import Box3D
-from openemma.geometry import wxyz_of
+from openemma.geometry import rot_z, wxyz_of
 from openemma.render.drawing import (
     BOX_EDGES,
     COLLISION_RGB,
-    COMPARE_RGB,
+    COMPARE_PALETTE,
     DETECTION_RGB,
     EGO_WIDTH_M,
     GT_RGB,
@@ -54,6 +54,7 @@ MAP_DRIVABLE_Z_M, MAP_CROSSING_Z_M, MAP_DIVIDER_Z_M = -0.04, -0.03, -0.02
 # Lit from above on the light background, the map needs more opacity than on the image or the dark
 # bird's-eye panel (drawing.MAP_FILL_ALPHA) for white dividers and crossings to show on the road.
 MAP_OPACITY = {"drivable": 0.9, "crossing": 1.0}
+SELECTED_RGB = (15, 15, 15)  # a clicked box: near black, unlike the category and run colours
 
 
 @dataclass
@@ -116,6 +117,27 @@ def thin_labels(spots_xy: list, taken_xy: list | None = None) -> list[bool]:
             taken.append(xy)
         keep.append(bool(ok))
     return keep
+
+
+def pick_box(boxes: list[Box3D], origin, direction) -> int | None:
+    """Index of the box a click's ray (scene coordinates: the keyframe's ego frame) enters first, or None.
+
+    A slab test in each box's own frame (x along its length, y its width, z up), so a click anywhere
+    inside a wireframe picks it: viser does not pick line segments itself."""
+    o, d = np.asarray(origin, float), np.asarray(direction, float)
+    best, best_t = None, np.inf
+    for i, b in enumerate(boxes):
+        R = rot_z(b.yaw)
+        o_box, d_box = R.T @ (o - b.center), R.T @ d
+        half = np.asarray(b.wlh, float)[[1, 0, 2]] / 2.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (-half - o_box) / d_box, (half - o_box) / d_box
+        t1 = np.where(np.isnan(t1), -np.inf, t1)
+        t2 = np.where(np.isnan(t2), np.inf, t2)
+        t_near, t_far = np.minimum(t1, t2).max(), np.maximum(t1, t2).min()
+        if t_near <= t_far and t_far >= 0 and max(t_near, 0.0) < best_t:
+            best, best_t = i, max(t_near, 0.0)
+    return best
 
 
 def _ground_vertices(mesh: GroundMesh, z_m: float) -> np.ndarray:
@@ -184,6 +206,7 @@ class SceneLayers:
         self.detections = scene.add_line_segments("/boxes/detected", np.zeros((0, 2, 3), np.float32),
                                                   DETECTION_RGB, thickness=3.0, thickness_units="screen")
         self.shown_gt_boxes: list[Box3D] = []  # after the visibility and range filters
+        self.shown_detections: list[Box3D] = []  # after the range filter
         self.box_labels = [scene.add_label(f"/boxes/labels/{i}", "", visible=False, font_screen_scale=0.7,
                                            anchor="bottom-left") for i in range(LABELLED_BOXES)]
         mesh = trimesh.load(EGO_CAR_MESH, force="mesh")
@@ -193,7 +216,9 @@ class SceneLayers:
         self.past = TrajectoryLayer(scene, "past", PAST_RGB, with_origin=False)
         self.gt_future = TrajectoryLayer(scene, "gt", GT_RGB, with_origin=True)
         self.prediction = TrajectoryLayer(scene, "pred", PRED_RGB, with_origin=True)
-        self.comparison = TrajectoryLayer(scene, "compare", COMPARE_RGB, with_origin=True)
+        # one per comparison slot, made once; the first keeps the node name of the single comparison
+        self.comparisons = [TrajectoryLayer(scene, "compare" if i == 0 else f"compare{i + 1}", rgb, with_origin=True)
+                            for i, rgb in enumerate(COMPARE_PALETTE)]
         self.samples = scene.add_line_segments("/traj/samples", np.zeros((0, 2, 3), np.float32), (150, 200, 255),
                                                thickness=1.5, thickness_units="screen", visible=False)
         ground = {"side": "double", "cast_shadow": False, "receive_shadow": False, "visible": False}
@@ -211,6 +236,8 @@ class SceneLayers:
         self.collision = scene.add_line_segments("/collision/box", empty_segs, COLLISION_RGB, thickness=6.0,
                                                  thickness_units="screen", visible=False)
         self.collision_box: Box3D | None = None  # the box drawn, at the step of the first collision
+        self.selected = scene.add_line_segments("/boxes/selected", empty_segs, SELECTED_RGB, thickness=5.0,
+                                                thickness_units="screen", visible=False)
 
     def show_frame(self, view: FrameView, s: LayerSettings, detections: list[Box3D] | None = None) -> None:
         f = view.frame
@@ -249,6 +276,12 @@ class SceneLayers:
         self.map_lane_dividers.visible = on and s.map_dividers and len(meshes.lane_dividers_xy) > 0
         self.map_road_dividers.visible = on and s.map_dividers and len(meshes.road_dividers_xy) > 0
 
+    def show_selected(self, box: Box3D | None) -> None:
+        """A thick wireframe around the box whose facts the Selected box section shows."""
+        if box is not None:
+            self.selected.points = box_segments([box])[0]
+        self.selected.visible = box is not None
+
     def show_collision(self, box: Box3D | None) -> None:
         """A thick red wireframe of the object the shown run first collides with, where it is then."""
         self.collision_box = box
@@ -257,16 +290,27 @@ class SceneLayers:
         self.collision.visible = box is not None
 
     def show_detections(self, boxes: list[Box3D], s: LayerSettings) -> None:
-        segs, _ = box_segments(shown_boxes(boxes, max_distance_m=s.box_range_m))
+        self.shown_detections = shown_boxes(boxes, max_distance_m=s.box_range_m) if s.detections else []
+        segs, _ = box_segments(self.shown_detections)
         self.detections.points = dashed(segs, *DETECTION_DASH_M)
         self.detections.visible = s.detections and len(segs) > 0
 
-    def show_runs(self, pred_xy: np.ndarray | None, compare_xy: np.ndarray | None, s: LayerSettings,
+    @property
+    def comparison(self) -> TrajectoryLayer:
+        """The first comparison slot (the one a single comparison uses)."""
+        return self.comparisons[0]
+
+    def show_runs(self, pred_xy: np.ndarray | None, compared_xy: list[np.ndarray | None] | None, s: LayerSettings,
                   samples_xy: list[np.ndarray] = ()) -> None:
-        """The prediction (bold, with corridor), the comparison, and self-consistency samples (faint)."""
-        for layer, xy in ((self.prediction, pred_xy), (self.comparison, compare_xy)):
+        """The prediction (bold, with corridor), the compared runs (one per slot, None: none in that slot),
+        and self-consistency samples (faint)."""
+        compared_xy = list(compared_xy or [])[:len(self.comparisons)]
+        compared_xy += [None] * (len(self.comparisons) - len(compared_xy))
+        # time labels for one comparison only: several stack "1 s" labels on top of each other
+        single = sum(xy is not None for xy in compared_xy) <= 1
+        for layer, xy in ((self.prediction, pred_xy), *zip(self.comparisons, compared_xy)):
             layer.update(np.zeros((0, 2)) if xy is None else xy, s.prediction and xy is not None,
-                         s.corridor, s.time_labels)
+                         s.corridor, s.time_labels and (layer is self.prediction or single))
         segs = [np.stack([p[:-1], p[1:]], axis=1) for p in
                 (np.column_stack([path_with_origin(xy), np.full(len(xy) + 1, TRAJECTORY_Z_M)]) for xy in samples_xy
                  if len(xy))]
@@ -275,8 +319,8 @@ class SceneLayers:
         self._place_time_labels()
 
     def _place_time_labels(self) -> None:
-        """Time labels of the prediction, the comparison, then the ground truth, thinned together."""
-        layers = (self.prediction, self.comparison, self.gt_future)
+        """Time labels of the prediction, the comparisons, then the ground truth, thinned together."""
+        layers = (self.prediction, *self.comparisons, self.gt_future)
         spots = [(label, xy) for layer in layers for label, xy in zip(layer.labels, layer.label_spots)]
         shown = [(label, xy) for label, xy in spots if xy is not None]
         keep = thin_labels([xy for _, xy in shown])

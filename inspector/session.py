@@ -9,6 +9,7 @@ and one drawing thread per session renders it.
 """
 from __future__ import annotations
 
+import dataclasses
 import threading
 import traceback
 
@@ -18,6 +19,7 @@ import viser
 from openemma.evaluation.records import Experiment, RunKey
 from openemma.evaluation.results_file import read_records
 from openemma.planner.settings import RunSettings
+from openemma.render.drawing import COMPARE_LETTERS, COMPARE_PALETTE
 
 from .controllers.detection import LatestDetection
 from .controllers.planning import Planning, RunJob
@@ -25,20 +27,25 @@ from .controllers.play import PlayChain
 from .controllers.recording import Recording
 from .controllers.scene_run import SceneRun
 from .frames import FrameView
-from .layers import LayerSettings, SceneLayers
+from .layers import LayerSettings, SceneLayers, pick_box
 from .layout import AdaptiveCameraColumn
+from .layouts import Layout, LayoutError, LayoutPanel
 from .messages import describe_failure, toast_text
 from .panels.backbone_panel import BackbonePanel
+from .panels.box_info import HINT as BOX_HINT
+from .panels.box_info import BoxInfoPanel, box_text, matched_gt
+from .panels.cameras_panel import CamerasPanel
 from .panels.image_panel import ImagePanel
 from .panels.imported_panel import ImportedPanel
 from .panels.inputs_panel import InputsPanel
-from .panels.layers_panel import LayersPanel
+from .panels.layers_panel import VISIBILITY_CHOICES, LayersPanel
 from .panels.messages_panel import MessagesPanel
+from .panels.notes_panel import NotesPanel
 from .panels.prompt_editor import PromptLab
 from .panels.prompt_panel import PromptPanel, Stage1Editor
 from .panels.record_panel import RecordPanel
 from .panels.results_file_panel import ResultsFilePanel
-from .panels.results_panel import ResultsPanel
+from .panels.results_panel import Compared, ResultsPanel
 from .panels.runs_panel import RunsPanel
 from .panels.scene_panel import KeyframeStrip, ScenePanel
 from .panels.timeline import TimelinePanel
@@ -62,8 +69,11 @@ class Session:
         self.settings = LayerSettings()
         self.view: FrameView | None = None
         self.shown: Run | None = None  # the run drawn in blue
-        self.compare: Run | None = None  # the run drawn in magenta
-        self._compare_experiment: Experiment | None = None  # the compare run's, followed from keyframe to keyframe
+        # The compared variants, in slot order (each slot has its colour of COMPARE_PALETTE): each one's
+        # experiment, followed from keyframe to keyframe, and the run picked for it. Replaced, never
+        # changed in place, as the drawing thread reads it.
+        self._compared: list[tuple[Experiment, Run]] = []
+        self.compared: list[Run | None] = []  # each slot's run on the shown keyframe (None: none there)
         self.detected = None  # FrameDetections of the shown keyframe, once the detector is done
         self._pending_run: Run | None = None  # a stored run to show once its keyframe is drawn
         self.own_runs = RunStore()  # results files this tab opened or uploaded: seen by this tab alone
@@ -87,6 +97,9 @@ class Session:
         camera = gui.add_panel()
         with camera.add_tab("Front camera", icon=viser.Icon.CAMERA):
             self.image_panel = ImagePanel(gui, self.redraw)
+        with camera.add_tab("Six cameras", icon=viser.Icon.CAMERA_PLUS):
+            self.cameras_panel = CamerasPanel(gui, app.dataset, lambda: (self.settings.box_min_visibility_pct,
+                                                                         self.settings.box_range_m))
         camera.dock_left()
         self.camera_column = AdaptiveCameraColumn(client, camera)
         reasoning = gui.add_panel()
@@ -124,6 +137,12 @@ class Session:
                 self.scene_panel = ScenePanel(gui, app.scenes, self.scene_run_button)
             with gui.add_folder("Layers"):
                 self.layers_panel = LayersPanel(gui, self.settings, self.redraw, self.set_view)
+            with gui.add_folder("Selected box"):
+                self.box_info = BoxInfoPanel(gui)
+            with gui.add_folder("Notes and bookmarks", expand_by_default=False):
+                self.notes_panel = NotesPanel(gui, app.notes, lambda scene, i: self.timeline.set_position(scene, i))
+            with gui.add_folder("Layouts", expand_by_default=False):
+                self.layout_panel = LayoutPanel(gui, app.layouts, self.save_layout, self.open_layout_named)
         with tabs.add_tab("Model", icon=viser.Icon.CPU):
             self.backbone_panel = BackbonePanel(gui, app.backbones, app.offers, client.client_id, self.notify)
             self.backbone_panel.temperature.on_update(lambda _: self.settings_changed())
@@ -135,8 +154,8 @@ class Session:
             with gui.add_folder("Stage-1 text for 'Run stage 2 only'", expand_by_default=False):
                 self.stage1_editor = Stage1Editor(gui)
         with tabs.add_tab("Runs", icon=viser.Icon.HISTORY):
-            self.runs_panel = RunsPanel(gui, self.pick_run, self.pick_compare, self.prompt_lab.run_label,
-                                        self.prompt_lab.show_run)
+            self.runs_panel = RunsPanel(gui, self.pick_run, self.add_compare, self.prompt_lab.run_label,
+                                        self.prompt_lab.show_run, self.remove_compare)
             with gui.add_folder("Results file (openemma-eval)"):
                 self.results_file = ResultsFilePanel(gui, app.offers, self.open_results_path,
                                                      self.open_results_upload, self.jump_to_run)
@@ -144,6 +163,7 @@ class Session:
         with tabs.add_tab("Record", icon=viser.Icon.MOVIE):
             self.record_panel = RecordPanel(gui, self.recording.start, app.cache_dir / "recordings")
             self.record_panel.cancel.on_click(lambda _: self.recording.cancel())
+        client.scene.on_click()(lambda event: self.select_box(event.ray_origin, event.ray_direction))
         self._backbone_seen = app.backbones.current
         app.backbones.on_change(self._backbone_changed)
 
@@ -151,7 +171,10 @@ class Session:
             self._list_results(opened)
         self.set_view("Chase")
         threading.Thread(target=self._draw_loop, daemon=True, name=f"draw-{client.client_id}").start()
-        self.request_keyframe(self.timeline.scene_name, 0)
+        if app.start_layout is not None:  # --layout: not keyframe 0 first, which would take the layout's run
+            self.open_layout(app.start_layout)
+        else:
+            self.request_keyframe(self.timeline.scene_name, 0)
 
     # --- camera ------------------------------------------------------------------------------------
     def set_view(self, name: str) -> None:
@@ -163,6 +186,106 @@ class Session:
             cam.look_at = v["look_at"]
         self.layers.frustum_allowed = name != "Front"
         self.redraw()
+
+    def keyframe_changed(self, view: FrameView) -> None:
+        """What follows the keyframe, not its runs: its note and bookmark; no box selected."""
+        self.notes_panel.show_keyframe(view.frame.sample_token, view.frame.scene_name, view.frame.index_in_scene)
+        self.box_info.show(BOX_HINT)
+        self.layers.show_selected(None)
+        self.cameras_panel.show(view)
+
+    # --- layouts -------------------------------------------------------------------------------------
+    def current_layout(self) -> Layout:
+        """What this tab shows, as a layout: keyframe, camera, layers, the shown and compared variants."""
+        cam = self.client.camera
+        view = self.view
+        scene, index = (view.frame.scene_name, view.frame.index_in_scene) if view is not None \
+            else (self.timeline.scene_name, self.timeline.index)
+        return Layout(scene, index, {"position": [float(v) for v in cam.position],
+                                     "look_at": [float(v) for v in cam.look_at],
+                                     "up": [float(v) for v in cam.up_direction]},
+                      dataclasses.asdict(self.settings),
+                      self.shown.record.experiment.fields() if self.shown is not None else None,
+                      [exp.fields() for exp, _ in self._compared])
+
+    def save_layout(self, name: str) -> None:
+        try:
+            path = self.app.layouts.save(name, self.current_layout())
+        except LayoutError as exc:
+            self.notify("Could not save layout", str(exc), True)
+            return
+        except OSError as exc:
+            self.notify("Could not save layout", describe_failure(exc), True)
+            return
+        self.layout_panel.list(select=path.stem)
+        self.notify("Layout saved", f"Saved as {path.stem}: Open layout, or --layout {path.stem} at start, shows "
+                    "this scene, keyframe, view, layers and variants again.", False)
+
+    def open_layout_named(self, name: str) -> None:
+        try:
+            self.open_layout(self.app.layouts.load(name))
+        except LayoutError as exc:
+            self.notify("Could not open layout", str(exc), True)
+
+    def open_layout(self, layout: Layout) -> None:
+        """Restore a layout; a variant without a run on its keyframe here is said, not shown."""
+        if layout.scene_name not in self.timeline.scenes:
+            self.notify("Could not open layout", f"This dataset has no scene {layout.scene_name}.", True)
+            return
+        tokens = self.app.dataset.sample_tokens(layout.scene_name)
+        token = tokens[min(max(layout.index_in_scene, 0), len(tokens) - 1)]
+        restored = layout.layer_settings()
+        panel = self.layers_panel
+        for name, box in panel.toggles.items():
+            box.value = getattr(restored, name)
+        panel.color_mode.value = restored.color_mode
+        panel.point_size.value = restored.point_size_m
+        panel.min_visibility.value = next((k for k, v in VISIBILITY_CHOICES.items()
+                                           if v == restored.box_min_visibility_pct), panel.min_visibility.value)
+        panel.box_range.value = restored.box_range_m
+        missing = []
+        self.pick_compare(None)
+        for fields_ in layout.compared:
+            run = self.lookup(RunKey(token, Experiment.of_json(fields_)))
+            if run is None:
+                missing.append(fields_)
+            else:
+                self.add_compare(run)
+        shown = self.lookup(RunKey(token, Experiment.of_json(layout.shown))) if layout.shown else None
+        if layout.shown and shown is None:
+            missing.append(layout.shown)
+        self._pending_run = shown
+        cam = layout.camera
+        with self.client.atomic():
+            self.client.camera.up_direction = cam["up"]
+            self.client.camera.position = cam["position"]
+            self.client.camera.look_at = cam["look_at"]
+        self.timeline.set_position(layout.scene_name, layout.index_in_scene)
+        if missing:
+            names = "; ".join(f"{f['backbone']} · {f['method']} · {f['prompt_hash'][:6]}" for f in missing)
+            self.notify("Layout opened without some runs", f"This server has no run of {names} on that keyframe: "
+                        "run them again to see them.", False)
+
+    # --- box picking ---------------------------------------------------------------------------------
+    def select_box(self, ray_origin, ray_direction) -> None:
+        """Show what the box under a click is: the nearest shown box (ground truth or detection) the ray enters."""
+        view, det = self.view, self.detected
+        if view is None:
+            return
+        gt = self.layers.shown_gt_boxes if self.settings.gt_boxes else []
+        found = self.layers.shown_detections if det is not None else []
+        boxes = gt + found
+        i = pick_box(boxes, ray_origin, ray_direction)
+        if i is None:
+            return
+        where = f"{view.frame.scene_name} · keyframe {view.frame.index_in_scene}. "
+        self.layers.show_selected(boxes[i])
+        if i < len(gt):
+            self.box_info.show(where + box_text(boxes[i], detected=False))
+            return
+        all_found = det.boxes
+        index = next(k for k, b in enumerate(all_found) if b is boxes[i])
+        self.box_info.show(where + box_text(boxes[i], True, matched_gt(all_found, index, view.frame)))
 
     # --- keyframes -----------------------------------------------------------------------------------
     def request_keyframe(self, scene_name: str, index: int) -> None:
@@ -189,10 +312,11 @@ class Session:
         self.app.frames.prefetch(tokens[index + 1:index + 3])
         self.view = view
         self.detected = None
+        self.keyframe_changed(view)
         pending, self._pending_run = self._pending_run, None
         self.shown = pending if pending is not None and pending.record.sample_token == view.frame.sample_token \
             else self._current_run()
-        self.compare = self._compare_for(view.frame.sample_token)
+        self.compared = self._compared_for(view.frame.sample_token)
         self.redraw()
         with self._drawn:
             self._drawn.notify_all()
@@ -237,10 +361,17 @@ class Session:
         """The RunSettings of a run started now: the Inputs panel plus the Model tab's temperature."""
         return self.inputs.run_settings(carried, self.backbone_panel.temperature_value)
 
-    def _compare_for(self, token: str) -> Run | None:
-        if self._compare_experiment is None:
-            return None
-        return self.lookup(RunKey(token, self._compare_experiment))
+    @property
+    def compare(self) -> Run | None:
+        """The first compared run on the shown keyframe (None: nothing compared, or no run of it here)."""
+        compared = self.compared
+        return compared[0] if compared else None
+
+    def _compared_for(self, token: str) -> list[Run | None]:
+        """Each compared variant's run on keyframe `token`: the run picked for it on the keyframe it was
+        picked on, elsewhere the latest run of its experiment."""
+        return [picked if picked.record.sample_token == token else self.lookup(RunKey(token, exp))
+                for exp, picked in self._compared]
 
     def settings_changed(self) -> None:
         """Prompts or method changed: show the cached run of the new identity, if any."""
@@ -270,13 +401,68 @@ class Session:
         self.redraw()
 
     def pick_compare(self, run: Run | None) -> None:
-        self.compare = run
-        self._compare_experiment = run.record.experiment if run is not None else None
+        """Compare with `run` in the first slot, the other slots kept; None: stop comparing."""
+        if run is None:
+            self._set_compared([])
+        else:
+            exp = run.record.experiment
+            self._set_compared([(exp, run)] + [s for s in self._compared[1:] if s[0] != exp])
+
+    def add_compare(self, run: Run | None) -> None:
+        """Add `run` to the comparison (a variant already compared takes the new run in its slot)."""
+        if run is None:
+            return
+        exp = run.record.experiment
+        slots = self._compared
+        if any(e == exp for e, _ in slots):
+            self._set_compared([(e, run if e == exp else picked) for e, picked in slots])
+        elif len(slots) >= len(COMPARE_PALETTE):
+            self.notify("Comparison full", f"At most {len(COMPARE_PALETTE)} runs are compared with the shown one. "
+                        "Remove one in the Runs tab first.", False)
+            self.redraw()  # the dropdown back to (none)
+        else:
+            self._set_compared(slots + [(exp, run)])
+
+    def remove_compare(self, slot: int) -> None:
+        self._set_compared([s for i, s in enumerate(self._compared) if i != slot])
+
+    def _set_compared(self, slots: list[tuple[Experiment, Run]]) -> None:
+        self._compared = slots
+        view = self.view
+        self.compared = self._compared_for(view.frame.sample_token) if view is not None else []
         self.redraw()
+
+    def _compared_shown(self) -> list[Compared]:
+        """The comparison slots as the panels draw them, with the names the Runs tab lists."""
+        out = []
+        for letter, rgb, (_, picked), run in zip(COMPARE_LETTERS, COMPARE_PALETTE, self._compared, self.compared):
+            name = self.runs_panel.label_of(run) if run is not None else \
+                f"no run on this keyframe (the variant of {self.runs_panel.label_of(picked).split(' · ')[0]})"
+            out.append(Compared(letter, rgb, name, run.record if run is not None else None))
+        return out
+
+    def _scene_changes(self, view: FrameView, compared: list[Compared]) -> list[tuple[Compared, list]]:
+        """Per compared slot, the keyframes of the scene with runs of both the shown run's variant and the
+        compared one: (keyframe index, shown L2 3 s, compared L2 3 s)."""
+        if self.shown is None or not compared:
+            return []
+        here, base_exp = view.frame.sample_token, self.shown.record.experiment
+        tokens = self.app.dataset.sample_tokens(view.frame.scene_name)
+        base = [self.shown if t == here else self.lookup(RunKey(t, base_exp)) for t in tokens]
+        out = []
+        for c, (exp, _) in zip(compared, self._compared):
+            rows = []
+            for i, (t, b) in enumerate(zip(tokens, base)):
+                run = None if t == here else self.lookup(RunKey(t, exp))
+                r = c.record if t == here else run.record if run is not None else None
+                if b is not None and r is not None:
+                    rows.append((i, b.record.l2.get("3s"), r.l2.get("3s")))
+            out.append((c, rows))
+        return out
 
     def compare_previous(self) -> None:
         """Compare with the newest run of this keyframe before the shown one; stop comparing if comparing."""
-        if self.compare is not None or self.view is None:
+        if self._compared or self.view is None:
             self.pick_compare(None)
             return
         earlier = [r for r in self.history(self.view.frame.sample_token) if r is not self.shown]
@@ -363,9 +549,9 @@ class Session:
         if view is None:
             return
         rec = self.shown.record if self.shown else None
-        cmp = self.compare.record if self.compare and self.compare is not self.shown else None
+        compared = self._compared_shown()
         pred_xy = np.asarray(rec.trajectory_xy, float).reshape(-1, 2) if rec else None
-        cmp_xy = np.asarray(cmp.trajectory_xy, float).reshape(-1, 2) if cmp else None
+        cmp_xy = [np.asarray(c.record.trajectory_xy, float).reshape(-1, 2) if c.record else None for c in compared]
         job = self.job
         running = job.label if job is not None and job.sample_token == view.frame.sample_token else None
         det = self.detected
@@ -379,12 +565,14 @@ class Session:
             self.layers.show_runs(pred_xy, cmp_xy, self.settings, samples)
             self.layers.show_collision(hit if self.settings.prediction else None)
             self.layers_panel.show_map_available(view.map is not None)
-            self.image_panel.render(view, pred_xy, cmp_xy, samples, boxes, xyxy if boxes else None,
+            self.image_panel.render(view, pred_xy, [(xy, c.rgb, c.letter, c.name) for xy, c in zip(cmp_xy, compared)],
+                                    samples, boxes, xyxy if boxes else None,
                                     [lb.box.category.split(".")[-1] for lb in det.lifted] if boxes else None,
                                     self.settings.box_min_visibility_pct, self.settings.box_range_m, hit)
-            self.results.show(view, rec, cmp, running, det.quality if det is not None else None,
-                              self.app.detector.is_demo)
-            self.runs_panel.set_history(self.history(view.frame.sample_token), self.shown, self.compare)
+            self.results.show(view, rec, compared, running, det.quality if det is not None else None,
+                              self.app.detector.is_demo, self._scene_changes(view, compared))
+            self.runs_panel.set_history(self.history(view.frame.sample_token), self.shown,
+                                        [(c.rgb, c.letter, c.name) for c in compared])
             self.stage1_editor.fill(rec)
             self.show_strip()
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from openemma.evaluation.records import Experiment
+from openemma.paths import write_text_whole
 from openemma.planner import METHODS
 from openemma.planner.settings import RunSettings
 from openemma.prompts import PROMPT_KEYS, PromptError, PromptSet
@@ -163,10 +164,7 @@ class VariantBook:
         return self.folder / variant_file_name(name)
 
     def save(self, variant: Variant) -> Path:
-        path = self.path_of(variant.name)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(variant.dumps(), encoding="utf-8")
-        return path
+        return write_text_whole(self.path_of(variant.name), variant.dumps())
 
     def saved(self) -> dict[str, Path]:
         """Saved variants by name (files that are not variants are left out)."""

@@ -11,7 +11,7 @@ from pathlib import Path
 
 CACHE_ENV = "OPENEMMA_CACHE"
 
-__all__ = ["CACHE_ENV", "cache_root", "dataset_id", "inspector_runs_path"]
+__all__ = ["CACHE_ENV", "cache_root", "dataset_id", "inspector_runs_path", "write_text_whole"]
 
 
 def cache_root() -> Path:
@@ -29,3 +29,14 @@ def dataset_id(dataroot, version: str) -> str:
 def inspector_runs_path(dataroot, version: str, root: Path | None = None) -> Path:
     """The JSONL file where the inspector appends its runs on this dataset (read by the recorder)."""
     return (root or cache_root()) / "inspector" / f"runs-{dataset_id(dataroot, version)}.jsonl"
+
+
+def write_text_whole(path: Path, text: str) -> Path:
+    """Write `text` to `path` so that a reader sees the old file or the new one, never a part: a
+    temporary file beside it, renamed over it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+    return path

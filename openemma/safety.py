@@ -74,13 +74,25 @@ def collision_steps(xy, boxes_by_step, center_ahead_m: float) -> tuple[list[bool
     of that step; and the first collision (the box it overlaps most)."""
     steps, first = [], None
     for i, (ego, boxes) in enumerate(zip(ego_footprints(xy, center_ahead_m), boxes_by_step)):
-        polygons = [box_footprint(b) for b in boxes]
+        near = [boxes[j] for j in within_reach(ego, boxes)]
+        polygons = [box_footprint(b) for b in near]
         hit = np.flatnonzero(shapely.intersects(ego, polygons)) if polygons else np.zeros(0, int)
         steps.append(bool(hit.size))
         if hit.size and first is None:
-            b = boxes[max(hit, key=lambda j: ego.intersection(polygons[j]).area)]
+            b = near[max(hit, key=lambda j: ego.intersection(polygons[j]).area)]
             first = Hit(i + 1, b.token, b.instance_token, b.category)
     return steps, first
+
+
+def within_reach(ego: Polygon, boxes) -> np.ndarray:
+    """Indices of the boxes whose circumcircle meets the footprint's: the only ones that can overlap
+    it. A box is a polygon only if it passes, which keeps a step with 50 boxes around the car cheap."""
+    if not boxes:
+        return np.zeros(0, int)
+    centers = np.array([b.center[:2] for b in boxes], dtype=float)
+    radii = np.hypot(*np.array([b.wlh[:2] for b in boxes], dtype=float).T) / 2
+    c = np.asarray(ego.centroid.coords[0])
+    return np.flatnonzero(np.hypot(*(centers - c).T) <= radii + math.hypot(EGO_LENGTH_M, EGO_WIDTH_M) / 2 + 1e-6)
 
 
 def off_road_steps(xy, drivable, center_ahead_m: float) -> list[bool]:

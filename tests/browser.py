@@ -49,3 +49,28 @@ def text_input(page, label: str):
     """The input of a viser text field. Its <label for=...> names an id that is not in the page
     (viser 1.1), so get_by_label finds nothing; the input sits in the label's row instead."""
     return page.locator(f"xpath=//label[normalize-space()='{label}']/ancestor::div[2]//input")
+
+
+def serve_inspector(**args):
+    """The inspector app on a free port for a module-scoped fixture: `yield from serve_inspector(...)`.
+    `args` are InspectorArgs fields (dataroot, cache_dir, api_server, ...)."""
+    from inspector.app import InspectorArgs, serve
+    server, app = serve(InspectorArgs(port=free_port(), **args))
+    try:
+        yield app
+    finally:
+        server.stop()
+
+
+def open_page(app, browser, width: int = 1700, height: int = 1000, settle_s: float = 1.0):
+    """A new browser tab on `app`, returned with its Session once that session has drawn its first
+    keyframe (and the 3D canvas its first frame)."""
+    before = set(app.sessions)
+    page = browser.new_page(viewport={"width": width, "height": height})
+    page.goto(f"http://127.0.0.1:{app.server.get_port()}")
+    page.get_by_role("button", name="Run", exact=True).wait_for(timeout=60_000)
+    s = wait_until(lambda: next((app.sessions[k] for k in set(app.sessions) - before), None), what="a session")
+    wait_until(lambda: s.view is not None, timeout_s=60, what="the first keyframe")
+    s.client.get_render(64, 64)  # returns once the first 3D frame is drawn
+    time.sleep(settle_s)
+    return page, s

@@ -9,12 +9,11 @@ import numpy as np
 import pytest
 import shapely
 
-from inspector.app import InspectorArgs, serve
 from openemma import safety
 from openemma.data.future_boxes import future_boxes
 from openemma.render.drawing import COLLISION_RGB
 
-from .browser import browser, free_port, wait_until  # noqa: F401  (fixture)
+from .browser import browser, open_page, serve_inspector, wait_until  # noqa: F401  (fixture)
 
 pytest.importorskip("playwright")
 
@@ -27,25 +26,12 @@ MAP_TOGGLES = {"map_drivable": ("Map: drivable area", ("map_drivable",)),
 
 @pytest.fixture(scope="module")
 def app(demo_root, tmp_path_factory):
-    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(),
-                                      cache_dir=tmp_path_factory.mktemp("inspector-cache")))
-    yield app
-    server.stop()
-
-
-def open_page(app, browser):  # noqa: F811  (the fixture imported above)
-    page = browser.new_page(viewport={"width": 1600, "height": 950})
-    page.goto(f"http://127.0.0.1:{app.server.get_port()}")
-    page.get_by_role("button", name="Run", exact=True).wait_for(timeout=60_000)
-    wait_until(lambda: app.sessions and session(app).view is not None, what="the first keyframe")
-    client(app).get_render(64, 64)  # returns once the first 3D frame is drawn
-    time.sleep(2.0)
-    return page
+    yield from serve_inspector(dataroot=demo_root, cache_dir=tmp_path_factory.mktemp("inspector-cache"))
 
 
 @pytest.fixture(scope="module")
 def page(app, browser):  # noqa: F811
-    return open_page(app, browser)
+    return open_page(app, browser, 1600, 950, settle_s=2.0)[0]
 
 
 def session(app):
@@ -146,10 +132,10 @@ def test_a_collision_shows_in_the_results_and_its_object_is_boxed_where_it_is_th
 
 
 def test_the_real_sample_has_no_map_layer_and_says_so(app, browser, real_sample_root, tmp_path):  # noqa: F811
-    server, real = serve(InspectorArgs(dataroot=real_sample_root, port=free_port(), cache_dir=tmp_path))
+    serving = serve_inspector(dataroot=real_sample_root, cache_dir=tmp_path)
+    real = next(serving)
     try:
-        page = open_page(real, browser)
-        s = session(real)
+        page, s = open_page(real, browser, 1600, 950)
         assert s.view.map is None
         assert not any(n.visible for n in (s.layers.map_drivable, s.layers.map_crossings,
                                            s.layers.map_lane_dividers, s.layers.map_road_dividers))
@@ -157,4 +143,4 @@ def test_the_real_sample_has_no_map_layer_and_says_so(app, browser, real_sample_
         page.get_by_text("No map here").wait_for(timeout=30_000)
         page.close()
     finally:
-        server.stop()
+        serving.close()

@@ -9,10 +9,9 @@ import pytest
 from matplotlib.colors import rgb_to_hsv
 from PIL import Image
 
-from inspector.app import InspectorArgs, serve
 from openemma.render.drawing import DETECTION_RGB, GT_RGB, category_rgb
 
-from .browser import browser, free_port, wait_until  # noqa: F401  (fixture)
+from .browser import browser, open_page, serve_inspector, wait_until  # noqa: F401  (fixture)
 
 pytest.importorskip("playwright")
 
@@ -24,21 +23,12 @@ BUSY_KEYFRAME = 4  # scene-0001: parked cars, cones and barriers on both sides
 
 @pytest.fixture(scope="module")
 def app(demo_root, tmp_path_factory):
-    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(),
-                                      cache_dir=tmp_path_factory.mktemp("inspector-cache")))
-    yield app
-    server.stop()
+    yield from serve_inspector(dataroot=demo_root, cache_dir=tmp_path_factory.mktemp("inspector-cache"))
 
 
 @pytest.fixture(scope="module")
 def page(app, browser):  # noqa: F811  (the fixture imported above)
-    page = browser.new_page(viewport={"width": 1700, "height": 1000})
-    page.goto(f"http://127.0.0.1:{app.server.get_port()}")
-    page.get_by_role("button", name="Run", exact=True).wait_for(timeout=60_000)
-    wait_until(lambda: app.sessions, what="a session")
-    client(app).get_render(64, 64)  # returns once the first 3D frame is drawn
-    time.sleep(2.0)
-    return page
+    return open_page(app, browser, 1700, 1000, settle_s=2.0)[0]
 
 
 def session(app):
@@ -93,8 +83,9 @@ def test_detected_boxes_are_dashed_in_a_colour_no_category_uses_with_a_legend(pa
     edge = np.linalg.norm(np.diff(s.layers.gt_boxes.points, axis=1), axis=-1)
     assert dash.max() < edge.max() / 3  # detected edges are cut into dashes, ground-truth edges are whole
     # a legend for boxes, trajectories and the LiDAR colours, beside the 3D view and under the image
-    for legend in (page.get_by_text("CAM_FRONT"), page.get_by_text("LiDAR height:")):
-        for entry in ("ground-truth box", "detected box", "ground truth", "prediction", "comparison"):
+    # (the image legend names each compared run once there is one: none is compared here)
+    for legend, entries in ((page.get_by_text("CAM_FRONT"), ()), (page.get_by_text("LiDAR height:"), ("comparison",))):
+        for entry in ("ground-truth box", "detected box", "ground truth", "prediction", *entries):
             assert legend.filter(has_text=entry).count() == 1, entry
     page.get_by_label("LiDAR colour").click()
     page.get_by_role("option", name="distance").click()

@@ -6,31 +6,17 @@ import time
 
 import pytest
 
-from inspector.app import InspectorArgs, serve
 from inspector.layout import CAMERA_PANEL_MAX_PX, camera_panel_px
 from inspector.messages import TOAST_CHARS, as_sentence, describe_failure, toast_text
 
-from .browser import browser, free_port, text_input, wait_until  # noqa: F401  (fixture)
+from .browser import browser, open_page, serve_inspector, text_input, wait_until  # noqa: F401  (fixture)
 
 pytest.importorskip("playwright")
 
 
 @pytest.fixture(scope="module")
 def app(demo_root, tmp_path_factory):
-    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(),
-                                      cache_dir=tmp_path_factory.mktemp("inspector-cache")))
-    yield app
-    server.stop()
-
-
-def open_page(app, browser, width: int, height: int):
-    before = set(app.sessions)
-    page = browser.new_page(viewport={"width": width, "height": height})
-    page.goto(f"http://127.0.0.1:{app.server.get_port()}")
-    page.get_by_role("button", name="Run", exact=True).wait_for(timeout=60_000)
-    s = wait_until(lambda: next((app.sessions[k] for k in set(app.sessions) - before), None), what="a session")
-    wait_until(lambda: s.view is not None, what="the first keyframe")
-    return page, s
+    yield from serve_inspector(dataroot=demo_root, cache_dir=tmp_path_factory.mktemp("inspector-cache"))
 
 
 def canvas_width(page) -> float:
@@ -71,8 +57,11 @@ def test_a_long_error_shows_its_title_and_its_whole_text_under_messages(app, bro
         toast = page.locator(".mantine-Notification-root", has_text="Could not load Qwen2-VL-7B")
         toast.wait_for(timeout=30_000)
         title = toast.locator(".mantine-Notification-title")
-        assert title.is_visible() and title.evaluate("e => e.getBoundingClientRect().top") >= \
-            toast.evaluate("e => e.getBoundingClientRect().top")
+        # the title inside the toast's box, measured in one frame once the toast has slid in
+        inside = ("e => { const t = e.querySelector('.mantine-Notification-title').getBoundingClientRect(), "
+                  "r = e.getBoundingClientRect(); return t.top >= r.top && t.bottom <= r.bottom; }")
+        assert title.is_visible()
+        wait_until(lambda: toast.evaluate(inside), timeout_s=10, what="the toast's title inside it")
         shown = toast.locator(".mantine-Notification-description").inner_text()
         assert len(shown) < TOAST_CHARS + 60 and shown.endswith("under Messages, below Run.")
         assert toast.locator(".mantine-Notification-description").evaluate("e => e.scrollHeight <= e.clientHeight + 1")

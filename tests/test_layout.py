@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parents[1]
 # but metrics integrates pairs with kinematics to score them.
 ALLOWED = {
     "paths": set(), "categories": set(), "geometry": set(), "kinematics": set(), "metrics": {"kinematics"},
-    "parsing": set(), "prompts": set(), "backbones": set(), "safety": set(),
+    "parsing": set(), "prompts": {"paths"}, "backbones": set(), "safety": set(),
     "data": {"geometry", "paths"},
     "demo": {"categories", "data", "geometry", "paths"},
     "detection": {"categories", "data", "geometry", "paths"},

@@ -8,10 +8,18 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
-from openemma.render.drawing import draw_front_overlays, shown_boxes
+from openemma.render.drawing import (
+    COLLISION_RGB,
+    GT_RGB,
+    PRED_RGB,
+    draw_front_overlays,
+    shown_boxes,
+)
 
 from ..frames import FrameView
-from .layers_panel import boxes_legend, map_legend, trajectories_legend
+from .layers_panel import boxes_legend, map_legend, swatch
+
+LEGEND_NAME_CHARS = 30  # a compared run's name in the legend; the Runs tab shows it whole
 
 
 class ImagePanel:
@@ -28,10 +36,11 @@ class ImagePanel:
                 box.on_update(lambda e, name=name: (self.enabled.__setitem__(name, e.target.value), on_change()))
                 self.toggles[name] = box
 
-    def render(self, view: FrameView, pred_xy=None, compare_xy=None, samples_xy=(), detections=(),
+    def render(self, view: FrameView, pred_xy=None, compared=(), samples_xy=(), detections=(),
                detections_xyxy=None, detection_labels=None, min_visibility_pct: int = 0,
                max_box_distance_m: float = 80.0, collision_box=None) -> None:
-        """Redraw; ground-truth boxes less than `min_visibility_pct` % visible, and boxes farther than
+        """Redraw; `compared` holds the compared runs as (xy or None, rgb, letter, name), each drawn in its
+        colour under its letter and named in the legend; ground-truth boxes less than `min_visibility_pct` % visible, and boxes farther than
         `max_box_distance_m`, stay off the image (the Layers panel's box filters); `collision_box`, the
         object the shown run first hits, in red where it is then."""
         on = self.enabled
@@ -42,7 +51,7 @@ class ImagePanel:
             image, view.K_image, f.T_cam_ego,
             gt_future_xy=view.motion.future_xy if on["GT"] else None,
             pred_xy=pred_xy if on["Prediction"] else None,
-            compare_xy=compare_xy if on["Prediction"] else None,
+            compared=[(xy, rgb, letter) for xy, rgb, letter, _ in compared] if on["Prediction"] else (),
             samples_xy=samples_xy if on["Prediction"] else (),
             gt_boxes=gt_boxes if on["GT boxes"] else (),
             detections=detections if on["Detections"] else (),
@@ -56,5 +65,16 @@ class ImagePanel:
                  f"visible within {max_box_distance_m:.0f} m" + ("" if on["GT boxes"] else " (off under Overlays)"))
         self.caption.content = (
             f"<div style='font-size:0.8em;line-height:1.5'>CAM_FRONT · {html.escape(f.scene_name)} · keyframe "
-            f"{f.index_in_scene} · {shown}.<br>{trajectories_legend(past=False)}{boxes_legend()}"
+            f"{f.index_in_scene} · {shown}.<br>{trajectories_html(compared)}{boxes_legend()}"
             f"{'<br>' + map_legend() if on['Map'] and view.map is not None else ''}{note}</div>")
+
+
+def trajectories_html(compared) -> str:
+    """The legend of the corridors on the image: ground truth, the shown run, each compared run by letter
+    and name (one without a run on this keyframe says so), and the object hit."""
+    entries = [(GT_RGB, "ground truth"), (PRED_RGB, "prediction")]
+    for xy, rgb, letter, name in compared:
+        short = name if len(name) <= LEGEND_NAME_CHARS else name[:LEGEND_NAME_CHARS - 1] + "…"
+        entries.append((rgb, f"{letter} {short}" + ("" if xy is not None else " (no run here)")))
+    entries.append((COLLISION_RGB, "object hit"))
+    return "".join(f"<span style='white-space:nowrap'>{swatch(rgb)}{html.escape(name)}</span>" for rgb, name in entries)

@@ -6,6 +6,8 @@ run and a run read from a results file look the same.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import viser
 from viser import uplot
@@ -14,6 +16,7 @@ from openemma.evaluation.records import RunRecord
 from openemma.metrics import finite, format_m
 from openemma.planner import METHOD_SPECS, past_steps
 from openemma.render.composition import safety_text
+from openemma.render.drawing import COMPARE_LETTERS, COMPARE_PALETTE, PRED_RGB
 
 from ..untrusted import as_html, as_markdown
 
@@ -23,6 +26,31 @@ STATUS_STYLE = {"complete": ("#1a7f37", "parsed: 10 of 10 pairs"), "partial": ("
                 "none": ("#c62828", "no answer found"), "invalid": ("#c62828", "invalid values")}
 DT_S = 0.5
 X_SCALE = {"x": uplot.Scale(time=False, auto=False, range=(-5.0, 5.0))}
+SIDE_BY_SIDE_CHARS = 400  # of each stage's text in the side-by-side table; the whole text is in a folder below
+SCENE_CHANGES_SHOWN = 5  # keyframes listed each way
+
+
+def css(rgb) -> str:
+    """'#1e8cff' for (30, 140, 255)."""
+    r, g, b = rgb
+    return f"#{r:02x}{g:02x}{b:02x}"
+
+
+PRED_CSS = css(PRED_RGB)
+
+
+@dataclass(frozen=True)
+class Compared:
+    """A run compared with the shown one on this keyframe: its slot's letter and colour, a name, and its
+    record (None: its variant has no run on this keyframe)."""
+    letter: str
+    rgb: tuple[int, int, int]
+    name: str
+    record: RunRecord | None
+
+    @property
+    def title(self) -> str:
+        return f"{self.letter} · {self.name}"
 
 
 # uPlot's y axis is 50 px whatever its labels say, with no padding at the panel's edges: "-0.025" loses its
@@ -67,20 +95,22 @@ def y_range(series, pad: float) -> tuple[float, float]:
 
 
 def metrics_html(runs: list[tuple[str, str, RunRecord | None]]) -> str:
-    """A table of L2 (both conventions) and failure flags for one or two (name, colour, record)."""
+    """A table of L2 and failure flags for each (name, colour, record): both conventions for one or two
+    runs, beyond that the first run's UniAD row only, so that six runs stay readable."""
     rows = []
-    for name, colour, rec in runs:
+    for i, (name, colour, rec) in enumerate(runs):
         if rec is None:
             continue
         status_colour, status_text = STATUS_STYLE.get(rec.status, ("#555", str(rec.status)))
-        for conv, key in (("ST-P3", "stp3"), ("UniAD", "uniad")):
+        convs = (("ST-P3", "stp3"), ("UniAD", "uniad"))[:2 if i == 0 or len(runs) <= 2 else 1]
+        for conv, key in convs:
             l2 = rec.l2_in(key)
             failed = l2.get("failed") if finite(l2.get("1s")) is not None else None
             rows.append(
                 f"<tr><td style='color:{colour}'>■ {as_html(name)}</td><td>{conv}</td>"
                 + "".join(f"<td>{format_m(l2.get(h))}</td>" for h in ("1s", "2s", "3s", "avg"))
                 + f"<td>{'<b style=color:#c62828>FAILED</b>' if failed else 'ok' if failed is not None else '–'}</td>"
-                + (f"<td rowspan=2 style='color:{status_colour}'>{as_html(status_text)}"
+                + (f"<td rowspan={len(convs)} style='color:{status_colour}'>{as_html(status_text)}"
                    f"{f' · {rec.retries} retries' if rec.retries else ''}</td>" if conv == "ST-P3" else "")
                 + "</tr>")
     if not rows:
@@ -141,6 +171,108 @@ def detection_html(q: dict | None, demo_weights: bool = False) -> str:
             f"{f(q['mean_orientation_error_rad'], '{:.2f} rad')}{flip}{demo}</div>")
 
 
+def failure_text(rec: RunRecord) -> str:
+    """'FAILED' (more than 10 m off at 1 s, ST-P3), 'ok', or '–' when nothing was scored."""
+    l2 = rec.l2_in("stp3")
+    if finite(l2.get("1s")) is None:
+        return "–"
+    return "FAILED" if l2.get("failed") else "ok"
+
+
+def differences_html(rec: RunRecord | None, compared: list[Compared]) -> str:
+    """Each compared run against the shown one: ΔL2 at 1, 2 and 3 s (ST-P3, negative: closer to the
+    ground truth than the shown run), its failure flag and parse status."""
+    if not compared:
+        return ""
+    if rec is None:
+        return ("<div style='font-size:0.8em'><i>No run is shown on this keyframe, so there is nothing to "
+                "take differences to: press Run, or pick a run under Show run.</i></div>")
+    rows = [f"<tr><td style='color:{PRED_CSS}'>■ shown</td>"
+            + "".join(f"<td>{format_m(rec.l2.get(h))}</td>" for h in ("1s", "2s", "3s"))
+            + f"<td>{failure_text(rec)}</td><td>{as_html(rec.status)}</td></tr>"]
+    for c in compared:
+        head = f"<td style='color:{css(c.rgb)}'>■ {as_html(c.letter)}</td>"
+        if c.record is None:
+            rows.append(f"<tr>{head}<td colspan=5><i>no run on this keyframe</i></td></tr>")
+            continue
+        cells = []
+        for h in ("1s", "2s", "3s"):
+            a, b = finite(rec.l2.get(h)), finite(c.record.l2.get(h))
+            d = None if a is None or b is None else b - a
+            colour = "" if d is None or abs(d) < 0.005 else " style='color:#1a7f37'" if d < 0 else \
+                " style='color:#c62828'"
+            cells.append(f"<td{colour}>{format_m(d, signed=True)}</td>")
+        rows.append(f"<tr>{head}{''.join(cells)}<td>{failure_text(c.record)}</td>"
+                    f"<td>{as_html(c.record.status)}</td></tr>")
+    head = "<tr><th></th><th>ΔL2 1 s</th><th>Δ 2 s</th><th>Δ 3 s</th><th>&gt;10 m @1 s</th><th>parse</th></tr>"
+    names = "".join(f"<div><span style='color:{css(c.rgb)}'>■ {as_html(c.letter)}</span> {as_html(c.name)}</div>"
+                    for c in compared)
+    return (f"<div style='font-size:0.8em'>{names}<b>Differences to the shown run</b> (ST-P3, m; negative: "
+            f"closer to the ground truth)</div><table style='font-size:0.8em;width:100%'>{head}{''.join(rows)}</table>")
+
+
+def scene_changes_html(scene: list[tuple[Compared, list[tuple[int, float | None, float | None]]]]) -> str:
+    """Over the scene, per compared variant: on which keyframes its L2 at 3 s is lower (better) or higher
+    (worse) than the shown run's variant, the largest differences first. `scene` holds, per slot, the
+    keyframes where both variants have a run: (keyframe index, shown L2 3 s, compared L2 3 s)."""
+    blocks = []
+    for c, rows in scene:
+        diffs = [(i, b - a) for i, a, b in rows if finite(a) is not None and finite(b) is not None]
+        name = f"<span style='color:{css(c.rgb)}'>■ {as_html(c.letter)}</span>"
+        if not diffs:
+            blocks.append(f"<div>{name}: no keyframe of this scene has runs of both variants.</div>")
+            continue
+        better = sorted((d for d in diffs if d[1] < -0.005), key=lambda d: d[1])
+        worse = sorted((d for d in diffs if d[1] > 0.005), key=lambda d: -d[1])
+
+        def listed(items):
+            return ", ".join(f"{i} ({format_m(d, signed=True)})" for i, d in items[:SCENE_CHANGES_SHOWN]) or "none"
+        blocks.append(f"<div>{name} on {len(diffs)} keyframes: better on {len(better)}, worse on {len(worse)}."
+                      f"<br>&nbsp;&nbsp;better: {listed(better)}<br>&nbsp;&nbsp;worse: {listed(worse)}</div>")
+    if not blocks:
+        return ""
+    return ("<div style='font-size:0.8em'><b>Over the scene</b> (L2 at 3 s against the shown run's variant; "
+            f"keyframe (Δ m), largest first)</div><div style='font-size:0.8em'>{''.join(blocks)}</div>")
+
+
+def table_cell(text: str) -> str:
+    """Model text as one cell of a markdown table: escaped, cut to SIDE_BY_SIDE_CHARS, lines as <br>."""
+    text = text.strip()
+    cut = text[:SIDE_BY_SIDE_CHARS] + (" …" if len(text) > SIDE_BY_SIDE_CHARS else "")
+    return as_markdown(cut).replace("|", "\\|").replace("\n", "<br>")
+
+
+def reasoning_markdown(runs: list[tuple[str, RunRecord | None]]) -> str:
+    """Each stage's output side by side, one column per (column head, record), stages in pipeline order;
+    the heads are HTML (a coloured letter: the names are listed under Comparison)."""
+    keys = [k for k in STAGE_TITLES if any(r is not None and k in r.stages for _, r in runs)]
+    if not keys:
+        return "_No stage texts in these runs._"
+    head = "| stage | " + " | ".join(title for title, _ in runs) + " |"
+    lines = [head, "|" + "---|" * (len(runs) + 1)]
+    for k in keys:
+        cells = []
+        for _, r in runs:
+            st = r.stages.get(k) if r is not None else None
+            cells.append("–" if st is None else table_cell(st.output) if st.output else "_(empty)_")
+        lines.append(f"| **{STAGE_TITLES[k]}** | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def full_texts_markdown(compared: list[Compared]) -> str:
+    """The compared runs' whole stage texts (the side-by-side table cuts them)."""
+    parts = []
+    for c in compared:
+        if c.record is None:
+            continue
+        parts.append(f"#### {as_markdown(c.title)}")
+        for k, title in STAGE_TITLES.items():
+            st = c.record.stages.get(k)
+            if st is not None:
+                parts.append(f"**{title}**\n\n{as_markdown(st.output) if st.output else '_(empty)_'}")
+    return "\n\n".join(parts) or "–"
+
+
 def pairs_markdown(rec: RunRecord) -> str:
     pairs, gt_v, gt_k = rec.pairs, rec.gt_future_speed_mps, rec.gt_future_curvature_per_m
     if not pairs:
@@ -153,8 +285,10 @@ def pairs_markdown(rec: RunRecord) -> str:
     return "\n".join(lines)
 
 
-def plot_series(rec: RunRecord | None, motion_past_v, motion_past_k, gt_v, gt_k, compare: RunRecord | None):
-    """uPlot data over t = -5 .. 5 s: history, ground truth, prediction, comparison (NaN = no value)."""
+def plot_series(rec: RunRecord | None, motion_past_v, motion_past_k, gt_v, gt_k,
+                compared: list[RunRecord | None] = ()):
+    """uPlot data over t = -5 .. 5 s: history, ground truth, prediction, then one series per comparison
+    slot, cmp0 .. cmp4 (NaN = no value)."""
     t = np.arange(-10, 11) * DT_S
     n_past = len(motion_past_v)
 
@@ -166,7 +300,8 @@ def plot_series(rec: RunRecord | None, motion_past_v, motion_past_k, gt_v, gt_k,
 
     hist_v, hist_k = place(motion_past_v, 10 - n_past + 1), place(motion_past_k, 10 - n_past + 1)
     out = {"t": t, "hist_v": hist_v, "hist_k": hist_k, "gt_v": place(gt_v, 11), "gt_k": place(gt_k, 11)}
-    for name, r in (("pred", rec), ("cmp", compare)):
+    slots = list(compared) + [None] * (len(COMPARE_PALETTE) - len(compared))
+    for name, r in (("pred", rec), *((f"cmp{i}", c) for i, c in enumerate(slots))):
         pairs = np.asarray(r.pairs if r is not None else [], float).reshape(-1, 2)
         out[f"{name}_v"], out[f"{name}_k"] = place(pairs[:, 0], 11), place(pairs[:, 1], 11)
     return out
@@ -188,6 +323,17 @@ class ResultsPanel:
                 self.stage_md[key] = gui.add_markdown("–")
         with gui.add_folder("Parsed pairs", expand_by_default=False):
             self.pairs = gui.add_markdown("–")
+        # the comparison: hidden until runs are compared
+        self.comparison = gui.add_folder("Comparison", visible=False)
+        with self.comparison:
+            self.differences = gui.add_html("")
+            self.scene_changes = gui.add_html("")
+        self.side_by_side = gui.add_folder("Reasoning side by side", visible=False)
+        with self.side_by_side:
+            self.side_by_side_md = gui.add_markdown("–")
+        self.full_texts = gui.add_folder("Compared runs' full texts", expand_by_default=False, visible=False)
+        with self.full_texts:
+            self.full_texts_md = gui.add_markdown("–")
 
     def _plot(self, title: str) -> viser.GuiUplotHandle:
         t = np.arange(-10, 11) * DT_S
@@ -195,26 +341,41 @@ class ResultsPanel:
         series = (uplot.Series(label="t (s)"),
                   uplot.Series(label="history", stroke="#8c8c8c", width=2),
                   uplot.Series(label="ground truth", stroke="#28c85a", width=2),
-                  uplot.Series(label="prediction", stroke="#1e8cff", width=2),
-                  uplot.Series(label="comparison", stroke="#eb3cc8", width=2, dash=(6, 4)))
-        return self.gui.add_uplot((t, empty, empty, empty, empty), series, title=title, aspect=1.6,
+                  uplot.Series(label="prediction", stroke=PRED_CSS, width=2),
+                  *(uplot.Series(label=letter, stroke=css(rgb), width=2, dash=(6, 4))
+                    for letter, rgb in zip(COMPARE_LETTERS, COMPARE_PALETTE)))
+        return self.gui.add_uplot((t,) + (empty,) * (len(series) - 1), series, title=title, aspect=1.6,
                                   scales=X_SCALE, padding=PLOT_PADDING,
                                   axes=(uplot.Axis(label="t (s)"), value_axis(-1.0, 1.0)))
 
-    def show(self, view, rec: RunRecord | None, compare: RunRecord | None, running: str | None = None,
-             detection_quality: dict | None = None, demo_weights: bool = False) -> None:
+    def show(self, view, rec: RunRecord | None, compared: list[Compared] = (), running: str | None = None,
+             detection_quality: dict | None = None, demo_weights: bool = False,
+             scene: list[tuple[Compared, list]] = ()) -> None:
+        """Draw the shown run `rec` and the `compared` runs (one per comparison slot, in slot order);
+        `scene` as scene_changes_html takes it."""
+        compared = list(compared or ())
         m = view.motion
         past_v, past_k = past_steps(m)
-        data = plot_series(rec, past_v, past_k, m.future_speed_mps, m.future_curvature_per_m, compare)
+        data = plot_series(rec, past_v, past_k, m.future_speed_mps, m.future_curvature_per_m,
+                           [c.record for c in compared])
         for plot, key, pad in ((self.speed_plot, "v", 0.5), (self.curv_plot, "k", 0.005)):
-            series = (data[f"hist_{key}"], data[f"gt_{key}"], data[f"pred_{key}"], data[f"cmp_{key}"])
+            series = (data[f"hist_{key}"], data[f"gt_{key}"], data[f"pred_{key}"],
+                      *(data[f"cmp{i}_{key}"] for i in range(len(COMPARE_PALETTE))))
             lo, hi = y_range(series, pad)
             plot.data = (data["t"], *series)
             plot.scales = {**X_SCALE, "y": uplot.Scale(auto=False, range=(lo, hi))}
             plot.axes = (plot.axes[0], value_axis(lo, hi))
-        runs = [("prediction", "#1e8cff", rec), ("comparison", "#eb3cc8", compare)]
+        runs = [("prediction", PRED_CSS, rec), *((c.letter, css(c.rgb), c.record) for c in compared)]
         self.metrics.content = metrics_html(runs)
         self.safety.content = safety_html(view, runs)
+        self.comparison.visible = self.side_by_side.visible = self.full_texts.visible = bool(compared)
+        if compared:
+            self.differences.content = differences_html(rec, compared)
+            self.scene_changes.content = scene_changes_html(list(scene))
+            self.side_by_side_md.content = reasoning_markdown(
+                [(f"<span style='color:{PRED_CSS}'>■</span> shown", rec),
+                 *((f"<span style='color:{css(c.rgb)}'>■</span> {as_html(c.letter)}", c.record) for c in compared)])
+            self.full_texts_md.content = full_texts_markdown(compared)
         if running:
             self.header.content = f"<b style='color:#1e8cff'>⏳ {as_html(running)}</b>"
         elif rec is None:

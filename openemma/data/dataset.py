@@ -74,6 +74,9 @@ class Dataset:
         self._scene_by_name = {s["name"]: s for s in index.scenes}
         self._sample_tokens: dict[str, list[str]] = {}
         self._poses = lru_cache(maxsize=64)(self._scene_poses)
+        # each keyframe's box rotations, in the world frame: the future boxes of the 10 keyframes before
+        # it (collision checks) reuse them instead of converting the same quaternions again
+        self._box_rotations = lru_cache(maxsize=256)(self._annotation_rotations)
 
     @cached_property
     def nusc(self):
@@ -168,7 +171,7 @@ class Dataset:
         if lo == hi:
             return []
         center_world = np.array(ix.ann_translation[lo:hi], dtype=float)
-        R_world_box = rotation_matrices(ix.ann_rotation[lo:hi])
+        R_world_box = self._box_rotations(row)
         R_ego_world = T_ego_world[:3, :3]
         center_ego = center_world @ R_ego_world.T + T_ego_world[:3, 3]
         yaw = yaw_of(R_ego_world[None] @ R_world_box)
@@ -183,6 +186,11 @@ class Dataset:
                                num_lidar_pts=int(ix.ann_num_lidar_pts[a]),
                                visibility=ix.visibilities[ix.ann_visibility[a]]))
         return boxes
+
+    def _annotation_rotations(self, row: int) -> np.ndarray:
+        """(n, 3, 3) world rotations of the annotations of sample `row`."""
+        ix = self.index
+        return rotation_matrices(ix.ann_rotation[int(ix.sample_ann_start[row]):int(ix.sample_ann_start[row + 1])])
 
     def history_images(self, sample_token: str, n_images: int) -> list[np.ndarray]:
         """CAM_FRONT images of the up to n_images - 1 keyframes before this one, oldest first

@@ -20,6 +20,8 @@ from typing import Mapping
 
 import yaml
 
+from openemma.paths import write_text_whole
+
 STAGE1_KEYS = ("scene_description", "critical_objects", "driving_intent")
 LIGHTEMMA_KEYS = ("lightemma_scene", "lightemma_intent", "lightemma_waypoints")  # its three chained calls
 PROMPT_KEYS = ("system", *STAGE1_KEYS, "driving_intent_update", "trajectory", "zero_shot", *LIGHTEMMA_KEYS)
@@ -168,10 +170,7 @@ class PromptSet:
         return yaml.dump(data, Dumper=_LiteralDumper, sort_keys=False, allow_unicode=True, width=1000)
 
     def save(self, path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(self.dumps(), encoding="utf-8")
-        return path
+        return write_text_whole(Path(path), self.dumps())
 
     # --- identity ---------------------------------------------------------------------------
     @property

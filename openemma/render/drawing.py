@@ -24,6 +24,10 @@ PAST_RGB: RGB = (190, 190, 190)
 GT_RGB: RGB = (40, 200, 90)
 PRED_RGB: RGB = (30, 140, 255)
 COMPARE_RGB: RGB = (235, 60, 200)
+# Runs compared with the shown one (PRED_RGB), in this order: none near the ground truth's green, the
+# past's grey, the detections' cyan or the collision red, and each lettered B, C, ... where drawn.
+COMPARE_PALETTE: tuple[RGB, ...] = (COMPARE_RGB, (245, 130, 20), (140, 80, 230), (205, 175, 0), (150, 90, 50))
+COMPARE_LETTERS = "BCDEF"
 DETECTION_RGB: RGB = (0, 210, 240)  # far from every category colour (vehicles are orange-red, people blue)
 COLLISION_RGB: RGB = (230, 20, 20)  # the object a run first collides with
 # The map, the same on the 3D view's light ground, the bird's-eye panel's dark one and the image: filled
@@ -178,17 +182,16 @@ def draw_corridor(image: np.ndarray, future_xy_ego: np.ndarray, T_cam_ego: np.nd
     """Draw a path as a translucent ground corridor with its centre line and a dot per step (in place).
 
     `future_xy_ego` are the positions at t = 0.5, 1.0, ... s; the corridor starts at the ego origin.
+    With `alpha` 0 the corridor is not filled (the caller may have filled it, see fill_corridor).
     """
     path = path_with_origin(future_xy_ego)
     if len(path) < 2:
         return image
     K = np.asarray(K, float)
-    overlay = image.copy()
-    for quad in corridor_polygons_ego(path, width_m):
-        poly = _clip_polygon_near(transform_points(T_cam_ego, quad))
-        if len(poly) >= 3:
-            cv2.fillPoly(overlay, [_pixel_int(_to_px(poly, K))], rgb, lineType=cv2.LINE_AA)
-    cv2.addWeighted(overlay, alpha, image, 1 - alpha, 0, dst=image)
+    if alpha > 0:
+        overlay = image.copy()
+        fill_corridor(overlay, future_xy_ego, T_cam_ego, K, rgb, width_m)
+        cv2.addWeighted(overlay, alpha, image, 1 - alpha, 0, dst=image)
     centre = transform_points(T_cam_ego, np.column_stack([path, np.zeros(len(path))]))
     a, b = _clip_segments_near(centre[:-1], centre[1:])
     for p, q in zip(_pixel_int(_to_px(a, K)), _pixel_int(_to_px(b, K))):
@@ -201,6 +204,18 @@ def draw_corridor(image: np.ndarray, future_xy_ego: np.ndarray, T_cam_ego: np.nd
     if label and visible.any():
         last = _pixel_int(_to_px(steps[visible][-1:], K))[0]
         _put(image, label_set, label, (int(last[0]) + 8, int(last[1])), rgb, rank=0)
+    return image
+
+
+def fill_corridor(image: np.ndarray, future_xy_ego: np.ndarray, T_cam_ego: np.ndarray, K: np.ndarray, rgb: RGB,
+                  width_m: float = EGO_WIDTH_M) -> np.ndarray:
+    """Fill a path's vehicle-width ground corridor, opaque (in place): blend a copy to make it translucent."""
+    path = path_with_origin(future_xy_ego)
+    K = np.asarray(K, float)
+    for quad in corridor_polygons_ego(path, width_m) if len(path) >= 2 else ():
+        poly = _clip_polygon_near(transform_points(T_cam_ego, quad))
+        if len(poly) >= 3:
+            cv2.fillPoly(image, [_pixel_int(_to_px(poly, K))], rgb, lineType=cv2.LINE_AA)
     return image
 
 
@@ -282,11 +297,15 @@ def draw_map(image: np.ndarray, frame_map, T_cam_ego: np.ndarray, K: np.ndarray,
 
 
 def draw_front_overlays(image: np.ndarray, K: np.ndarray, T_cam_ego: np.ndarray, *,
-                        gt_future_xy=None, pred_xy=None, compare_xy=None, samples_xy=(),
+                        gt_future_xy=None, pred_xy=None, compare_xy=None, compared=(), samples_xy=(),
                         gt_boxes=(), detections=(), detections_xyxy=None, detection_labels=None,
                         min_visibility_pct: int = 0, max_box_distance_m: float = 80.0, frame_map=None,
                         collision_box=None) -> list[str]:
-    """The paper-figure view: GT and predicted corridors, optional comparison, boxes (in place).
+    """The paper-figure view: GT and predicted corridors, optional comparisons, boxes (in place).
+
+    `compared` are other runs' (xy, rgb, label) drawn under the prediction, `compare_xy` one of them in
+    COMPARE_RGB labelled "B"; with more than one, their corridors are filled together, fainter, in one
+    blend (each blend of the whole image costs as much as the rest of a corridor).
 
     `samples_xy` are extra predictions (e.g. self-consistency samples) drawn faintly; boxes are
     ego-frame Box3D, ground truth kept when at least `min_visibility_pct` % visible; both kinds within
@@ -313,8 +332,16 @@ def draw_front_overlays(image: np.ndarray, K: np.ndarray, T_cam_ego: np.ndarray,
         draw_corridor(image, gt_future_xy, T_cam_ego, K, GT_RGB, label="GT", label_set=labels)
     for xy in samples_xy:
         draw_corridor(image, xy, T_cam_ego, K, PRED_RGB, alpha=0.0, thickness=1, dot_every=100)
-    if compare_xy is not None:
-        draw_corridor(image, compare_xy, T_cam_ego, K, COMPARE_RGB, label="B", label_set=labels)
+    runs = [(xy, rgb, label) for xy, rgb, label in
+            (*compared, *([(compare_xy, COMPARE_RGB, "B")] if compare_xy is not None else [])) if xy is not None]
+    if len(runs) > 1:
+        overlay = image.copy()
+        for xy, rgb, _ in runs:
+            fill_corridor(overlay, xy, T_cam_ego, K, rgb)
+        cv2.addWeighted(overlay, 0.2, image, 0.8, 0, dst=image)
+    for xy, rgb, label in runs:
+        draw_corridor(image, xy, T_cam_ego, K, rgb, alpha=0.35 if len(runs) == 1 else 0.0, label=label,
+                      label_set=labels)
     if pred_xy is not None:
         draw_corridor(image, pred_xy, T_cam_ego, K, PRED_RGB, label="pred", label_set=labels)
     return labels.draw(image)

@@ -1,0 +1,104 @@
+"""Saved layouts: a tab's scene, keyframe, camera, layers and shown and compared variants, under a name.
+
+A layout is <cache>/layouts/NAME.json. The name follows the prompt sets' rule (a plain file name, no
+folders), so a name typed in a page writes nowhere else. viser gives the server no access to the page's
+URL, so a link cannot carry this state: a layout name (and `openemma-inspector --layout NAME`) does.
+Experiments are kept as results lines name them (backbone, method, prompt hash, settings); reopened,
+each shows the run of that experiment on the keyframe where this server has one.
+"""
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import viser
+
+from openemma.evaluation.records import Experiment, RecordError
+from openemma.paths import write_text_whole
+
+from .layers import LayerSettings
+from .panels.prompt_panel import FILE_NAME
+
+
+class LayoutError(ValueError):
+    """A layout name or file that cannot be used; the message is for the page's user."""
+
+
+def layout_file_name(name: str) -> str:
+    """`name` as a .json file name inside the layouts folder; LayoutError for anything else."""
+    name = name.strip()
+    if not FILE_NAME.fullmatch(name):
+        raise LayoutError("Use a plain layout name: letters, digits, spaces, '.', '_' or '-', no folders.")
+    return name if name.lower().endswith(".json") else name + ".json"
+
+
+@dataclass
+class Layout:
+    scene_name: str
+    index_in_scene: int
+    camera: dict  # position, look_at, up: scene coordinates (the keyframe's ego frame), metres
+    layers: dict  # LayerSettings fields
+    shown: dict | None = None  # the shown run's experiment, as Experiment.fields() gives it
+    compared: list[dict] = field(default_factory=list)  # the compared variants' experiments, in slot order
+
+    def layer_settings(self) -> LayerSettings:
+        """The saved layer settings over the defaults (a field this version lacks is ignored)."""
+        known = {f.name for f in fields(LayerSettings)}
+        base = LayerSettings()
+        for name, value in self.layers.items():
+            if name in known and isinstance(value, type(getattr(base, name))):
+                setattr(base, name, value)
+        return base
+
+
+class LayoutFolder:
+    def __init__(self, folder: Path):
+        self.folder = folder
+
+    def names(self) -> list[str]:
+        return sorted(p.stem for p in self.folder.glob("*.json")) if self.folder.is_dir() else []
+
+    def save(self, name: str, layout: Layout) -> Path:
+        return write_text_whole(self.folder / layout_file_name(name), json.dumps(asdict(layout), indent=1))
+
+    def load(self, name: str) -> Layout:
+        path = self.folder / layout_file_name(name)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            layout = Layout(**data)
+            for exp in ([layout.shown] if layout.shown else []) + list(layout.compared):
+                Experiment.of_json(exp)  # each names an experiment, or the file is not a layout
+        except FileNotFoundError:
+            raise LayoutError(f"No layout named {path.stem}.") from None
+        except (OSError, json.JSONDecodeError, TypeError, RecordError) as exc:
+            raise LayoutError(f"Layout {path.stem} cannot be read ({exc}).") from None
+        return layout
+
+
+NO_LAYOUTS = "(none saved)"
+
+
+class LayoutPanel:
+    """Save the tab's layout under a name; open a saved one."""
+
+    def __init__(self, gui: viser.GuiApi, folder: LayoutFolder, save: Callable[[str], None],
+                 open_: Callable[[str], None]):
+        self.folder = folder
+        self.name = gui.add_text("Layout name", "", hint="a plain name: letters, digits, spaces, '.', '_' or '-'")
+        self.save_button = gui.add_button("Save layout", icon=viser.Icon.DEVICE_FLOPPY,
+                                          hint="scene, keyframe, camera, layers, shown and compared variants")
+        self.saved = gui.add_dropdown("Saved layouts", (NO_LAYOUTS,))
+        self.open_button = gui.add_button("Open layout", icon=viser.Icon.FOLDER_OPEN)
+        self.note = gui.add_markdown("<small>A page link cannot carry a layout: start the inspector with "
+                                     "--layout NAME to open every new tab on one.</small>")
+        self.save_button.on_click(lambda _: save(self.name.value))
+        self.open_button.on_click(lambda _: self.saved.value != NO_LAYOUTS and open_(self.saved.value))
+        self.list()
+
+    def list(self, select: str | None = None) -> None:
+        names = self.folder.names()
+        self.saved.options = tuple(names) or (NO_LAYOUTS,)
+        if select in names:
+            self.saved.value = select
