@@ -60,6 +60,10 @@ def test_clicking_a_box_shows_its_class_distance_speed_visibility_and_tokens(app
         s.set_view("Bird's-eye")
         wait_until(lambda: abs(s.client.camera.position[2] - 75.0) < 0.5, what="the bird's-eye camera")
         wait_until(lambda: s.layers.shown_gt_boxes, what="boxes on screen")
+        for button in page.locator(".mantine-Notification-root .mantine-CloseButton-root").all():
+            if button.is_visible():  # a toast over the canvas would take the click
+                button.click()
+        page.wait_for_timeout(1000)  # the camera settled and the toasts gone
         box = isolated_box(s.layers.shown_gt_boxes)
         top = box.center + np.array([0.0, 0.0, box.wlh[2] / 2])
         x, y = canvas_point(page, s.client.camera, top)
