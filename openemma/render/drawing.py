@@ -182,16 +182,14 @@ def draw_corridor(image: np.ndarray, future_xy_ego: np.ndarray, T_cam_ego: np.nd
     """Draw a path as a translucent ground corridor with its centre line and a dot per step (in place).
 
     `future_xy_ego` are the positions at t = 0.5, 1.0, ... s; the corridor starts at the ego origin.
-    With `alpha` 0 the corridor is not filled (the caller may have filled it, see fill_corridor).
+    With `alpha` 0 the corridor is not filled (the caller may have filled it, see blend_polygons).
     """
     path = path_with_origin(future_xy_ego)
     if len(path) < 2:
         return image
     K = np.asarray(K, float)
     if alpha > 0:
-        overlay = image.copy()
-        fill_corridor(overlay, future_xy_ego, T_cam_ego, K, rgb, width_m)
-        cv2.addWeighted(overlay, alpha, image, 1 - alpha, 0, dst=image)
+        blend_polygons(image, [(p, rgb) for p in corridor_polygons_px(future_xy_ego, T_cam_ego, K, width_m)], alpha)
     centre = transform_points(T_cam_ego, np.column_stack([path, np.zeros(len(path))]))
     a, b = _clip_segments_near(centre[:-1], centre[1:])
     for p, q in zip(_pixel_int(_to_px(a, K)), _pixel_int(_to_px(b, K))):
@@ -207,15 +205,36 @@ def draw_corridor(image: np.ndarray, future_xy_ego: np.ndarray, T_cam_ego: np.nd
     return image
 
 
-def fill_corridor(image: np.ndarray, future_xy_ego: np.ndarray, T_cam_ego: np.ndarray, K: np.ndarray, rgb: RGB,
-                  width_m: float = EGO_WIDTH_M) -> np.ndarray:
-    """Fill a path's vehicle-width ground corridor, opaque (in place): blend a copy to make it translucent."""
+def corridor_polygons_px(future_xy_ego: np.ndarray, T_cam_ego: np.ndarray, K: np.ndarray,
+                         width_m: float = EGO_WIDTH_M) -> list[np.ndarray]:
+    """The pixel polygons of a path's vehicle-width ground corridor, clipped at the near plane."""
     path = path_with_origin(future_xy_ego)
     K = np.asarray(K, float)
+    polygons = []
     for quad in corridor_polygons_ego(path, width_m) if len(path) >= 2 else ():
         poly = _clip_polygon_near(transform_points(T_cam_ego, quad))
         if len(poly) >= 3:
-            cv2.fillPoly(image, [_pixel_int(_to_px(poly, K))], rgb, lineType=cv2.LINE_AA)
+            polygons.append(_pixel_int(_to_px(poly, K)))
+    return polygons
+
+
+def blend_polygons(image: np.ndarray, polygons_rgb: list[tuple[np.ndarray, RGB]], alpha: float) -> np.ndarray:
+    """Fill pixel polygons, each in its colour, at opacity `alpha` (in place). Only the rectangle they
+    cover is copied and blended: a corridor covers a part of the image, and a full-image blend per
+    corridor was most of an image redraw."""
+    if not polygons_rgb:
+        return image
+    h, w = image.shape[:2]
+    pts = np.concatenate([p.reshape(-1, 2) for p, _ in polygons_rgb])
+    x0, y0 = np.clip(pts.min(axis=0) - 2, 0, [w, h])
+    x1, y1 = np.clip(pts.max(axis=0) + 3, 0, [w, h])
+    if x1 <= x0 or y1 <= y0:
+        return image
+    roi = image[y0:y1, x0:x1]
+    overlay = roi.copy()
+    for poly, rgb in polygons_rgb:
+        cv2.fillPoly(overlay, [poly.reshape(-1, 2) - [x0, y0]], rgb, lineType=cv2.LINE_AA)
+    image[y0:y1, x0:x1] = cv2.addWeighted(overlay, alpha, roi, 1 - alpha, 0)
     return image
 
 
@@ -335,10 +354,7 @@ def draw_front_overlays(image: np.ndarray, K: np.ndarray, T_cam_ego: np.ndarray,
     runs = [(xy, rgb, label) for xy, rgb, label in
             (*compared, *([(compare_xy, COMPARE_RGB, "B")] if compare_xy is not None else [])) if xy is not None]
     if len(runs) > 1:
-        overlay = image.copy()
-        for xy, rgb, _ in runs:
-            fill_corridor(overlay, xy, T_cam_ego, K, rgb)
-        cv2.addWeighted(overlay, 0.2, image, 0.8, 0, dst=image)
+        blend_polygons(image, [(p, rgb) for xy, rgb, _ in runs for p in corridor_polygons_px(xy, T_cam_ego, K)], 0.2)
     for xy, rgb, label in runs:
         draw_corridor(image, xy, T_cam_ego, K, rgb, alpha=0.35 if len(runs) == 1 else 0.0, label=label,
                       label_set=labels)
