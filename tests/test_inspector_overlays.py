@@ -19,6 +19,8 @@ LABELS_APART_M = 3.0  # two labels closer than this on the ground overlap at the
 CAR_NOSE_M = 3.3  # the ego car's mesh ends 3.23 m ahead of the ego origin: a label nearer sits on the car
 STOPPED_KEYFRAME = 16  # scene-0001: the ego waits behind braking traffic (0.6 m in 5 s)
 BUSY_KEYFRAME = 4  # scene-0001: parked cars, cones and barriers on both sides
+MAP_TOGGLES = (("Map: drivable area", "map_drivable"), ("Map: pedestrian crossings", "map_crossings"),
+               ("Map: lane and road dividers", "map_dividers"))
 
 
 @pytest.fixture(scope="module")
@@ -93,6 +95,8 @@ def test_detected_boxes_are_dashed_in_a_colour_no_category_uses_with_a_legend(pa
     # seen from above without LiDAR: ground-truth boxes in the vehicles' orange family, detected ones cyan
     page.get_by_role("button", name="Bird's-eye").click()
     toggle(page, s, "LiDAR", "lidar", False)
+    for label, name in MAP_TOGGLES:  # the map's yellow road dividers share the vehicles' hues
+        toggle(page, s, label, name, False)
     toggle(page, s, "Detected boxes", "detections", False)
     time.sleep(1.5)
     gt_only = client(app).get_render(600, 900)
@@ -106,6 +110,8 @@ def test_detected_boxes_are_dashed_in_a_colour_no_category_uses_with_a_legend(pa
     assert hue_pixels(detected_only, 170, 200) > 200 and hue_pixels(detected_only, 0, 60) < 20
     toggle(page, s, "Ground-truth boxes", "gt_boxes", True)
     toggle(page, s, "LiDAR", "lidar", True)
+    for label, name in MAP_TOGGLES:
+        toggle(page, s, label, name, True)
     page.get_by_role("button", name="Chase").click()
 
 
