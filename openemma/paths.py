@@ -11,7 +11,7 @@ from pathlib import Path
 
 CACHE_ENV = "OPENEMMA_CACHE"
 
-__all__ = ["CACHE_ENV", "cache_root", "dataset_id", "inspector_runs_path", "write_text_whole"]
+__all__ = ["CACHE_ENV", "cache_root", "dataset_id", "inspector_runs_path", "write_bytes_whole", "write_text_whole"]
 
 
 def cache_root() -> Path:
@@ -31,12 +31,17 @@ def inspector_runs_path(dataroot, version: str, root: Path | None = None) -> Pat
     return (root or cache_root()) / "inspector" / f"runs-{dataset_id(dataroot, version)}.jsonl"
 
 
-def write_text_whole(path: Path, text: str) -> Path:
-    """Write `text` to `path` so that a reader sees the old file or the new one, never a part: a
+def write_bytes_whole(path: Path, data: bytes) -> Path:
+    """Write `data` to `path` so that a reader sees the old file or the new one, never a part: a
     temporary file beside it, renamed over it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
+    tmp.write_bytes(data)
     os.replace(tmp, path)
     return path
+
+
+def write_text_whole(path: Path, text: str) -> Path:
+    """`write_bytes_whole` of UTF-8 text."""
+    return write_bytes_whole(path, text.encode("utf-8"))

@@ -6,12 +6,13 @@ import shutil
 import numpy as np
 import pytest
 from nuscenes.nuscenes import NuScenes
+from pyquaternion import Quaternion
 
 from openemma.data import DatasetError, open_dataset
 from openemma.data import index as table_index
 from openemma.data.ego_motion import ego_motion_at
 from openemma.data.future_boxes import future_boxes
-from openemma.geometry import T_from_pose, invert, rotation_matrices, yaw_of
+from openemma.geometry import T_from_pose, invert, yaw_of
 
 from .dataroots import write_motion_dataroot
 
@@ -42,7 +43,7 @@ def devkit_frame(nusc: NuScenes, token: str, n_sweeps: int) -> dict:
     boxes = []
     if anns:
         center = np.array([a["translation"] for a in anns]) @ R_ego_world.T + T_ego_world[:3, 3]
-        yaw = yaw_of(R_ego_world[None] @ rotation_matrices([a["rotation"] for a in anns]))
+        yaw = yaw_of(R_ego_world[None] @ np.stack([Quaternion(a["rotation"]).rotation_matrix for a in anns]))
         boxes = [(a["token"], a["instance_token"], a["category_name"], a["visibility_token"], a["num_lidar_pts"],
                   c, np.array(a["size"]), y, (R_ego_world @ nusc.box_velocity(a["token"]))[:2])
                  for a, c, y in zip(anns, center, yaw)]
@@ -83,7 +84,7 @@ def assert_index_equals_devkit(root, version):
                 assert (b.token, b.instance_token, b.category, b.visibility, b.num_lidar_pts) == (tok, inst, cat, vis, pts)
                 np.testing.assert_array_equal(b.center, c)
                 np.testing.assert_array_equal(b.wlh, wlh)
-                assert b.yaw == yaw
+                assert b.yaw == pytest.approx(yaw, abs=1e-12)  # the devkit's pyquaternion vs scipy: 1e-15 apart
                 np.testing.assert_array_equal(b.velocity_xy_mps, v)
                 n_velocities += int(np.isfinite(v).all())
             n_boxes += len(f.gt_boxes)

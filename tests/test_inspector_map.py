@@ -119,8 +119,8 @@ def test_a_collision_shows_in_the_results_and_its_object_is_boxed_where_it_is_th
     (box,) = [b for b in future.boxes[step - 1] if b.token == rec.collision["object_token"]]
     drawn = s.layers.collision.points.reshape(-1, 3)
     np.testing.assert_allclose(drawn.mean(axis=0)[:2], box.center[:2], atol=0.01)
-    ego = safety.ego_footprints(rec.trajectory_xy, rec.collision["center_ahead_m"])[step - 1]
-    assert ego.intersects(safety.box_footprint(box))
+    ego = safety.Footprints.of([rec.trajectory_xy], rec.collision["center_ahead_m"]).rectangles.polygons()[step - 1]
+    assert ego.intersects(safety.Obstacles.of_boxes([[box]]).rectangles.polygons()[0])
     # and on the image, in red around the same box
     img = s.image_panel.image.image
     corners_cam = (s.view.frame.T_cam_ego @ np.column_stack([box.corners(), np.ones(8)]).T)[:3].T

@@ -20,20 +20,24 @@ from typing import Annotated, Literal, TypeVar
 import tyro
 
 from openemma.backbones import BACKBONES, BackboneError, load_backbone
-from openemma.evaluation.compare import Baseline, compare_all, load_runs
 from openemma.data import DatasetError, open_dataset
 from openemma.data.maps import MapLayer
-from openemma.evaluation.records import Experiment, RunKey, RunRecord
+from openemma.evaluation.compare import Baseline, compare_all, load_runs
+from openemma.evaluation.records import Experiment, RunKey, RunRecord, plan_record
 from openemma.evaluation.results_file import ERRORS, RESULTS, ErrorsFile, ResultsFile
 from openemma.evaluation.runner import Group, ServerPool, plan_within, run_samples
-from openemma.evaluation.safety_scores import CollisionGeometry, sample_safety
+from openemma.evaluation.safety_scores import CollisionGeometry, group_safety
 from openemma.evaluation.samples import eligible_samples, select_scenes
-from openemma.evaluation.summary import DEFAULT_PRINTED, summary_markdown, unresolved_errors, write_summary
+from openemma.evaluation.summary import (
+    DEFAULT_PRINTED,
+    summary_markdown,
+    unresolved_errors,
+    write_summary,
+)
 from openemma.metrics import ConventionName
 from openemma.planner import METHOD_SPECS, Method, Planner
-from openemma.prompts import PromptError, PromptSet
-from openemma.evaluation.records import plan_record
 from openemma.planner.settings import RunSettings
+from openemma.prompts import PromptError, PromptSet
 
 T = TypeVar("T")
 Flags = Annotated[T, tyro.conf.arg(name="")]  # a command's dataclass as its own flags: --out, not --args.out
@@ -77,7 +81,8 @@ class EvalArgs:
     """API backends: requests in flight (and samples planned at once) per server. Local models run one batch at a
     time."""
     batch_size: int | None = None
-    """Samples batched into one generate per stage (local models; default 8 for transformers, else 1)."""
+    """Samples planned together (one generate per stage for a local model; default 8 for transformers and the
+    kinematic baseline, 1 for API servers, whose samples spread over --concurrency requests instead)."""
     retries: int = 2
     n_images: int = 1
     """Keyframes sent as images per request (1 = the current one; up to 10 = the last 5 s)."""
@@ -200,29 +205,31 @@ def run(args: Flags[EvalArgs]) -> int:
 
         maps = MapLayer(ds) if args.collision != "none" else None
 
-        def safety(item, plan) -> dict | None:
+        def safety(items, plans) -> list[dict | None]:
             if args.collision == "none":
-                return None
-            return sample_safety(ds, item.frame, plan.trajectory_xy, item.motion.future_xy, maps)
+                return [None] * len(items)
+            return group_safety(ds, [(it.frame, plan.trajectory_xy, it.motion.future_xy)
+                                     for it, plan in zip(items, plans)], maps)
 
         def plan_group(group: Group, planner: Planner) -> list[RunRecord]:
             built = [run_settings.plan_item(ds, token, backbone.uses_images, detect) for _, token in group]
             if not args.carry_intent:
                 plans = plan_within(planner, [it for it, _ in built], args.sample_deadline)
-                return [plan_record(token, scene, it.motion, plan, settings, safety=safety(it, plan), **extra)
-                        for (scene, token), (it, extra), plan in zip(group, built, plans)]
+                checks = safety([it for it, _ in built], plans)
+                return [plan_record(token, scene, it.motion, plan, settings, safety=check, **extra)
+                        for (scene, token), (it, extra), plan, check in zip(group, built, plans, checks)]
             records = []  # one scene in time order: each keyframe gets the previous one's intent
             prev = carried_intent(ds, results, experiment, group[0][1])
             for (scene, token), (it, extra) in zip(group, built):
                 it.prev_intent = prev
                 plan = plan_within(planner, [it], args.sample_deadline)[0]
                 records.append(plan_record(token, scene, it.motion, plan, settings, previous_intent=prev,
-                                           safety=safety(it, plan), **extra))
+                                           safety=safety([it], [plan])[0], **extra))
                 prev = plan.intent
             return records
 
         local = BACKBONES[args.backbone].backend == "transformers"
-        group = args.batch_size or (8 if local else 1)
+        group = args.batch_size or (1 if api else 8)
         workers = 1 if local else args.concurrency  # one model, one batch at a time
         if api and urls:  # each sample whole to one server, --concurrency samples at most on each
             pool = ServerPool(urls, args.concurrency)

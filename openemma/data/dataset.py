@@ -19,10 +19,39 @@ from openemma.data.ego_motion import EgoMotion, ego_motion_at
 from openemma.data.errors import DatasetError
 from openemma.data.frame import Box3D, Frame, LidarSweep
 from openemma.data.index import CAMERA, LIDAR, TableIndex, load_index
-from openemma.geometry import T_from_pose, invert, rotation_matrices, yaw_of
+from openemma.geometry import T_from_pose, invert, rotation_matrices
 
 TABLES = ("category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose",
           "log", "scene", "sample", "sample_data", "sample_annotation", "map")
+
+
+@dataclass(frozen=True)
+class Annotations:
+    """Annotations of some keyframes of a scene as arrays in one frame: what geometry over many boxes
+    needs, without a Box3D each (`Dataset.boxes` makes those)."""
+    rows: np.ndarray  # (n,) rows of the index's annotation columns
+    keyframe: np.ndarray  # (n,) position in its scene of the keyframe each belongs to
+    center: np.ndarray  # (n, 3) m
+    yaw: np.ndarray  # (n,) rad about +z
+    wlh: np.ndarray  # (n, 3) m, as nuScenes writes sizes
+    category: np.ndarray  # (n,) ids into `TableIndex.categories`
+
+    def take(self, which) -> Annotations:
+        """The annotations that an index array or boolean mask picks."""
+        return Annotations(self.rows[which], self.keyframe[which], self.center[which], self.yaw[which],
+                           self.wlh[which], self.category[which])
+
+
+@dataclass(frozen=True)
+class _SceneAnnotationsWorld:
+    """The annotations of one scene (of some categories) in the world frame, keyframe after keyframe."""
+    rows: np.ndarray
+    starts: np.ndarray  # (n_keyframes + 1,) offsets of each keyframe's annotations
+    keyframe: np.ndarray
+    center: np.ndarray  # (n, 3)
+    x_axis_world: np.ndarray  # (n, 3) each box's forward axis: all a yaw in any frame needs
+    wlh: np.ndarray
+    category: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -73,10 +102,11 @@ class Dataset:
         self.version = version
         self._scene_by_name = {s["name"]: s for s in index.scenes}
         self._sample_tokens: dict[str, list[str]] = {}
-        self._poses = lru_cache(maxsize=64)(self._scene_poses)
-        # each keyframe's box rotations, in the world frame: the future boxes of the 10 keyframes before
-        # it (collision checks) reuse them instead of converting the same quaternions again
-        self._box_rotations = lru_cache(maxsize=256)(self._annotation_rotations)
+        self.scene_poses = lru_cache(maxsize=64)(self._scene_poses)
+        self._calibration = lru_cache(maxsize=4096)(self._read_calibration)  # a few per log
+        # each scene's annotations in the world frame (all, or of the categories a collision check wants),
+        # read and converted once: a frame takes its keyframe's, a collision check the next 10 keyframes'
+        self._annotations_world = lru_cache(maxsize=64)(self._read_annotations_world)
 
     @cached_property
     def nusc(self):
@@ -135,7 +165,9 @@ class Dataset:
         return T_from_pose(np.array(self.index.sd_translation[sd]), np.array(self.index.sd_rotation[sd]))
 
     def _T_ego_sensor(self, sd: int) -> np.ndarray:
-        cs = int(self.index.sd_cs[sd])
+        return self._calibration(int(self.index.sd_cs[sd])).copy()  # a copy: the cache stays unshared
+
+    def _read_calibration(self, cs: int) -> np.ndarray:
         return T_from_pose(np.array(self.index.cs_translation[cs]), np.array(self.index.cs_rotation[cs]))
 
     def frame(self, sample_token: str, n_sweeps: int = 1) -> Frame:
@@ -155,42 +187,60 @@ class Dataset:
             lidar = int(ix.sd_prev[lidar])
 
         scene_name = self.scene_of(sample_token)
+        index_in_scene = self._sample(sample_token) - self._scene_by_name[scene_name]["first"]
         width, height = (int(v) for v in ix.sd_wh[cam])
         return Frame(
             sample_token=sample_token, scene_name=scene_name,
-            index_in_scene=self._sample(sample_token) - self._scene_by_name[scene_name]["first"],
+            index_in_scene=index_in_scene,
             timestamp_us=cam_us, image_path=os.path.join(self.dataroot, ix.filename(cam)),
             image_size_wh=(width, height), K=np.array(ix.cs_intrinsic[int(ix.sd_cs[cam])], dtype=float),
             T_ego_cam=self._T_ego_sensor(cam), T_world_ego=T_world_ego,
-            gt_boxes=self._boxes_ego(sample_token, T_ego_world), sweeps=sweeps)
+            gt_boxes=self.boxes(self.annotations(scene_name, range(index_in_scene, index_in_scene + 1), T_ego_world),
+                                T_ego_world), sweeps=sweeps)
 
-    def _boxes_ego(self, sample_token: str, T_ego_world: np.ndarray) -> list[Box3D]:
-        """The keyframe's annotations in the ego frame that `T_ego_world` maps into."""
-        ix, row = self.index, self._sample(sample_token)
-        lo, hi = int(ix.sample_ann_start[row]), int(ix.sample_ann_start[row + 1])
-        if lo == hi:
-            return []
-        center_world = np.array(ix.ann_translation[lo:hi], dtype=float)
-        R_world_box = self._box_rotations(row)
+    def annotations(self, scene_name: str, keyframes: range, T_ego_world: np.ndarray,
+                    categories: tuple[str, ...] | None = None) -> Annotations:
+        """The annotations of a scene's keyframes at positions `keyframes` (clipped to the scene), of the
+        categories whose names start with one of `categories` (None: all), as arrays in the ego frame
+        that `T_ego_world` maps into."""
+        w = self._annotations_world(scene_name, categories)
+        n = len(w.starts) - 1
+        lo, hi = int(w.starts[min(keyframes.start, n)]), int(w.starts[min(max(keyframes.stop, keyframes.start), n)])
         R_ego_world = T_ego_world[:3, :3]
-        center_ego = center_world @ R_ego_world.T + T_ego_world[:3, 3]
-        yaw = yaw_of(R_ego_world[None] @ R_world_box)
-        sizes, velocities = np.array(ix.ann_size[lo:hi], dtype=float), np.array(ix.ann_velocity[lo:hi])
-        boxes = []
-        for k, (c, y) in enumerate(zip(center_ego, yaw)):
-            a = lo + k
-            boxes.append(Box3D(center=c, wlh=sizes[k], yaw=float(y), category=ix.categories[ix.ann_category[a]],
-                               token=ix.ann_token[a].decode(),
-                               instance_token=ix.instance_token[ix.ann_instance[a]].decode(),
-                               velocity_xy_mps=(R_ego_world @ velocities[k])[:2],
-                               num_lidar_pts=int(ix.ann_num_lidar_pts[a]),
-                               visibility=ix.visibilities[ix.ann_visibility[a]]))
-        return boxes
+        x_axis_ego = w.x_axis_world[lo:hi] @ R_ego_world.T  # yaw_of(R_ego_world @ R_world_box), column 0 only
+        return Annotations(w.rows[lo:hi], w.keyframe[lo:hi], w.center[lo:hi] @ R_ego_world.T + T_ego_world[:3, 3],
+                           np.arctan2(x_axis_ego[:, 1], x_axis_ego[:, 0]),
+                           w.wlh[lo:hi].copy(), w.category[lo:hi])  # a copy: the cache stays unshared
 
-    def _annotation_rotations(self, row: int) -> np.ndarray:
-        """(n, 3, 3) world rotations of the annotations of sample `row`."""
-        ix = self.index
-        return rotation_matrices(ix.ann_rotation[int(ix.sample_ann_start[row]):int(ix.sample_ann_start[row + 1])])
+    def boxes(self, annotations: Annotations, T_ego_world: np.ndarray) -> list[Box3D]:
+        """Box3D of each of `annotations` (in the frame of `T_ego_world`, the one they were read in)."""
+        ix, R_ego_world = self.index, T_ego_world[:3, :3]
+        return [Box3D(center=c, wlh=wlh, yaw=float(y), category=ix.categories[cat], token=ix.ann_token[a].decode(),
+                      instance_token=ix.instance_token[ix.ann_instance[a]].decode(),
+                      velocity_xy_mps=(R_ego_world @ np.array(ix.ann_velocity[a]))[:2],
+                      num_lidar_pts=int(ix.ann_num_lidar_pts[a]), visibility=ix.visibilities[ix.ann_visibility[a]])
+                for a, c, y, wlh, cat in zip(annotations.rows.tolist(), annotations.center, annotations.yaw,
+                                             annotations.wlh, annotations.category.tolist())]
+
+    def _read_annotations_world(self, scene_name: str, categories: tuple[str, ...] | None) -> _SceneAnnotationsWorld:
+        ix, scene = self.index, self._scene_by_name[scene_name]
+        if categories is not None:  # a part of all of them (read once)
+            w = self._annotations_world(scene_name, None)
+            keep = np.array([c.startswith(categories) for c in ix.categories], dtype=bool)[w.category]
+            starts = np.searchsorted(w.keyframe[keep], np.arange(scene["count"] + 1))
+            return _SceneAnnotationsWorld(w.rows[keep], starts, w.keyframe[keep], w.center[keep],
+                                          w.x_axis_world[keep], w.wlh[keep], w.category[keep])
+        starts = np.array(ix.sample_ann_start[scene["first"]:scene["first"] + scene["count"] + 1], dtype=np.int64)
+        lo, hi = int(starts[0]), int(starts[-1])
+        return _SceneAnnotationsWorld(
+            np.arange(lo, hi), starts - lo, np.repeat(np.arange(scene["count"]), np.diff(starts)),
+            np.array(ix.ann_translation[lo:hi], dtype=float),
+            np.ascontiguousarray(rotation_matrices(ix.ann_rotation[lo:hi])[:, :, 0]),
+            np.array(ix.ann_size[lo:hi], dtype=float), np.array(ix.ann_category[lo:hi], dtype=int))
+
+    def T_ego_sensor(self, sample_token: str, channel: str) -> np.ndarray:
+        """The calibration of the keyframe's CAMERA or LIDAR sample_data: sensor to ego."""
+        return self._T_ego_sensor(self._sensor_data(sample_token, channel))
 
     def history_images(self, sample_token: str, n_images: int) -> list[np.ndarray]:
         """CAM_FRONT images of the up to n_images - 1 keyframes before this one, oldest first
@@ -201,6 +251,7 @@ class Dataset:
 
     # --- ego motion ----------------------------------------------------------------------------
     def _scene_poses(self, scene_name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 4, 4) T_world_ego of each keyframe's CAM_FRONT and its (n,) timestamps (us), in time order."""
         cams = [self._sensor_data(t, CAMERA) for t in self.sample_tokens(scene_name)]
         poses = [self._T_world_ego(cam) for cam in cams]
         return np.stack(poses), np.array([self.index.sd_timestamp_us[cam] for cam in cams], dtype=np.int64)
@@ -208,5 +259,5 @@ class Dataset:
     def ego_motion(self, sample_token: str) -> EgoMotion:
         """Past (up to 5 s) and future (up to 5 s) of the ego car in this keyframe's ego frame."""
         scene_name = self.scene_of(sample_token)
-        T_world_ego, stamps = self._poses(scene_name)
+        T_world_ego, stamps = self.scene_poses(scene_name)
         return ego_motion_at(T_world_ego, stamps, self.sample_tokens(scene_name).index(sample_token))

@@ -16,10 +16,14 @@ from __future__ import annotations
 import logging
 import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import shapely
 from shapely.geometry import MultiPolygon, Polygon
+
+from openemma.paths import cache_root, dataset_id, write_bytes_whole
+from openemma.safety import DrivableArea
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +62,8 @@ class _LocationIndex:
         records = {"drivable_area": [(r["token"], nusc_map.extract_polygon(p))
                                      for r in nusc_map.drivable_area for p in r["polygon_tokens"]]}
         for name in POLYGON_LAYERS:
-            records[name] = [(r["token"], nusc_map.extract_polygon(r["polygon_token"])) for r in getattr(nusc_map, name)]
+            records[name] = [(r["token"], nusc_map.extract_polygon(r["polygon_token"]))
+                             for r in getattr(nusc_map, name)]
         for name in LINE_LAYERS:
             records[name] = [(r["token"], nusc_map.extract_line(r["line_token"])) for r in getattr(nusc_map, name)]
         for name, pairs in records.items():
@@ -72,6 +77,14 @@ class _LocationIndex:
         tokens, geoms, tree = self.layers[name]
         idx = tree.query(disc, predicate="intersects")
         return sorted(set(tokens[idx])), shapely.intersection(geoms[idx], disc)
+
+
+def ground_pose(T_world_ego: np.ndarray) -> np.ndarray:
+    """The 3x3 2-D transform world <- ego of an ego pose projected on the ground: its x, y and yaw
+    (roll and pitch dropped, as map records are 2-D)."""
+    yaw = np.arctan2(T_world_ego[1, 0], T_world_ego[0, 0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, T_world_ego[0, 3]], [s, c, T_world_ego[1, 3]], [0.0, 0.0, 1.0]])
 
 
 def _pieces(geoms: np.ndarray, type_id: int) -> list[np.ndarray]:
@@ -92,8 +105,8 @@ class MapLayer:
         self.dataset = dataset
         self.folder = os.path.join(dataset.dataroot, "maps", "expansion")
         self._index: dict[str, _LocationIndex | None] = {}
+        self._drivable: dict[str, DrivableArea | None] = {}
         self._said_off = False
-
 
     def _off(self, why: str) -> None:
         if not self._said_off:
@@ -122,16 +135,46 @@ class MapLayer:
         index = self._location(location)
         return index.nusc_map if index else None
 
+    def drivable_area_world(self, location: str) -> DrivableArea | None:
+        """A location's whole drivable area in world coordinates, prepared for many footprint tests; None
+        without its map. Off-road checks place each footprint in the world instead of clipping the map
+        around every keyframe, and the area is kept in the cache (`_drivable_cache`), so an evaluation
+        reads a few kB instead of decoding the map expansion (seconds for a real city)."""
+        if location not in self._drivable:
+            cache, both = self._drivable_cache(location), None
+            if cache is not None and cache.is_file():
+                try:
+                    both = shapely.get_parts(shapely.from_wkb(cache.read_bytes()))
+                except (OSError, shapely.errors.GEOSException):
+                    both = None  # damaged: made again below
+            if both is not None and len(both) == 2:
+                self._drivable[location] = DrivableArea.prepared(*both)
+            elif (index := self._location(location)) is not None:
+                area = DrivableArea.of(shapely.union_all(index.layers["drivable_area"][1]))
+                if cache is not None:
+                    write_bytes_whole(cache, shapely.to_wkb(shapely.GeometryCollection([area.area, area.interior])))
+                self._drivable[location] = area
+            else:
+                self._drivable[location] = None
+        return self._drivable[location]
+
+    def _drivable_cache(self, location: str) -> Path | None:
+        """Where the drivable area of the location's map file, as it is now (size, mtime), is kept."""
+        try:
+            st = os.stat(os.path.join(self.folder, f"{location}.json"))
+        except OSError:
+            return None
+        return (cache_root() / "maps" / dataset_id(self.dataset.dataroot, "maps")
+                / f"drivable-{location}-{st.st_size}-{st.st_mtime_ns}-v3.wkb")
+
     def frame_map(self, frame, radius_m: float = DEFAULT_RADIUS_M) -> FrameMap | None:
         """The map within `radius_m` of the frame's ego, in its ego frame; None without a map."""
         location = self.dataset.location_of(frame.sample_token)
         index = self._location(location)
         if index is None:
             return None
-        centre_world = frame.T_world_ego[:2, 3]
-        yaw = np.arctan2(frame.T_world_ego[1, 0], frame.T_world_ego[0, 0])
-        c, s = np.cos(yaw), np.sin(yaw)
-        R_world_ego = np.array([[c, -s], [s, c]])
+        world_from_ego = ground_pose(frame.T_world_ego)
+        centre_world, R_world_ego = world_from_ego[:2, 2], world_from_ego[:2, :2]
         disc = shapely.Point(*centre_world).buffer(radius_m, quad_segs=16)  # 64 sides: at most 12 cm in at 100 m
 
         tokens, clipped = {}, {}

@@ -29,12 +29,17 @@ class RecordError(ValueError):
     """A line that is not a run record (a field this version cannot do without is missing or mistyped)."""
 
 
+_JSON_LEAVES = frozenset({str, bool, int, type(None)})  # kept as they are (checked first: most values are)
+
+
 def json_safe(value: Any) -> Any:
     """JSON-safe copy: arrays to lists, NaN/inf to None, tuples to lists."""
+    if type(value) in _JSON_LEAVES:
+        return value
     if isinstance(value, dict):
-        return {str(k): json_safe(v) for k, v in value.items()}
+        return {str(k): v if type(v) in _JSON_LEAVES else json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
+        return [v if type(v) in _JSON_LEAVES else json_safe(v) for v in value]
     if isinstance(value, np.ndarray):
         return json_safe(value.tolist())
     if isinstance(value, (np.floating, float)):

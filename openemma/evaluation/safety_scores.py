@@ -9,7 +9,7 @@ from typing import Literal
 from openemma import safety
 from openemma.data import Dataset
 from openemma.data.future_boxes import FutureBoxes, future_boxes
-from openemma.data.maps import MapLayer
+from openemma.data.maps import MapLayer, ground_pose
 from openemma.metrics import CONVENTIONS_BY_NAME, ConventionName
 
 CollisionGeometry = Literal["polygon", "none"]  # what openemma-eval --collision computes
@@ -30,41 +30,74 @@ def _t_s(future: FutureBoxes, step: int | None) -> float | None:
     return round(float(t), 6)
 
 
-def collision_fields(trajectory_xy, gt_future_xy, future: FutureBoxes) -> dict:
-    """The record's `collision`: per step, whether the plan and the ground truth collide with a future
-    box, and each one's first collision (step from 1, its time, the object)."""
-    center = future.lidar_ahead_m + safety.CENTER_AHEAD_OF_LIDAR_M
-    out: dict = {"geometry": "polygon", "center_ahead_m": center}
-    for prefix, xy in (("", trajectory_xy), ("gt_", gt_future_xy)):
-        steps, hit = safety.collision_steps(xy, future.boxes, center)
+def footprints(future: FutureBoxes, *trajectories_xy) -> safety.Footprints:
+    """The ego footprints of trajectories, centred ahead of the ego origin as the safety checks place them."""
+    return safety.Footprints.of(trajectories_xy, future.lidar_ahead_m + safety.CENTER_AHEAD_OF_LIDAR_M)
+
+
+def _collision(future: FutureBoxes, plan: tuple, gt: tuple) -> dict:
+    """The record's `collision` from `collision_steps`' (steps, hit) of the plan and of the ground truth."""
+    out: dict = {"geometry": "polygon", "center_ahead_m": future.lidar_ahead_m + safety.CENTER_AHEAD_OF_LIDAR_M}
+    for prefix, (steps, hit) in (("", plan), ("gt_", gt)):
+        box = future.box(hit.obstacle) if hit else None
         out.update({f"{prefix}steps": steps, f"{prefix}first_step": hit and hit.step,
                     f"{prefix}first_t_s": _t_s(future, hit and hit.step),
-                    f"{prefix}object_token": hit and hit.token,
-                    f"{prefix}object_instance_token": hit and hit.instance_token,
-                    f"{prefix}object_category": hit and hit.category})
+                    f"{prefix}object_token": box and box.token,
+                    f"{prefix}object_instance_token": box and box.instance_token,
+                    f"{prefix}object_category": box and box.category})
     return out
 
 
-def off_road_fields(trajectory_xy, gt_future_xy, drivable_ego, future: FutureBoxes) -> dict:
-    """The record's `off_road`: per step, whether the plan and the ground truth leave the drivable area
-    (a shapely (Multi)Polygon in the keyframe's ego frame), and each one's first such step."""
-    center = future.lidar_ahead_m + safety.CENTER_AHEAD_OF_LIDAR_M
-    out: dict = {"center_ahead_m": center}
-    for prefix, xy in (("", trajectory_xy), ("gt_", gt_future_xy)):
-        steps = safety.off_road_steps(xy, drivable_ego, center)
+def _off_road(future: FutureBoxes, plan: list, gt: list) -> dict:
+    """The record's `off_road` from `off_road_steps`' steps of the plan and of the ground truth."""
+    out: dict = {"center_ahead_m": future.lidar_ahead_m + safety.CENTER_AHEAD_OF_LIDAR_M}
+    for prefix, steps in (("", plan), ("gt_", gt)):
         first = safety.first_step(steps)
         out.update({f"{prefix}steps": steps, f"{prefix}first_step": first, f"{prefix}first_t_s": _t_s(future, first)})
     return out
 
 
+def collision_fields(plan_and_gt: safety.Footprints, future: FutureBoxes) -> dict:
+    """The record's `collision`: per step, whether the plan's and the ground truth's footprints
+    (`footprints(future, plan, gt)`) meet a future box, and each one's first collision (step from 1, its
+    time, the object)."""
+    return _collision(future, *safety.collision_steps(plan_and_gt, [future.obstacles] * 2))
+
+
+def off_road_fields(plan_and_gt: safety.Footprints, drivable: safety.DrivableArea, future: FutureBoxes,
+                    map_from_ego=None) -> dict:
+    """The record's `off_road`: per step, whether the plan's and the ground truth's footprints leave the
+    drivable area (in the keyframe's ego frame, or in the map's with `map_from_ego`, the keyframe's
+    ground pose), and each one's first such step."""
+    maps_from_plan = None if map_from_ego is None else [map_from_ego] * 2
+    return _off_road(future, *safety.off_road_steps(plan_and_gt, drivable, maps_from_plan))
+
+
 def sample_safety(ds: Dataset, frame, trajectory_xy, gt_future_xy, maps: MapLayer | None = None) -> dict:
     """The record fields of one planned keyframe: `collision` always, `off_road` where `maps` has the
     keyframe's map (the dataroot's map expansion)."""
-    future = future_boxes(ds, frame.sample_token)
-    out = {"collision": collision_fields(trajectory_xy, gt_future_xy, future)}
-    frame_map = maps.frame_map(frame) if maps is not None else None
-    if frame_map is not None:
-        out["off_road"] = off_road_fields(trajectory_xy, gt_future_xy, frame_map.drivable_area_ego, future)
+    return group_safety(ds, [(frame, trajectory_xy, gt_future_xy)], maps)[0]
+
+
+def group_safety(ds: Dataset, samples: list[tuple], maps: MapLayer | None = None) -> list[dict]:
+    """`sample_safety` of many (frame, trajectory_xy, gt_future_xy) at once: one pass of each check over all
+    of them (a planning group), which costs little more than one sample's."""
+    futures = [future_boxes(ds, frame.sample_token) for frame, _, _ in samples]
+    ego = safety.Footprints.of([xy for _, plan, gt in samples for xy in (plan, gt)],
+                               [f.lidar_ahead_m + safety.CENTER_AHEAD_OF_LIDAR_M for f in futures for _ in (0, 1)])
+    hits = safety.collision_steps(ego, [f.obstacles for f in futures for _ in (0, 1)])
+    out = [{"collision": _collision(f, hits[2 * i], hits[2 * i + 1])} for i, f in enumerate(futures)]
+    by_area: dict[int, list[int]] = {}  # samples of each location's drivable area
+    areas = [maps.drivable_area_world(ds.location_of(frame.sample_token)) if maps is not None else None
+             for frame, _, _ in samples]
+    for i, area in enumerate(areas):
+        if area is not None:
+            by_area.setdefault(id(area), []).append(i)
+    for members in by_area.values():
+        steps = safety.off_road_steps(ego.select([j for i in members for j in (2 * i, 2 * i + 1)]), areas[members[0]],
+                                      [ground_pose(samples[i][0].T_world_ego) for i in members for _ in (0, 1)])
+        for n, i in enumerate(members):
+            out[i]["off_road"] = _off_road(futures[i], steps[2 * n], steps[2 * n + 1])
     return out
 
 
