@@ -43,6 +43,14 @@ from tests.browser import free_port, launch_chromium, wait_until  # noqa: E402
 from tests.test_inspector_compare import OTHER_MODELS, other_model_record  # noqa: E402
 
 
+def settle(app, session) -> None:
+    """Wait for what the last switch started in the background to end, the neighbours' prefetch and the
+    detector's boxes (a user steps at human pace, while this loop would switch again at once), then
+    forget every loaded keyframe: the next one loads."""
+    wait_until(lambda: not app.frames._pending and not session.detection.busy, 60, 0.005, what="the background")
+    app.frames._views.clear()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--keyframes", type=int, default=20)
@@ -62,7 +70,7 @@ def main() -> None:
             tokens = app.dataset.sample_tokens(scene)[: args.keyframes]
             switch, render, lidar_img = [], [], []
             for i, token in enumerate(tokens):
-                app.frames._views.clear()  # a keyframe not seen before: loading counts
+                settle(app, session)  # a keyframe not seen before, the server otherwise idle: loading counts
                 t0 = time.perf_counter()
                 session.show_keyframe(scene, i)
                 switch.append(time.perf_counter() - t0)
@@ -100,7 +108,7 @@ def main() -> None:
             for i in range(len(compare_tokens)):
                 for compared, times in ((slots, six), ([], shown_only)):
                     session._compared = compared
-                    app.frames._views.clear()
+                    settle(app, session)
                     t0 = time.perf_counter()
                     session.show_keyframe(run_scene, i)
                     times.append(time.perf_counter() - t0)
@@ -117,7 +125,8 @@ def main() -> None:
     print(f"  keyframe switch with 6 runs (1 shown + {len(slots)} compared), {len(six)} keyframes of {run_scene}: "
           f"median {statistics.median(six) * 1e3:.1f} ms, max {max(six) * 1e3:.1f} ms "
           f"(the shown run alone, interleaved: median {statistics.median(shown_only) * 1e3:.1f} ms)")
-    print(f"  Run scene, kinematic baseline: {planned} of {n_run} keyframes of {run_scene} planned in {scene_run_s:.2f} s "
+    print(f"  Run scene, kinematic baseline: {planned} of {n_run} keyframes of {run_scene} planned in "
+          f"{scene_run_s:.2f} s "
           f"({scene_run_s / n_run * 1e3:.0f} ms per keyframe)")
     print_result({"switch_median_s": med["switch"], "switch_max_s": max(switch),
                   "render_sample_data_median_s": med["render"], "render_pointcloud_in_image_median_s": med["lidar"],
@@ -126,7 +135,8 @@ def main() -> None:
                   "switch_6_runs_median_s": statistics.median(six), "switch_6_runs_max_s": max(six),
                   "switch_shown_only_median_s": statistics.median(shown_only),
                   "rss_gb": rss_gb, "scene_run_keyframes": n_run, "scene_run_s": scene_run_s,
-                  "target_ratio_max": 0.1, "target_switch_median_s": 0.1, "target_rss_gb": 1.5, "target_scene_run_s": 5.0,
+                  "target_ratio_max": 0.1, "target_switch_median_s": 0.1, "target_rss_gb": 1.5,
+                  "target_scene_run_s": 5.0,
                   "target_switch_6_runs_median_s": 0.1})
 
 

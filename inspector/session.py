@@ -309,7 +309,6 @@ class Session:
         tokens = self.app.dataset.sample_tokens(scene_name)
         index = int(np.clip(index, 0, len(tokens) - 1))
         view = self.app.frames.get(tokens[index])
-        self.app.frames.prefetch(tokens[index + 1:index + 3])
         self.view = view
         self.detected = None
         self.keyframe_changed(view)
@@ -320,6 +319,7 @@ class Session:
         self.redraw()
         with self._drawn:
             self._drawn.notify_all()
+        self.app.frames.prefetch(tokens[index + 1:index + 3])  # after the drawing, which it would slow down
         self.detection.request(view)
 
     def wait_for_target(self, timeout_s: float) -> FrameView | None:
@@ -346,8 +346,12 @@ class Session:
 
     def run_key(self, sample_token: str, carried: bool = False) -> RunKey:
         """The key of a run of `sample_token` started now, with the loaded backbone and this tab's inputs."""
-        return RunKey(sample_token, Experiment.of(self.app.backbones.current.label, self.prompt_panel.method_name,
-                                                  self.prompt_panel.prompts.hash, self.run_settings(carried).identity()))
+        return RunKey(sample_token, self.experiment(carried))
+
+    def experiment(self, carried: bool = False) -> Experiment:
+        """What a run started now would be: the loaded backbone and this tab's inputs."""
+        return Experiment.of(self.app.backbones.current.label, self.prompt_panel.method_name,
+                             self.prompt_panel.prompts.hash, self.run_settings(carried).identity())
 
     def lookup(self, key: RunKey) -> Run | None:
         """A run of the shared store (this server's runs) or, failing that, of the files this tab opened."""

@@ -1,13 +1,18 @@
 """The detector's boxes for the keyframe on screen, at most one job per tab in the shared pool.
 
 Scrubbing through keyframes replaces the wanted keyframe instead of queueing one job (holding a
-whole keyframe) per step, so memory stays flat and the boxes that arrive are the ones on screen.
+whole keyframe) per step, so memory stays flat and the boxes that arrive are the ones on screen; and
+a job starts only once the keyframe has stayed on screen SETTLE_S, so that a user stepping quickly
+(an arrow key held) has the CPU for drawing instead of the detector's work on keyframes already left.
 """
 from __future__ import annotations
 
 import threading
+import time
 
 from ..messages import describe_failure
+
+SETTLE_S = 0.15
 
 
 class LatestDetection:
@@ -15,6 +20,7 @@ class LatestDetection:
         self.s = session
         self._lock = threading.Lock()
         self.wanted = None  # the FrameView whose boxes are wanted next
+        self.wanted_at = 0.0  # when it was asked for (time.monotonic)
         self.busy = False  # this tab has a job in the pool
 
     def request(self, view) -> None:
@@ -22,7 +28,7 @@ class LatestDetection:
         if not (s.settings.detections and s.app.detector.available):
             return
         with self._lock:
-            self.wanted = view
+            self.wanted, self.wanted_at = view, time.monotonic()
             if self.busy:
                 return
             self.busy = True
@@ -31,7 +37,11 @@ class LatestDetection:
     def _work(self) -> None:
         s = self.s
         while True:
+            while (wait := self.wanted_at + SETTLE_S - time.monotonic()) > 0:
+                time.sleep(wait)
             with self._lock:
+                if time.monotonic() < self.wanted_at + SETTLE_S:  # asked again meanwhile: settle again
+                    continue
                 view, self.wanted = self.wanted, None
                 if view is None or s.closed:
                     self.busy = False

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from openemma.backbones import Cancelled
-from openemma.evaluation.records import RunRecord
+from openemma.evaluation.records import RunKey, RunRecord
 from openemma.evaluation.summary import sample_score, summary_rows
 from openemma.metrics import finite
 from openemma.planner import METHOD_SPECS
@@ -113,7 +113,8 @@ class SceneRun:
     def cells(self, scene_name: str) -> list[Cell]:
         """The strip of a scene: each keyframe's run with the current inputs (none where there is none)."""
         s = self.s
-        runs = [s.lookup(s.run_key(t)) for t in s.app.dataset.sample_tokens(scene_name)]
+        experiment = s.experiment()
+        runs = [s.lookup(RunKey(t, experiment)) for t in s.app.dataset.sample_tokens(scene_name)]
         return [cell_of(r.record if r is not None else None) for r in runs]
 
     def start(self) -> None:

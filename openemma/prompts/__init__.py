@@ -12,7 +12,7 @@ import hashlib
 import json
 import re
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
@@ -173,9 +173,10 @@ class PromptSet:
         return write_text_whole(Path(path), self.dumps())
 
     # --- identity ---------------------------------------------------------------------------
-    @property
+    @cached_property
     def hash(self) -> str:
-        """Short sha256 of the texts (canonical JSON), stable across YAML formatting, names and runs."""
+        """Short sha256 of the texts (canonical JSON), stable across YAML formatting, names and runs (the
+        set is immutable: computed once, as the inspector asks it for every keyframe of a strip)."""
         canonical = json.dumps(dict(self.prompts), sort_keys=True, ensure_ascii=False, separators=(",", ":"))
         return hashlib.sha256(canonical.encode("utf-8")).hexdigest()[:12]
 
