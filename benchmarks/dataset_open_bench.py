@@ -1,9 +1,12 @@
 """Opening a trainval-sized dataroot: our table index (cold: build; warm: reuse) beside `nuscenes.NuScenes`.
 
 Each open runs in a fresh process, timed around the open call only (imports excluded on both sides)
-with the process's peak resident memory. The warm process also shows the first frame (the
+with the process's peak resident memory. The warm process also loads the first frame (the
 CAM_FRONT image decoded, the LiDAR sweep loaded) and times keyframe switches, as does one on the
-demo dataset for comparison. The tables come from `trainval_tables.py` (real row counts by default).
+demo dataset for comparison. Then the inspector itself: `openemma-inspector` started as a user
+starts it, with Chromium already open (a user's browser is), from the process start to the first
+keyframe on the page (its image caption shown), on the warm index and on the demo. The tables come
+from `trainval_tables.py` (real row counts by default).
 The devkit runs under an address-space limit, so that a load too big for the machine fails alone.
 Targets: a warm open at most 0.05x the devkit's time and at most 0.25x its memory; the first frame
 within 10 s of start; a keyframe switch as fast as on the demo.
@@ -20,6 +23,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 
 sys.path.insert(0, os.path.dirname(__file__))
 from common import print_result
@@ -71,6 +75,40 @@ def _child(code: str, args: list[str], env: dict, limit_gb: float | None = None)
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def inspector_first_frame_s(dataroot: str | None, version: str, env: dict, timeout_s: float = 180.0) -> float:
+    """Seconds from starting `openemma-inspector` to its first keyframe shown in an open Chromium tab."""
+    from playwright.sync_api import sync_playwright
+    sys.path.insert(0, REPO)
+    from tests.browser import free_port, launch_chromium
+
+    port = free_port()
+    cmd = [sys.executable, "-m", "inspector.app", "--port", str(port)]
+    if dataroot:
+        cmd += ["--dataroot", dataroot, "--version", version]
+    with sync_playwright() as p:
+        browser = launch_chromium(p)
+        page = browser.new_page(viewport={"width": 1600, "height": 900})
+        t0 = time.perf_counter()
+        server = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        try:
+            while True:  # the page as a user reloads it until the server answers
+                if server.poll() is not None:
+                    raise SystemExit(f"the inspector exited: {server.stderr.read().decode()[-2000:]}")
+                try:
+                    page.goto(f"http://127.0.0.1:{port}", timeout=2_000)
+                    break
+                except Exception:  # noqa: BLE001 - not listening yet
+                    if time.perf_counter() - t0 > timeout_s:
+                        raise
+                    time.sleep(0.05)
+            page.get_by_text("CAM_FRONT ·").first.wait_for(timeout=timeout_s * 1000)
+            return time.perf_counter() - t0
+        finally:
+            server.terminate()
+            server.wait(30)
+            browser.close()
+
+
 def _tables(root: str, fraction: float) -> None:
     if not os.path.isfile(os.path.join(root, VERSION, "sample_annotation.json")):
         print(f"writing {fraction:g}x trainval tables into {root} ...", file=sys.stderr, flush=True)
@@ -97,6 +135,8 @@ def main() -> None:
         cold = _child(OURS, [root, VERSION, "open"], env)
         warm = _child(OURS, [root, VERSION, "frames"], env)
         demo = _child(OURS, ["", "", "frames"], dict(os.environ))  # the user's cache: its demo is reused
+        shown = {"trainval": inspector_first_frame_s(root, VERSION, env),
+                 "demo": inspector_first_frame_s(None, VERSION, dict(os.environ))}
         dk_root = root if devkit_fraction == args.fraction else os.path.join(work, f"tables-{devkit_fraction:g}")
         _tables(dk_root, devkit_fraction)
         if dk_root != root:
@@ -115,11 +155,14 @@ def main() -> None:
               f"{r.get('peak_rss_mb', float('nan')):12.0f} {r.get('error', '')}")
     print(f"first frame since start (warm): {warm['first_frame_since_start_s']:.2f} s; keyframe switch "
           f"(frame, image, LiDAR, ego motion): {warm['switch_s'] * 1e3:.1f} ms, demo {demo['switch_s'] * 1e3:.1f} ms")
+    print(f"openemma-inspector started to its first keyframe on the page (Chromium open): "
+          f"{shown['trainval']:.2f} s on the warm index (target 10 s), {shown['demo']:.2f} s on the demo")
     figures = {"fraction": args.fraction, "devkit_fraction": devkit_fraction, "cold_open_s": cold["open_s"],
                "warm_open_s": warm["open_s"], "cold_peak_rss_mb": cold["peak_rss_mb"],
                "warm_peak_rss_mb": warm["peak_rss_mb"], "first_frame_since_start_s": warm["first_frame_since_start_s"],
                "switch_s": warm["switch_s"], "demo_switch_s": demo["switch_s"],
-               "switch_vs_demo_ratio": warm["switch_s"] / demo["switch_s"], "devkit_error": devkit.get("error")}
+               "switch_vs_demo_ratio": warm["switch_s"] / demo["switch_s"], "devkit_error": devkit.get("error"),
+               "inspector_first_frame_s": shown["trainval"], "demo_inspector_first_frame_s": shown["demo"]}
     if "open_s" in devkit:
         figures.update(devkit_open_s=devkit["open_s"], devkit_peak_rss_mb=devkit["peak_rss_mb"],
                        warm_open_vs_devkit_ratio=warm_dk["open_s"] / devkit["open_s"],

@@ -39,6 +39,7 @@ from .notes import NoteStore, notes_path
 from .offers import ApiServer, Offers
 from .run_store import OpenedResults, RunStore
 from .session import Session
+from .viser_icons import use_one_archive
 
 
 @dataclasses.dataclass
@@ -203,6 +204,7 @@ def serve(args: InspectorArgs) -> tuple[viser.ViserServer, InspectorApp]:
         warnings.warn(f"binding {args.host}: whoever has the link with its token can use the inspector "
                       "and the loaded model", stacklevel=2)
     dataset = open_dataset(args.dataroot, args.version)
+    use_one_archive()  # viser's icons: the first tab 2.5 s sooner
     if need_token:
         with contextlib.redirect_stdout(io.StringIO()):  # its banner names the private port: we print the link
             server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)

@@ -2,10 +2,12 @@
 
 Detection runs on the full-resolution CAM_FRONT image; the 3D boxes (YOLO3D-style lifting) and
 their quality against the ground truth are kept per sample token, so scrubbing back is free.
-ultralytics (and torch) are imported when the service is made, in the main thread: importing
-it calls cv2.setNumThreads(0), which crashes the process (SIGFPE) if another thread is inside an
-OpenCV call at that moment, as the drawing threads of open sessions would be. The demo weights
-run at the confidence chosen for them (DEMO_CONF).
+ultralytics (and torch, 2 s) are imported on the first detection, not at start, so the first keyframe
+is on the page sooner. Importing ultralytics calls cv2.setNumThreads(0), which crashes the process
+(SIGFPE) if another thread is inside an OpenCV call at that moment, as the drawing threads of open
+sessions may be: the service makes that setting itself when it is made (in the main thread, before
+any session), and skips the call during the import. The demo weights run at the confidence chosen
+for them (DEMO_CONF).
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 from cachetools import LRUCache
 
 from openemma.data import Box3D, Frame
@@ -36,8 +39,7 @@ class DetectionService:
         self._lock = threading.Lock()
         self._cache: LRUCache[str, FrameDetections] = LRUCache(maxsize=capacity)
         if self.weights is not None:
-            from openemma.detection.detector2d import ultralytics_offline
-            ultralytics_offline()
+            cv2.setNumThreads(0)  # what importing ultralytics sets: now, while no other thread draws
 
     @property
     def available(self) -> bool:
@@ -65,10 +67,24 @@ class DetectionService:
         with self._lock:
             if token in self._cache:
                 return self._cache[token]  # a hit counts as a use
-            from openemma.detection import detect_frame, load_detector
             if self._detector is None:
+                _import_ultralytics_beside_drawing()
+                from openemma.detection import load_detector
                 self._detector = load_detector(self.weights)
+            from openemma.detection import detect_frame
             lifted, quality = detect_frame(self._detector, frame)
             result = FrameDetections(lifted, quality.summary())
             self._cache[token] = result  # evicts the least recently used beyond capacity
             return result
+
+
+def _import_ultralytics_beside_drawing() -> None:
+    """Import ultralytics (offline) while other threads may be in OpenCV: its cv2.setNumThreads(0) is
+    skipped, the service having made that setting at start."""
+    from openemma.detection.detector2d import ultralytics_offline
+    set_threads = cv2.setNumThreads
+    cv2.setNumThreads = lambda n: None
+    try:
+        ultralytics_offline()
+    finally:
+        cv2.setNumThreads = set_threads

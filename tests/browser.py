@@ -74,3 +74,25 @@ def open_page(app, browser, width: int = 1700, height: int = 1000, settle_s: flo
     s.client.get_render(64, 64)  # returns once the first 3D frame is drawn
     time.sleep(settle_s)
     return page, s
+
+
+def session(app):
+    """The Session of an app's one open tab."""
+    return next(iter(app.sessions.values()))
+
+
+def client(app):
+    """The viser client of an app's one open tab (for `get_render`)."""
+    return next(iter(app.server.get_clients().values()))
+
+
+def go_to_keyframe(page, app, index: int):
+    """Type a keyframe number into the Scene tab and wait until the tab has drawn it; returns the Session."""
+    s = session(app)
+    page.get_by_role("tab", name="Scene").click()
+    number = page.locator("input.mantine-NumberInput-input").first
+    number.fill(str(index))
+    number.press("Enter")
+    wait_until(lambda: s.view is not None and s.view.frame.index_in_scene == index, what=f"keyframe {index}")
+    assert s.wait_for_target(30.0) is not None  # drawn, not only loaded
+    return s

@@ -8,7 +8,7 @@ import pytest
 
 from inspector.app import InspectorArgs, serve
 
-from .browser import browser, free_port, text_input, wait_until  # noqa: F401  (fixture)
+from .browser import browser, free_port, session, text_input, wait_until  # noqa: F401  fixture
 from .chat_server import chat  # noqa: F401  (fixture)
 from .tiny_vlms import build_tiny_vlm, tiny_vlm_root  # noqa: F401  (fixture)
 
@@ -40,10 +40,6 @@ def page(app, browser):
     client.get_render(64, 64)  # returns once the first 3D frame is drawn
     time.sleep(2.0)
     return page
-
-
-def session(app):
-    return next(iter(app.sessions.values()))
 
 
 def test_page_loads_with_every_panel(page, app):

@@ -19,7 +19,7 @@ from inspector.run_store import RunStore
 from openemma.evaluation.lightemma import import_lightemma
 from openemma.evaluation.records import RunRecord
 
-from .browser import browser, free_port, wait_until  # noqa: F401  (fixture)
+from .browser import browser, free_port, session, wait_until  # noqa: F401  fixture
 
 pytest.importorskip("playwright")
 
@@ -61,10 +61,6 @@ def page(app, browser):
     wait_until(lambda: app.sessions and next(iter(app.sessions.values())).imported is not None,
                what="a session with the Imported runs tab")
     return page
-
-
-def session(app):
-    return next(iter(app.sessions.values()))
 
 
 def test_records_on_samples_of_the_dataset_open_as_runs_and_the_others_as_imported(app):

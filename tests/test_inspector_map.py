@@ -13,7 +13,7 @@ from openemma import safety
 from openemma.data.future_boxes import future_boxes
 from openemma.render.drawing import COLLISION_RGB
 
-from .browser import browser, open_page, serve_inspector, wait_until  # noqa: F401  (fixture)
+from .browser import browser, client, go_to_keyframe, open_page, serve_inspector, session, wait_until  # noqa: F401  fixture
 
 pytest.importorskip("playwright")
 
@@ -32,25 +32,6 @@ def app(demo_root, tmp_path_factory):
 @pytest.fixture(scope="module")
 def page(app, browser):  # noqa: F811
     return open_page(app, browser, 1600, 950, settle_s=2.0)[0]
-
-
-def session(app):
-    return next(iter(app.sessions.values()))
-
-
-def client(app):
-    return next(iter(app.server.get_clients().values()))
-
-
-def go_to_keyframe(page, app, index: int):
-    s = session(app)
-    page.get_by_role("tab", name="Scene").click()
-    number = page.locator("input.mantine-NumberInput-input").first
-    number.fill(str(index))
-    number.press("Enter")
-    wait_until(lambda: s.view.frame.index_in_scene == index, what=f"keyframe {index}")
-    assert s.wait_for_target(30.0) is not None  # drawn, not only loaded
-    return s
 
 
 def covers(vertices: np.ndarray, faces: np.ndarray, xy) -> bool:

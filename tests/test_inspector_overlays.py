@@ -11,7 +11,7 @@ from PIL import Image
 
 from openemma.render.drawing import DETECTION_RGB, GT_RGB, category_rgb
 
-from .browser import browser, open_page, serve_inspector, wait_until  # noqa: F401  (fixture)
+from .browser import browser, client, go_to_keyframe, open_page, serve_inspector, session, wait_until  # noqa: F401  fixture
 
 pytest.importorskip("playwright")
 
@@ -31,25 +31,6 @@ def app(demo_root, tmp_path_factory):
 @pytest.fixture(scope="module")
 def page(app, browser):  # noqa: F811  (the fixture imported above)
     return open_page(app, browser, 1700, 1000, settle_s=2.0)[0]
-
-
-def session(app):
-    return next(iter(app.sessions.values()))
-
-
-def client(app):
-    return next(iter(app.server.get_clients().values()))
-
-
-def go_to_keyframe(page, app, index: int):
-    s = session(app)
-    page.get_by_role("tab", name="Scene").click()
-    number = page.locator("input.mantine-NumberInput-input").first
-    number.fill(str(index))
-    number.press("Enter")
-    wait_until(lambda: s.view is not None and s.view.frame.index_in_scene == index, what=f"keyframe {index}")
-    assert s.wait_for_target(30.0) is not None  # drawn, not only loaded
-    return s
 
 
 def pairwise_min_m(xy: list) -> float:

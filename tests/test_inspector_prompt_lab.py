@@ -23,7 +23,7 @@ from inspector.variants import (
 from openemma.evaluation.records import Experiment, RunRecord
 from openemma.prompts import PromptSet
 
-from .browser import browser, free_port, text_input, wait_until  # noqa: F401  (fixture)
+from .browser import browser, free_port, session, text_input, wait_until  # noqa: F401  fixture
 
 SHOTS = "/work/notes/shots"
 EDITOR = ".mantine-ScrollArea-content:has(.oe-lab-editor) textarea"
@@ -119,10 +119,6 @@ def page(app, browser):  # noqa: F811  (the fixture imported above)
     page.get_by_role("button", name="Run", exact=True).wait_for(timeout=60_000)
     wait_until(lambda: app.sessions and next(iter(app.sessions.values())).view is not None, what="a keyframe")
     return page
-
-
-def session(app):
-    return next(iter(app.sessions.values()))
 
 
 def close_toasts(page) -> None:

@@ -19,7 +19,7 @@ from inspector.panels.scene_panel import (
 from openemma.evaluation.summary import summary_rows
 from openemma.metrics import finite, format_m
 
-from .browser import browser, free_port, text_input, wait_until  # noqa: F401  (fixture)
+from .browser import browser, free_port, session, text_input, wait_until  # noqa: F401  fixture
 from .chat_server import chat  # noqa: F401  (fixture)
 
 pytest.importorskip("playwright")
@@ -49,10 +49,6 @@ def page(app, browser):  # noqa: F811 - the fixture
     wait_until(lambda: app.sessions and next(iter(app.sessions.values())).view is not None, 60, what="a keyframe")
     time.sleep(1.0)
     return page
-
-
-def session(app):
-    return next(iter(app.sessions.values()))
 
 
 def rgb(css_hex: str) -> str:
