@@ -13,7 +13,6 @@ import contextlib
 import dataclasses
 import io
 import ipaddress
-import json
 import sys
 import threading
 import time
@@ -26,7 +25,7 @@ import viser
 
 from openemma.data import Dataset, DatasetError, open_dataset
 from openemma.data.maps import MapLayer
-from openemma.evaluation.records import RecordError, RunRecord
+from openemma.evaluation.records import RunRecord
 from openemma.evaluation.results_file import read_records, results_path
 from openemma.paths import cache_root, inspector_runs_path
 
@@ -135,21 +134,6 @@ class InspectorApp:
         """Detected 3D boxes of a keyframe and their quality, for {detections} ([] without weights)."""
         found = self.detector.get(frame)
         return (found.boxes, found.quality) if found is not None else ([], {})
-
-    @staticmethod
-    def read_results_upload(text: str) -> tuple[list[RunRecord], int]:
-        """The run records of an uploaded results.jsonl and the number of lines that are not one."""
-        records, bad = [], 0
-        for n, line in enumerate(text.splitlines(), 1):
-            if not line.strip():
-                continue
-            try:
-                records.append(RunRecord.from_json(json.loads(line)))
-            except (json.JSONDecodeError, RecordError, TypeError) as exc:
-                if not records and not bad and isinstance(exc, json.JSONDecodeError):
-                    raise ValueError(f"not a results.jsonl file (line {n}: {exc.msg})") from None
-                bad += 1
-        return records, bad
 
     def _preload(self, args: InspectorArgs) -> None:
         options = {k: v for k, v in {"model": args.model, "base_url": args.base_url, "api_key_env": args.api_key_env,

@@ -17,7 +17,7 @@ import numpy as np
 import viser
 
 from openemma.evaluation.records import Experiment, RunKey
-from openemma.evaluation.results_file import read_records
+from openemma.evaluation.results_file import parse_records, read_records
 from openemma.planner.settings import RunSettings
 from openemma.render.drawing import COMPARE_LETTERS, COMPARE_PALETTE
 
@@ -492,7 +492,7 @@ class Session:
 
     def open_results_upload(self, name: str, content: bytes) -> None:
         try:
-            records, skipped = self.app.read_results_upload(content.decode("utf-8"))
+            records, skipped = parse_records(content.decode("utf-8"))
             self._list_results(self.app.add_results(name, records, self.own_runs, self.own_imported, skipped))
         except UnicodeDecodeError:
             self.notify("Could not open results", f"{name} is not a UTF-8 text file.", True)

@@ -16,7 +16,7 @@ from openemma.backbones import BACKBONES
 from openemma.cli.eval import EvalArgs, main, run
 from openemma.evaluation.records import RunRecord
 from openemma.metrics import ALL_CONVENTIONS
-from openemma.evaluation.results_file import ERRORS, RESULTS, ResultsFile
+from openemma.evaluation.results_file import ERRORS, RESULTS, ResultsFile, parse_records, read_records
 from openemma.evaluation.samples import eligible_samples, select_scenes
 from openemma.data import DatasetError, open_dataset
 
@@ -87,6 +87,17 @@ def test_rerun_skips_done_samples_and_a_cut_line_is_dropped(root, tmp_path):
     tokens = [json.loads(l)["sample_token"] for l in lines]  # every line parses
     assert len(tokens) == len(set(tokens)) == len(SPEEDS) + 1 - 20
     assert lines[:3] == first
+
+
+def test_an_uploaded_results_text_keeps_its_records_and_counts_the_rest(root, tmp_path):
+    out = tmp_path / "upload"
+    run(EvalArgs(out=out, dataroot=root, progress=False, limit=2))
+    text = (out / RESULTS).read_text()
+    on_disk, _ = read_records(out / RESULTS)
+    records, bad = parse_records("garbage\n" + text + '{"sample_token": "x"}\n[1, 2]\n')
+    assert [r.sample_token for r in records] == [r.sample_token for r in on_disk] and bad == 3
+    with pytest.raises(ValueError, match="not a results.jsonl file: none of its 2 lines"):
+        parse_records("\x89PNG\n{}\n")
 
 
 def test_zero_shot_is_another_row_in_the_same_folder(root, tmp_path):

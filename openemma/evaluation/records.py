@@ -60,21 +60,26 @@ def dumps(value: Any) -> str:
 
 def read_jsonl(path) -> tuple[list[dict], int]:
     """The JSON objects of a JSON-lines file and the number of unreadable lines (a line cut by a kill)."""
-    records, bad = [], 0
     with open(path, encoding="utf-8") as fh:
-        for line in fh:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                value = json.loads(line)
-            except json.JSONDecodeError:
-                bad += 1
-                continue
-            if isinstance(value, dict):
-                records.append(value)
-            else:
-                bad += 1
+        return parse_jsonl(fh)
+
+
+def parse_jsonl(lines) -> tuple[list[dict], int]:
+    """The JSON objects among lines of JSON-lines text and the number of non-empty lines that are not one."""
+    records, bad = [], 0
+    for line in lines:
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            value = json.loads(line)
+        except json.JSONDecodeError:
+            bad += 1
+            continue
+        if isinstance(value, dict):
+            records.append(value)
+        else:
+            bad += 1
     return records, bad
 
 

@@ -9,7 +9,7 @@ import os
 import threading
 from pathlib import Path
 
-from openemma.evaluation.records import Experiment, RecordError, RunKey, RunRecord, dumps, read_jsonl
+from openemma.evaluation.records import Experiment, RecordError, RunKey, RunRecord, dumps, parse_jsonl, read_jsonl
 
 RESULTS = "results.jsonl"
 ERRORS = "errors.jsonl"
@@ -27,12 +27,24 @@ def results_path(path) -> Path:
 
 def read_records(path) -> tuple[list[RunRecord], int]:
     """The run records of a results file and the number of lines that are not one."""
-    lines, bad = read_jsonl(path)
+    return _run_records(*read_jsonl(path))
+
+
+def parse_records(text: str) -> tuple[list[RunRecord], int]:
+    """The run records of a results file's text (an upload) and the number of lines that are not one;
+    ValueError when no line is one."""
+    records, bad = _run_records(*parse_jsonl(text.splitlines()))
+    if bad and not records:
+        raise ValueError(f"not a results.jsonl file: none of its {bad:,} lines is a run record")
+    return records, bad
+
+
+def _run_records(objects: list[dict], bad: int) -> tuple[list[RunRecord], int]:
     records = []
-    for line in lines:
+    for obj in objects:
         try:
-            records.append(RunRecord.from_json(line))
-        except RecordError:
+            records.append(RunRecord.from_json(obj))
+        except (RecordError, TypeError):
             bad += 1
     return records, bad
 
