@@ -1,6 +1,6 @@
 """Stage 1's three questions about one keyframe laid out for prefix caching: system text and image first, the
 question last, in the OpenAI-compatible requests and in every transformers template; and the transformers
-backbone encodes that image once for the three (Mllama, whose images enter by cross-attention, once each)."""
+backbone encodes that image once for the three (Mllama, whose images enter by cross-attention, too)."""
 from openemma.backbones import load_backbone
 from openemma.planner import Planner
 from openemma.prompts import STAGE1_KEYS
@@ -66,7 +66,7 @@ def test_transformers_stage1_shares_its_prefix_and_encodes_the_image_once(ds, ti
     batched = Planner(bb).run_stage1(frame, motion)
     assert {k: s.output for k, s in batched.items()} == {k: s.output for k, s in one_by_one.items()}
     encoded_images = sum(seen_pixels) // per_question[0]
-    assert encoded_images == (3 if tiny_vlm.name == "mllama" else 1)
+    assert encoded_images == 1
 
     (ids,) = prompts  # the batch's prefill: three left-padded prompts
     rows = [row[next(i for i, t in enumerate(row) if t != bb._pad):] for row in ids.tolist()]

@@ -8,25 +8,41 @@ A batch whose requests carry the same image (OpenEMMA's three stage-1 questions 
 runs the vision encoder once per distinct image, not once per request: the features go to `generate`
 as `mm_encoder_outputs`, transformers' own way in for precomputed image features (Qwen2-VL,
 Qwen2.5-VL, LLaVA-NeXT). Mllama (Llama-3.2-Vision) feeds images through cross-attention and takes no
-such input, so it encodes each request's image as before.
+such input: there, hooks on its vision model (`_RequestImagesOnce`) encode each distinct request's
+images once and hand every request its row of the result.
 """
 from __future__ import annotations
 
+import contextlib
 import gc
 import hashlib
 import importlib.util
 import re
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import torch
-from transformers import AutoModelForImageTextToText, AutoProcessor, StoppingCriteria, StoppingCriteriaList
+from transformers import (
+    AutoModelForImageTextToText,
+    AutoProcessor,
+    StoppingCriteria,
+    StoppingCriteriaList,
+)
 from transformers.modeling_outputs import BaseModelOutputWithPooling
 
-from openemma.backbones.base import (Backbone, BackboneError, Cancelled, Generation, GenerationRequest, check_cancel,
-                                     special_tokens_pattern, to_pil)
+from openemma.backbones.base import (
+    Backbone,
+    BackboneError,
+    Cancelled,
+    Generation,
+    GenerationRequest,
+    check_cancel,
+    special_tokens_pattern,
+    to_pil,
+)
 from openemma.backbones.memory import check_fits, count_parameters
 
 _HUB_ID = re.compile(r"[\w.\-]+/[\w.\-]+")
@@ -94,6 +110,45 @@ class _CancelCriteria(StoppingCriteria):
 MULTI_IMAGE_FAMILIES = {"qwen2_vl": 10, "qwen2_5_vl": 10}
 
 
+class _RequestImagesOnce:
+    """Hooks on a vision model called with one row per request (Mllama's): inside `batch(keys)`, on the calling
+    thread, it encodes only the first request of each distinct `keys` entry, and its output's rows are copied
+    back to every request (the same features the whole batch would give). Other threads pass untouched."""
+
+    def __init__(self, tower: torch.nn.Module):
+        self._local = threading.local()
+        tower.register_forward_pre_hook(self._before, with_kwargs=True)
+        tower.register_forward_hook(self._after)
+
+    @contextmanager
+    def batch(self, keys: list):
+        first: dict = {}
+        rows = [first.setdefault(k, len(first)) for k in keys]  # each request's row among the distinct ones
+        unique = [keys.index(k) for k in first]
+        self._local.plan = (unique, rows) if len(unique) < len(keys) else None
+        try:
+            yield
+        finally:
+            self._local.plan = self._local.expand = None
+
+    def _before(self, module, args, kwargs):
+        plan = getattr(self._local, "plan", None)
+        pixels = kwargs.get("pixel_values")
+        if plan is None or args or pixels is None or len(pixels) != len(plan[1]):
+            return None
+        unique, rows = plan
+        self._local.expand = rows
+        return args, {k: v[unique] if torch.is_tensor(v) and len(v) == len(rows) else v for k, v in kwargs.items()}
+
+    def _after(self, module, args, output):
+        rows = getattr(self._local, "expand", None)
+        if rows is None:
+            return None
+        self._local.expand = None
+        output.last_hidden_state = output.last_hidden_state[rows]
+        return output
+
+
 class TransformersBackbone(Backbone):
     def __init__(self, model: str, name: str | None = None, device: str = "auto", dtype: str = "auto",
                  quantization: str | None = None, max_new_tokens: int = 1024, batch_size: int = 8,
@@ -148,6 +203,9 @@ class TransformersBackbone(Backbone):
         eos = gen.eos_token_id
         self._eos = set(eos if isinstance(eos, (list, tuple)) else [] if eos is None else [eos])
         self._pad = gen.pad_token_id if gen.pad_token_id is not None else self.processor.tokenizer.pad_token_id
+        tower = getattr(getattr(self.model, "model", None), "vision_model", None)
+        self._images_once = _RequestImagesOnce(tower) if tower is not None and \
+            not self.model._supports_mm_encoder_outputs() else None
 
     def _special_token_strings(self) -> list[str]:
         """The tokenizer's special tokens and the processor's markers (image, video, ...), as text: a prompt that
@@ -218,7 +276,9 @@ class TransformersBackbone(Backbone):
             kwargs["temperature"] = temperature
         if cancel is not None:
             kwargs["stopping_criteria"] = StoppingCriteriaList([_CancelCriteria(cancel)])
-        with torch.inference_mode():
+        once = self._images_once.batch([tuple(_image_key(im) for im in r.images) for r in requests]) \
+            if self._images_once is not None and encoded is None else contextlib.nullcontext()
+        with torch.inference_mode(), once:
             ids = self.model.generate(**inputs, **kwargs)
         check_cancel(cancel)
         n_in = inputs["input_ids"].shape[1]
