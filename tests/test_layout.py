@@ -13,7 +13,7 @@ REPO = Path(__file__).resolve().parents[1]
 ALLOWED = {
     "paths": set(), "categories": set(), "geometry": set(), "kinematics": set(), "metrics": {"kinematics"},
     "parsing": set(), "prompts": {"paths"}, "backbones": set(), "safety": set(),
-    "data": {"geometry", "paths"},
+    "data": {"geometry", "paths", "safety"},
     "demo": {"categories", "data", "geometry", "paths"},
     "detection": {"categories", "data", "geometry", "paths"},
     "planner": {"backbones", "data", "kinematics", "parsing", "prompts"},
