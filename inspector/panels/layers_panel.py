@@ -39,10 +39,10 @@ LEGEND_CATEGORIES = ("vehicle.car", "vehicle.truck", "vehicle.bus.rigid", "human
                      "vehicle.bicycle", "movable_object.barrier", "movable_object.trafficcone")
 
 
-def swatch(rgb, dashed: bool = False) -> str:
+def swatch(rgb, dashed: bool = False, margin: str = "0 4px 0 8px") -> str:
     """A short line in `rgb`, solid or dashed, for a legend entry."""
     style = "dashed" if dashed else "solid"
-    return (f"<span style='display:inline-block;width:22px;margin:0 4px 0 8px;vertical-align:middle;"
+    return (f"<span style='display:inline-block;width:22px;margin:{margin};vertical-align:middle;"
             f"border-top:3px {style} rgb{tuple(rgb)}'></span>")
 
 
@@ -64,7 +64,8 @@ def map_legend() -> str:
     road = MAP_DRIVABLE_RGB
     return (f"{fill_swatch(road, MAP_OPACITY['drivable'])}drivable area"
             f"{fill_swatch(MAP_CROSSING_RGB, MAP_OPACITY['crossing'])}crossing"
-            f"<span style='background:rgb{road};padding:0 2px'>{swatch(MAP_LANE_DIVIDER_RGB, dashed=True)}</span>"
+            f"<span style='display:inline-block;vertical-align:middle;line-height:0;background:rgb{road};"
+            f"padding:4px 3px;margin:0 4px 0 8px'>{swatch(MAP_LANE_DIVIDER_RGB, dashed=True, margin='0')}</span>"
             f"lane divider{swatch(MAP_ROAD_DIVIDER_RGB)}road divider")
 
 
