@@ -1,11 +1,17 @@
 """Headless Chromium (Debian's, through Playwright) driving a viser page, as ENVIRONMENT.md advises."""
 from __future__ import annotations
 
+import os
 import shutil
 import socket
+import tempfile
 import time
+from pathlib import Path
 
 import pytest
+
+# where browser tests leave screenshots for a person to look at (never compared): $OPENEMMA_TEST_SHOTS
+SHOTS = Path(os.environ.get("OPENEMMA_TEST_SHOTS") or Path(tempfile.gettempdir()) / "openemma-test-shots")
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync"]
@@ -96,3 +102,16 @@ def go_to_keyframe(page, app, index: int):
     wait_until(lambda: s.view is not None and s.view.frame.index_in_scene == index, what=f"keyframe {index}")
     assert s.wait_for_target(30.0) is not None  # drawn, not only loaded
     return s
+
+
+def close_toasts(page) -> None:
+    """Close the toasts on screen (they sit over the canvas and the lab's tab bar and would take clicks).
+    One may go by itself between being listed and clicked: that one is left."""
+    from playwright.sync_api import Error as PlaywrightError
+
+    for button in page.locator(".mantine-Notification-root .mantine-CloseButton-root").all():
+        try:
+            if button.is_visible():
+                button.click(timeout=2_000)
+        except PlaywrightError:  # gone meanwhile
+            pass

@@ -18,13 +18,12 @@ from openemma.kinematics import integrate
 from openemma.metrics import CONVENTIONS, finite, format_m, l2_errors
 from openemma.render.drawing import COMPARE_PALETTE
 
-from .browser import browser, free_port, wait_until  # noqa: F401  (fixture)
+from .browser import SHOTS, browser, free_port, wait_until  # noqa: F401  (fixture)
 
 pytest.importorskip("playwright")
 
 SCENE = "scene-0003"
 OTHER_MODELS = {"model-slow": 0.7, "model-cautious": 0.85, "model-eager": 1.15, "model-fast": 1.3, "model-racer": 1.5}
-SHOTS = Path("/work/notes/shots")
 
 
 def other_model_record(rec: RunRecord, backbone: str, speed_factor: float) -> RunRecord:

@@ -23,9 +23,8 @@ from inspector.variants import (
 from openemma.evaluation.records import Experiment, RunRecord
 from openemma.prompts import PromptSet
 
-from .browser import browser, free_port, session, text_input, wait_until  # noqa: F401  fixture
+from .browser import SHOTS, browser, close_toasts, free_port, session, text_input, wait_until  # noqa: F401  fixture
 
-SHOTS = "/work/notes/shots"
 EDITOR = ".mantine-ScrollArea-content:has(.oe-lab-editor) textarea"
 
 
@@ -121,13 +120,6 @@ def page(app, browser):  # noqa: F811  (the fixture imported above)
     return page
 
 
-def close_toasts(page) -> None:
-    """Toasts sit at the page's top left, over the lab's tab bar."""
-    for button in page.locator(".mantine-Notification-root .mantine-CloseButton-root").all():
-        if button.is_visible():
-            button.click()
-
-
 def open_lab(page, tab: str) -> None:
     page.get_by_role("tab", name="Prompts").click()
     opener = page.get_by_role("button", name="Open the prompt lab")
@@ -166,7 +158,7 @@ def test_the_lab_is_a_wide_editor_with_clickable_placeholders(page, app):
     editor.blur()
     page.get_by_text("unknown placeholder {speed_limit}").first.wait_for(timeout=30_000)
     assert s.run_button.disabled
-    page.screenshot(path=f"{SHOTS}/prompt_lab_edit.png")
+    page.screenshot(path=str(SHOTS / "prompt_lab_edit.png"))
     s.prompt_panel.set_prompts(PromptSet.default())
     wait_until(lambda: "speed_limit" not in editor.input_value() and not s.run_button.disabled, what="the reset")
 
@@ -186,7 +178,7 @@ def test_the_diff_against_the_default_and_a_saved_set(page, app, cache):
     pick(page, "Against", "saved set night.yaml")
     page.get_by_text("-You drive a car.", exact=True).wait_for(timeout=30_000)
     assert page.get_by_text("+Keep <b>it</b> short.", exact=True).is_visible()
-    page.screenshot(path=f"{SHOTS}/prompt_lab_diff.png")
+    page.screenshot(path=str(SHOTS / "prompt_lab_diff.png"))
     pick(page, "Against", "default set")
     s.prompt_panel.set_prompts(default)
     page.get_by_text("The prompts on screen are the same as the default set.").wait_for(timeout=30_000)
@@ -209,7 +201,7 @@ def test_the_sent_tab_shows_the_exact_prompts_of_the_shown_run(page, app):
         page.get_by_role("button", name="Download as text").click()
     text = Path(download.value.path()).read_text(encoding="utf-8")
     assert text == sent_text(run.record, s.prompt_lab.run_label(run)) and stage2 in text
-    page.screenshot(path=f"{SHOTS}/prompt_lab_sent.png")
+    page.screenshot(path=str(SHOTS / "prompt_lab_sent.png"))
 
     hostile = RunRecord.from_json({**run.record.to_json(), "prompt_hash": "feedfacefeed", "stages": {
         "trajectory": {"prompt": "<img id=hostile src=x onerror=alert(1)> plan", "output": "", "seconds": 0.0,
@@ -271,7 +263,7 @@ def test_runs_are_labelled_by_variant_and_variants_save_rename_and_reload(page, 
     wait_until(lambda: s.prompt_panel.prompts.hash == edited.hash, what="the loaded prompts")
     wait_until(lambda: s.runs_panel.show.value.startswith(f"#{run.run_id} short answers · "),
                what="the variant's cached run under the loaded name")
-    page.screenshot(path=f"{SHOTS}/prompt_lab_variants.png")
+    page.screenshot(path=str(SHOTS / "prompt_lab_variants.png"))
     page.get_by_role("button", name="Close the lab").filter(visible=True).click()
     wait_until(lambda: not s.prompt_lab.panel.visible, what="the lab to close")
     s.prompt_panel.set_prompts(default)

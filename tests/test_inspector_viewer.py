@@ -13,11 +13,10 @@ from inspector.notes import NoteStore
 from inspector.panels.box_info import box_text, matched_gt
 from openemma.detection.quality import gt_in_camera
 
-from .browser import browser, free_port, open_page, text_input, wait_until  # noqa: F401  (fixture)
+from .browser import SHOTS, browser, close_toasts, free_port, open_page, text_input, wait_until  # noqa: F401  (fixture)
 
 pytest.importorskip("playwright")
 
-SHOTS = "/work/notes/shots"
 
 
 @pytest.fixture(scope="module")
@@ -60,9 +59,7 @@ def test_clicking_a_box_shows_its_class_distance_speed_visibility_and_tokens(app
         s.set_view("Bird's-eye")
         wait_until(lambda: abs(s.client.camera.position[2] - 75.0) < 0.5, what="the bird's-eye camera")
         wait_until(lambda: s.layers.shown_gt_boxes, what="boxes on screen")
-        for button in page.locator(".mantine-Notification-root .mantine-CloseButton-root").all():
-            if button.is_visible():  # a toast over the canvas would take the click
-                button.click()
+        close_toasts(page)  # a toast over the canvas would take the click
         page.wait_for_timeout(1000)  # the camera settled and the toasts gone
         box = isolated_box(s.layers.shown_gt_boxes)
         top = box.center + np.array([0.0, 0.0, box.wlh[2] / 2])
@@ -75,7 +72,7 @@ def test_clicking_a_box_shows_its_class_distance_speed_visibility_and_tokens(app
         assert f"{np.hypot(*box.center[:2]):.1f} m from the ego car" in text
         assert "speed: " in text and "nan" not in text.lower()
         page.get_by_text("Selected box").first.scroll_into_view_if_needed()
-        page.screenshot(path=f"{SHOTS}/viewer_box_info.png")
+        page.screenshot(path=str(SHOTS / "viewer_box_info.png"))
         # a click on empty ground keeps what was selected
         x, y = canvas_point(page, s.client.camera, (box.center[0], box.center[1] + 30.0, 0.0))
         page.mouse.click(x, y)
@@ -124,7 +121,7 @@ def test_a_note_and_bookmark_are_saved_listed_escaped_and_jump_back(app, browser
         wait_until(lambda: s.view.frame.index_in_scene == 5 and s.notes_panel.text.value == "",
                    what="keyframe 5 with no note")
         page.get_by_text("Notes and bookmarks").scroll_into_view_if_needed()
-        page.screenshot(path=f"{SHOTS}/viewer_notes.png")
+        page.screenshot(path=str(SHOTS / "viewer_notes.png"))
         page.get_by_label("Jump to").click()
         page.get_by_role("option", name=label).click()
         wait_until(lambda: s.view.frame.index_in_scene == 0 and s.notes_panel.bookmark.value,
@@ -165,7 +162,7 @@ def test_a_saved_layout_reopens_keyframe_view_layers_and_variants(app, browser):
         page.get_by_role("button", name="Save layout").click()
         path = app.layouts.folder / "busy corner.json"
         wait_until(path.is_file, what="the layout file")
-        page.screenshot(path=f"{SHOTS}/viewer_layout_saved.png")
+        page.screenshot(path=str(SHOTS / "viewer_layout_saved.png"))
 
         # everything changed back, then the layout opened from the page
         s.pick_compare(None)
@@ -223,7 +220,7 @@ def test_the_six_cameras_of_a_real_keyframe_project_boxes_as_the_devkit_does(rea
             page.get_by_role("button", name="BACK", exact=True).click()
             wait_until(lambda: panel.channel == "CAM_BACK", what="the back camera enlarged")
             page.wait_for_timeout(1500)
-            page.screenshot(path=f"{SHOTS}/viewer_six_cameras.png")
+            page.screenshot(path=str(SHOTS / "viewer_six_cameras.png"))
             # each camera's transform puts a box where the devkit's get_sample_data puts it
             nusc, frame = real.dataset.nusc, s.view.frame
             data = nusc.get("sample", frame.sample_token)["data"]
