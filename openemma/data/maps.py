@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -107,6 +108,7 @@ class MapLayer:
         self._index: dict[str, _LocationIndex | None] = {}
         self._drivable: dict[str, DrivableArea | None] = {}
         self._said_off = False
+        self._lock = threading.RLock()  # the inspector's prefetch, drawing and run threads ask at once
 
     def _off(self, why: str) -> None:
         if not self._said_off:
@@ -115,6 +117,10 @@ class MapLayer:
             self._said_off = True
 
     def _location(self, location: str) -> _LocationIndex | None:
+        with self._lock:  # a location decoded once, not by each thread that asks first
+            return self._load_location(location)
+
+    def _load_location(self, location: str) -> _LocationIndex | None:
         if location not in self._index:
             path = os.path.join(self.folder, f"{location}.json")
             index = None
@@ -140,6 +146,10 @@ class MapLayer:
         without its map. Off-road checks place each footprint in the world instead of clipping the map
         around every keyframe, and the area is kept in the cache (`_drivable_cache`), so an evaluation
         reads a few kB instead of decoding the map expansion (seconds for a real city)."""
+        with self._lock:
+            return self._load_drivable(location)
+
+    def _load_drivable(self, location: str) -> DrivableArea | None:
         if location not in self._drivable:
             cache, both = self._drivable_cache(location), None
             if cache is not None and cache.is_file():
