@@ -6,9 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from inspector.app import InspectorArgs, serve
-
-from .browser import browser, free_port, session, text_input, wait_until  # noqa: F401  fixture
+from .browser import browser, serve_inspector, session, text_input, wait_until  # noqa: F401  fixture
 from .chat_server import chat  # noqa: F401  (fixture)
 from .tiny_vlms import build_tiny_vlm, tiny_vlm_root  # noqa: F401  (fixture)
 
@@ -22,12 +20,9 @@ def results_root(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def app(demo_root, tmp_path_factory, tiny_vlm_root, chat, results_root):
-    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(),
-                                      cache_dir=tmp_path_factory.mktemp("inspector-cache"),
-                                      api_server=(f"test-server={chat.url}",), model_dir=(tiny_vlm_root,),
-                                      results_dir=(results_root,)))
-    yield app
-    server.stop()
+    yield from serve_inspector(dataroot=demo_root, cache_dir=tmp_path_factory.mktemp("inspector-cache"),
+                               api_server=(f"test-server={chat.url}",), model_dir=(tiny_vlm_root,),
+                               results_dir=(results_root,))
 
 
 @pytest.fixture(scope="module")

@@ -11,14 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from inspector.app import InspectorArgs, serve
 from openemma.evaluation.records import RunRecord, dumps, scores_by_convention
 from openemma.evaluation.results_file import RESULTS
 from openemma.kinematics import integrate
 from openemma.metrics import CONVENTIONS, finite, format_m, l2_errors
 from openemma.render.drawing import COMPARE_PALETTE
 
-from .browser import SHOTS, browser, free_port, wait_until  # noqa: F401  (fixture)
+from .browser import SHOTS, browser, serve_inspector, wait_until  # noqa: F401  (fixture)
 
 pytest.importorskip("playwright")
 
@@ -57,10 +56,8 @@ def results_root(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def app(demo_root, results_root, tmp_path_factory):
-    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(), results_dir=(results_root,),
-                                      cache_dir=tmp_path_factory.mktemp("inspector-cache")))
-    yield app
-    server.stop()
+    yield from serve_inspector(dataroot=demo_root, results_dir=(results_root,),
+                               cache_dir=tmp_path_factory.mktemp("inspector-cache"))
 
 
 def open_page(app, chromium, width: int, height: int):

@@ -13,13 +13,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from inspector.app import InspectorArgs, serve
 from inspector.panels.imported_panel import badness
 from inspector.run_store import RunStore
 from openemma.evaluation.lightemma import import_lightemma
 from openemma.evaluation.records import RunRecord
 
-from .browser import browser, free_port, session, wait_until  # noqa: F401  fixture
+from .browser import browser, serve_inspector, session, wait_until  # noqa: F401  fixture
 
 pytest.importorskip("playwright")
 
@@ -46,11 +45,9 @@ def imported(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def app(demo_root, imported, tmp_path_factory):
-    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(), results=imported,
-                                      cache_dir=tmp_path_factory.mktemp("inspector-cache"),
-                                      results_dir=(tmp_path_factory.mktemp("runs"),)))
-    yield app
-    server.stop()
+    yield from serve_inspector(dataroot=demo_root, results=imported,
+                               cache_dir=tmp_path_factory.mktemp("inspector-cache"),
+                               results_dir=(tmp_path_factory.mktemp("runs"),))
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import pytest
 
-from inspector.app import InspectorArgs, serve
 from inspector.panels.prompt_editor import sent_html, sent_text
 from inspector.run_store import Run
 from inspector.variants import (
@@ -23,7 +22,15 @@ from inspector.variants import (
 from openemma.evaluation.records import Experiment, RunRecord
 from openemma.prompts import PromptSet
 
-from .browser import SHOTS, browser, close_toasts, free_port, session, text_input, wait_until  # noqa: F401  fixture
+from .browser import (  # noqa: F401  fixture
+    SHOTS,
+    browser,
+    close_toasts,
+    serve_inspector,
+    session,
+    text_input,
+    wait_until,
+)
 
 EDITOR = ".mantine-ScrollArea-content:has(.oe-lab-editor) textarea"
 
@@ -106,9 +113,7 @@ def cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def app(demo_root, cache):
-    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(), cache_dir=cache))
-    yield app
-    server.stop()
+    yield from serve_inspector(dataroot=demo_root, cache_dir=cache)
 
 
 @pytest.fixture(scope="module")

@@ -3,19 +3,14 @@ from __future__ import annotations
 
 import pytest
 
-from inspector.app import InspectorArgs, serve
-
-from .browser import browser, free_port, wait_until  # noqa: F401  (fixture)
+from .browser import browser, serve_inspector, wait_until  # noqa: F401  (fixture)
 
 pytest.importorskip("playwright")
 
 
 @pytest.fixture(scope="module")
 def app(real_sample_root, tmp_path_factory):
-    server, app = serve(InspectorArgs(dataroot=real_sample_root, port=free_port(),
-                                      cache_dir=tmp_path_factory.mktemp("real-cache")))
-    yield app
-    server.stop()
+    yield from serve_inspector(dataroot=real_sample_root, cache_dir=tmp_path_factory.mktemp("real-cache"))
 
 
 def test_one_keyframe_gets_no_slider_and_no_failure_verdict_without_ground_truth(app, browser):

@@ -8,7 +8,6 @@ import time
 
 import pytest
 
-from inspector.app import InspectorArgs, serve
 from inspector.panels.scene_panel import (
     FAILED_COLORS,
     L2_BINS_M,
@@ -19,7 +18,7 @@ from inspector.panels.scene_panel import (
 from openemma.evaluation.summary import summary_rows
 from openemma.metrics import finite, format_m
 
-from .browser import browser, free_port, session, text_input, wait_until  # noqa: F401  fixture
+from .browser import browser, serve_inspector, session, text_input, wait_until  # noqa: F401  fixture
 from .chat_server import chat  # noqa: F401  (fixture)
 
 pytest.importorskip("playwright")
@@ -34,11 +33,8 @@ def results_root(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def app(demo_root, tmp_path_factory, chat, results_root):  # noqa: F811 - the fixture
-    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(),
-                                      cache_dir=tmp_path_factory.mktemp("inspector-cache"),
-                                      api_server=(f"test-server={chat.url}",), results_dir=(results_root,)))
-    yield app
-    server.stop()
+    yield from serve_inspector(dataroot=demo_root, cache_dir=tmp_path_factory.mktemp("inspector-cache"),
+                               api_server=(f"test-server={chat.url}",), results_dir=(results_root,))
 
 
 @pytest.fixture(scope="module")

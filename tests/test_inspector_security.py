@@ -14,11 +14,11 @@ import urllib.request
 import pytest
 
 from inspector.app import InspectorArgs, serve
-from openemma.evaluation.records import RunRecord
 from inspector.offers import NotOffered
 from inspector.panels.prompt_panel import prompt_file_name
+from openemma.evaluation.records import RunRecord
 
-from .browser import browser, free_port, text_input, wait_until  # noqa: F401  (fixture)
+from .browser import browser, free_port, serve_inspector, text_input, wait_until  # noqa: F401  (fixture)
 from .chat_server import chat  # noqa: F401  (fixture)
 
 pytest.importorskip("playwright")
@@ -34,11 +34,8 @@ def cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def app(demo_root, cache, chat, tmp_path_factory):
-    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(), cache_dir=cache,
-                                      api_server=(f"local={chat.url}",),
-                                      results_dir=(tmp_path_factory.mktemp("runs"),)))
-    yield app
-    server.stop()
+    yield from serve_inspector(dataroot=demo_root, cache_dir=cache, api_server=(f"local={chat.url}",),
+                               results_dir=(tmp_path_factory.mktemp("runs"),))
 
 
 def open_page(browser, app, url: str | None = None):

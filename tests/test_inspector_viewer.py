@@ -13,7 +13,16 @@ from inspector.notes import NoteStore
 from inspector.panels.box_info import box_text, matched_gt
 from openemma.detection.quality import gt_in_camera
 
-from .browser import SHOTS, browser, close_toasts, free_port, open_page, text_input, wait_until  # noqa: F401  (fixture)
+from .browser import (  # noqa: F401  (fixture)
+    SHOTS,
+    browser,
+    close_toasts,
+    free_port,
+    open_page,
+    serve_inspector,
+    text_input,
+    wait_until,
+)
 
 pytest.importorskip("playwright")
 
@@ -21,10 +30,7 @@ pytest.importorskip("playwright")
 
 @pytest.fixture(scope="module")
 def app(demo_root, tmp_path_factory):
-    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(),
-                                      cache_dir=tmp_path_factory.mktemp("inspector-cache")))
-    yield app
-    server.stop()
+    yield from serve_inspector(dataroot=demo_root, cache_dir=tmp_path_factory.mktemp("inspector-cache"))
 
 
 def canvas_point(page, camera, point_world) -> tuple[float, float]:
