@@ -7,7 +7,8 @@ the 3D view at least `MIN_3D_SHARE` of the window (at 1280 px: 430 px for 3D ins
 Messages sent before the column is mounted overestimate the window, which only keeps the widest
 column, so the width converges once the column is on screen. Adapting stops once a canvas message
 confirms the width set (or `SETTLE_S` after the page opens): after that a user's own drag of the
-column wins, as it should.
+column wins, as it should. Only a width that holds for QUIET_S counts: panel widths animate, and
+the messages sent meanwhile carry passing canvas widths.
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ CAMERA_PANEL_MAX_PX = 700
 CAMERA_PANEL_MIN_PX = 340
 MIN_3D_SHARE = 0.36
 SETTLE_S = 60.0  # adapt at most this long after the page opens
+QUIET_S = 0.4  # act on a canvas width once no newer one has come for this long
 
 
 def camera_panel_px(window_px: float) -> int:
@@ -31,26 +33,47 @@ def camera_panel_px(window_px: float) -> int:
 
 
 class AdaptiveCameraColumn:
-    """Keeps `panel` (docked left) sized to the window of `client` until the layout settles."""
+    """Keeps `panel` (docked left, with the panels docked below it) sized to the window of `client` until
+    the layout settles. Every panel of the column gets the width: one left at its own would take the
+    column back to it when the page lays it out."""
 
-    def __init__(self, client: viser.ClientHandle, panel: viser.PanelHandle):
-        self.panel, self.width_px = panel, CAMERA_PANEL_MAX_PX
+    def __init__(self, client: viser.ClientHandle, panel: viser.PanelHandle, *below: viser.PanelHandle):
+        self.panel, self._column, self.width_px = panel, (panel, *below), CAMERA_PANEL_MAX_PX
         self._opened = time.monotonic()
         self._settled = False
         self._canvas_px = 0  # the canvas width of the last message: camera moves repeat it
+        self._latest_px = 0  # the canvas width of the newest message, not yet acted on
+        self._timer: threading.Timer | None = None
         self._lock = threading.Lock()
-        panel.set_width(self.width_px)
+        self._set_width(self.width_px)
         client.camera.on_update(self._canvas_changed)
 
+    def _set_width(self, width: int) -> None:
+        for p in self._column:
+            p.set_width(width)
+
     def _canvas_changed(self, camera: viser.CameraHandle) -> None:
+        """Act on the canvas width once messages pause for QUIET_S: while a panel's width animates, or
+        the page still lays out, messages carry passing widths that would mislead the estimate."""
         with self._lock:
-            if (self._settled or time.monotonic() - self._opened > SETTLE_S or camera.image_width <= 0
-                    or camera.image_width == self._canvas_px):
+            if self._settled or time.monotonic() - self._opened > SETTLE_S or camera.image_width <= 0:
                 return
-            self._canvas_px = camera.image_width
-            width = camera_panel_px(camera.image_width + self.width_px + GUTTER_PX + CONTROL_PANEL_PX)
+            self._latest_px = camera.image_width
+            if self._timer is not None:
+                self._timer.cancel()
+            self._timer = threading.Timer(QUIET_S, self._adapt)
+            self._timer.daemon = True
+            self._timer.start()
+
+    def _adapt(self) -> None:
+        with self._lock:
+            canvas_px, self._timer = self._latest_px, None
+            if self._settled or canvas_px == self._canvas_px:
+                return
+            self._canvas_px = canvas_px
+            width = camera_panel_px(canvas_px + self.width_px + GUTTER_PX + CONTROL_PANEL_PX)
             if abs(width - self.width_px) < 8:
                 self._settled = self.width_px != CAMERA_PANEL_MAX_PX  # our own change, now on screen
                 return
             self.width_px = width
-            self.panel.set_width(width)
+            self._set_width(width)

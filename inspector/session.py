@@ -101,11 +101,11 @@ class Session:
             self.cameras_panel = CamerasPanel(gui, app.dataset, lambda: (self.settings.box_min_visibility_pct,
                                                                          self.settings.box_range_m))
         camera.dock_left()
-        self.camera_column = AdaptiveCameraColumn(client, camera)
         reasoning = gui.add_panel()
         with reasoning.add_tab("Results", icon=viser.Icon.BULB):
             self.results = ResultsPanel(gui)
         reasoning.dock_below(camera)
+        self.camera_column = AdaptiveCameraColumn(client, camera, reasoning)
 
         self.run_button = gui.add_button("Run", icon=viser.Icon.PLAYER_PLAY, hint="plan this keyframe")
         self.stage2_button = gui.add_button("Run stage 2 only", icon=viser.Icon.PLAYER_TRACK_NEXT, color="cyan",
