@@ -230,7 +230,8 @@ def test_runs_are_labelled_by_variant_and_variants_save_rename_and_reload(page, 
     s.prompt_panel.set_prompts(edited)
     run = run_here(page, s)
     pattern = r"#\d+ stage 2 edited \+1 line · kinematic · \d\d:\d\d · L2 \d+\.\d\d m"
-    assert re.fullmatch(pattern, s.runs_panel.show.value)
+    # the Runs list names the new run once the redraw after it has run (the run ends a moment before)
+    wait_until(lambda: re.fullmatch(pattern, s.runs_panel.show.value), what="the run's label in the Runs list")
     open_lab(page, "Variants")
     name = text_input(page, "Variant name")
     wait_until(lambda: name.input_value() == "stage 2 edited +1 line · kinematic", what="the default name")
