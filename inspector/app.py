@@ -9,10 +9,8 @@ command line; bound beyond loopback, the page needs the token printed at start (
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import io
-import ipaddress
+import socket
 import sys
 import threading
 import time
@@ -29,7 +27,7 @@ from openemma.evaluation.records import RunRecord
 from openemma.evaluation.results_file import read_records, results_path
 from openemma.paths import cache_root, inspector_runs_path
 
-from .access import TokenGate, new_token
+from .access import AccessPolicy, check_token, guarded_viser_server, is_loopback, new_token
 from .backbone_manager import BackboneManager
 from .detections import DetectionService
 from .frames import FrameCache
@@ -51,9 +49,12 @@ class InspectorArgs:
     """Interface to bind. Anything but loopback exposes the app (and your GPU) to the network, behind a token."""
     port: int = 8080
     token: str | None = None
-    """The access token of the page link (default: a random one when bound beyond loopback)."""
-    require_token: bool | None = None
-    """Ask for the token even on loopback (default: only when bound beyond it)."""
+    """The access token of the page link, at least 16 characters (default: a random one when one is needed)."""
+    require_token: bool = False
+    """Ask for the token on loopback too (beyond loopback it is always asked for)."""
+    allow_origin: tuple[str, ...] = ()
+    """Origins of a reverse proxy in front of the inspector (e.g. https://lab.example.org): their pages may
+    open it, and requests may name their host (repeatable). Every other site's page is refused."""
     sweeps: int = 1
     """LiDAR sweeps per keyframe (1 = the keyframe sweep; more adds earlier, motion-compensated sweeps)."""
     backbone: str = "kinematic"
@@ -87,8 +88,9 @@ class InspectorApp:
     """Shared by all browser sessions: dataset, frame cache, the loaded backbone and the runs."""
 
     def __init__(self, server: viser.ViserServer, dataset: Dataset, args: InspectorArgs,
-                 gate: TokenGate | None = None):
-        self.server, self.dataset, self.args, self.gate = server, dataset, args, gate
+                 access: AccessPolicy | None = None):
+        self.server, self.dataset, self.args = server, dataset, args
+        self.access = access or AccessPolicy.for_bind(args.host)
         self.scenes = dataset.scenes()
         if not self.scenes:
             raise DatasetError(f"{dataset.dataroot} ({dataset.version}) holds no scenes")
@@ -159,15 +161,6 @@ class InspectorApp:
             session.close()
 
 
-def _is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def offers_of(args: InspectorArgs, cache_dir: Path) -> Offers:
     """What the page may choose from, as the command line sets it."""
     servers = [ApiServer.parse(spec) for spec in args.api_server]
@@ -179,30 +172,27 @@ def offers_of(args: InspectorArgs, cache_dir: Path) -> Offers:
 
 
 def serve(args: InspectorArgs) -> tuple[viser.ViserServer, InspectorApp]:
-    """Start the server and app (used by main() and by tests).
-
-    With a token, viser listens on a private loopback port and `app.gate` answers on --host:--port,
-    passing on only the requests that carry the token."""
-    need_token = args.require_token if args.require_token is not None else not _is_loopback(args.host)
-    if not _is_loopback(args.host):
+    """Start the server and app (used by main() and by tests). viser's one socket checks every request
+    (`access`): the host it names, a websocket's origin and, beyond loopback or with --require-token,
+    the token of the printed link."""
+    need_token = args.require_token or not is_loopback(args.host) or args.token is not None
+    token = check_token(args.token) if args.token is not None else (new_token() if need_token else None)
+    access = AccessPolicy.for_bind(args.host, token, args.allow_origin)
+    if not is_loopback(args.host):
         warnings.warn(f"binding {args.host}: whoever has the link with its token can use the inspector "
                       "and the loaded model", stacklevel=2)
     dataset = open_dataset(args.dataroot, args.version)
     use_one_archive()  # viser's icons: the first tab 2.5 s sooner
-    if need_token:
-        with contextlib.redirect_stdout(io.StringIO()):  # its banner names the private port: we print the link
-            server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-        gate = TokenGate(args.host, args.port, server.get_port(), args.token or new_token())
-    else:
-        server, gate = viser.ViserServer(host=args.host, port=args.port, verbose=False), None
-    return server, InspectorApp(server, dataset, args, gate)
+    server = guarded_viser_server(access, args.host, args.port)
+    return server, InspectorApp(server, dataset, args, access)
 
 
 def page_url(app: InspectorApp) -> str:
     """The link to give people: host, port and, when the page needs one, its token."""
-    if app.gate is not None:
-        return app.gate.url
-    return f"http://{app.args.host}:{app.server.get_port()}"
+    host = app.args.host if app.args.host not in ("0.0.0.0", "::", "") else socket.gethostname()
+    host = f"[{host}]" if ":" in host else host
+    url = f"http://{host}:{app.server.get_port()}/"
+    return f"{url}?token={app.access.token}" if app.access.token is not None else url
 
 
 def main() -> None:
@@ -212,15 +202,13 @@ def main() -> None:
     except (DatasetError, FileNotFoundError, ValueError) as exc:
         sys.exit(f"openemma-inspector: {exc}")
     print(f"OpenEMMA inspector running at {page_url(app)}  (Ctrl+C to stop)", flush=True)
-    if app.gate is not None:
+    if app.access.token is not None:
         print("  the page needs this link with its token: give it only to people who may use the loaded model",
               flush=True)
     try:
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:
-        if app.gate is not None:
-            app.gate.stop()
         server.stop()
 
 

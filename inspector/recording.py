@@ -27,6 +27,7 @@ from openemma.geometry import wxyz_of
 from openemma.render.composition import l2_text
 from openemma.render.video import VideoWriter
 
+from .access import AccessPolicy, guarded_viser_server, new_token
 from .frames import build_view
 from .layers import LayerSettings, SceneLayers
 
@@ -51,9 +52,8 @@ def record_viser(ds: Dataset, scene_name: str, records: dict[str, RunRecord], ou
     """Write `out` (.viser): the scene's keyframes with LiDAR, boxes, trajectories and the reasoning label."""
     settings = settings or LayerSettings(box_labels=False)
     tokens = ds.sample_tokens(scene_name)
-    # a private server only to serialize the scene: no banner, no "Server stopped" line in the user's terminal
-    with contextlib.redirect_stdout(io.StringIO()):
-        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    # a private server only to serialize the scene, which no page may open (no banner either)
+    server = guarded_viser_server(AccessPolicy.for_bind("127.0.0.1", token=new_token()), "127.0.0.1", 0)
     try:
         server.initial_camera.position = CHASE["position"]
         server.initial_camera.look_at = CHASE["look_at"]

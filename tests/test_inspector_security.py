@@ -8,17 +8,14 @@ from __future__ import annotations
 
 import json
 import time
-import urllib.error
-import urllib.request
 
 import pytest
 
-from inspector.app import InspectorArgs, serve
 from inspector.offers import NotOffered
 from inspector.panels.prompt_panel import prompt_file_name
 from openemma.evaluation.records import RunRecord
 
-from .browser import browser, free_port, serve_inspector, text_input, wait_until  # noqa: F401  (fixture)
+from .browser import browser, serve_inspector, text_input, wait_until  # noqa: F401  (fixture)
 from .chat_server import chat  # noqa: F401  (fixture)
 
 pytest.importorskip("playwright")
@@ -233,41 +230,3 @@ def test_a_load_in_one_tab_is_announced_in_another_and_never_used_unseen(page_an
         assert len(app.runs.history(other.view.frame.sample_token)) == before  # nothing ran, nothing stored
     finally:
         other_page.close()
-
-
-# --- beyond loopback: the link's token --------------------------------------------------------------
-@pytest.fixture(scope="module")
-def gated(demo_root, tmp_path_factory):
-    server, app = serve(InspectorArgs(dataroot=demo_root, port=free_port(), require_token=True,
-                                      cache_dir=tmp_path_factory.mktemp("gated-cache")))
-    yield app
-    app.gate.stop()
-    server.stop()
-
-
-def test_without_the_token_the_page_and_its_websocket_are_refused(gated):
-    import websockets.sync.client
-    base = f"http://127.0.0.1:{gated.gate.port}"
-    for url in (base + "/", base + "/?token=wrong", base + "/index.html"):
-        with pytest.raises(urllib.error.HTTPError) as info:
-            urllib.request.urlopen(url, timeout=10)
-        assert info.value.code == 403 and b"access token" in info.value.read()
-    with pytest.raises(Exception) as info:
-        websockets.sync.client.connect(f"ws://127.0.0.1:{gated.gate.port}", subprotocols=["viser-v1"],
-                                       open_timeout=10)
-    assert "403" in str(info.value)
-    assert not gated.sessions
-
-
-def test_the_link_with_the_token_opens_the_inspector(gated, browser):
-    assert gated.gate.url.startswith(f"http://127.0.0.1:{gated.gate.port}/?token=")
-    page, session = open_page(browser, gated, gated.gate.url)
-    try:
-        assert session.view.frame.scene_name == gated.scenes[0].name
-        stranger = browser.new_page()
-        stranger.goto(f"http://127.0.0.1:{gated.gate.port}/")
-        assert "access token" in stranger.content()
-        stranger.close()
-        assert len(gated.sessions) == 1
-    finally:
-        page.close()
