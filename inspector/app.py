@@ -9,7 +9,9 @@ command line; bound beyond loopback, the page needs the token printed at start (
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import socket
 import sys
 import threading
@@ -38,6 +40,8 @@ from .run_store import OpenedResults, RunStore
 from .session import Session
 from .viser_icons import use_one_archive
 
+DEFAULT_PORT = 8080
+
 
 @dataclasses.dataclass
 class InspectorArgs:
@@ -47,7 +51,9 @@ class InspectorArgs:
     version: str = "v1.0-mini"
     host: str = "127.0.0.1"
     """Interface to bind. Anything but loopback exposes the app (and your GPU) to the network, behind a token."""
-    port: int = 8080
+    port: int | None = None
+    """Port to serve on. Left out: 8080, or the next free one (said at start); a port given here that another
+    program uses is refused, so that a link to it never opens someone else's app."""
     token: str | None = None
     """The access token of the page link, at least 16 characters (default: a random one when one is needed)."""
     require_token: bool = False
@@ -90,6 +96,7 @@ class InspectorApp:
     def __init__(self, server: viser.ViserServer, dataset: Dataset, args: InspectorArgs,
                  access: AccessPolicy | None = None):
         self.server, self.dataset, self.args = server, dataset, args
+        self.port_note = ""  # said at start when the default port was taken
         self.access = access or AccessPolicy.for_bind(args.host)
         self.scenes = dataset.scenes()
         if not self.scenes:
@@ -171,6 +178,10 @@ def offers_of(args: InspectorArgs, cache_dir: Path) -> Offers:
                   tuple(Path(d).expanduser() for d in results))
 
 
+class PortInUse(OSError):
+    """The port asked for on the command line is taken."""
+
+
 def serve(args: InspectorArgs) -> tuple[viser.ViserServer, InspectorApp]:
     """Start the server and app (used by main() and by tests). viser's one socket checks every request
     (`access`): the host it names, a websocket's origin and, beyond loopback or with --require-token,
@@ -183,8 +194,17 @@ def serve(args: InspectorArgs) -> tuple[viser.ViserServer, InspectorApp]:
                       "and the loaded model", stacklevel=2)
     dataset = open_dataset(args.dataroot, args.version)
     use_one_archive()  # viser's icons: the first tab 2.5 s sooner
-    server = guarded_viser_server(access, args.host, args.port)
-    return server, InspectorApp(server, dataset, args, access)
+    server = guarded_viser_server(access, args.host, DEFAULT_PORT if args.port is None else args.port)
+    taken = server.get_port()
+    if args.port not in (None, 0, taken):  # viser moves on to the next free port by itself
+        with contextlib.redirect_stdout(io.StringIO()):
+            server.stop()
+        raise PortInUse(f"port {args.port} on {args.host} is in use (another program or another inspector "
+                        "listens there): pick another with --port, or leave --port out to take the next free one")
+    app = InspectorApp(server, dataset, args, access)
+    if args.port is None and taken != DEFAULT_PORT:
+        app.port_note = f"port {DEFAULT_PORT} is in use, so this inspector serves on port {taken}"
+    return server, app
 
 
 def page_url(app: InspectorApp) -> str:
@@ -199,8 +219,10 @@ def main() -> None:
     args = tyro.cli(InspectorArgs)
     try:
         server, app = serve(args)
-    except (DatasetError, FileNotFoundError, ValueError) as exc:
+    except (DatasetError, FileNotFoundError, ValueError, PortInUse) as exc:
         sys.exit(f"openemma-inspector: {exc}")
+    if app.port_note:
+        print(f"openemma-inspector: NOTE {app.port_note}", flush=True)
     print(f"OpenEMMA inspector running at {page_url(app)}  (Ctrl+C to stop)", flush=True)
     if app.access.token is not None:
         print("  the page needs this link with its token: give it only to people who may use the loaded model",

@@ -264,3 +264,24 @@ def test_the_token_link_opens_the_inspector_in_chromium_and_a_bare_address_does_
             stranger.context.close()
     finally:
         server.stop()
+
+
+# --- a busy port is refused, not silently replaced --------------------------------------------------
+def test_a_busy_port_given_is_refused_and_a_busy_default_is_said(demo_root, tmp_path, monkeypatch):
+    import socket
+
+    import inspector.app as app_module
+    from inspector.app import PortInUse, serve
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        with pytest.raises(PortInUse, match=f"port {port} on 127.0.0.1 is in use"):
+            serve(InspectorArgs(dataroot=demo_root, port=port, cache_dir=tmp_path))
+        monkeypatch.setattr(app_module, "DEFAULT_PORT", port)
+        server, app = serve(InspectorArgs(dataroot=demo_root, cache_dir=tmp_path))
+        try:
+            assert server.get_port() != port
+            assert app.port_note == f"port {port} is in use, so this inspector serves on port {server.get_port()}"
+        finally:
+            server.stop()
