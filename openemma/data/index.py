@@ -7,9 +7,21 @@ calibrations, annotations with instance, category, visibility and the devkit's v
 arrays that open memory-mapped. It lives under `cache_root()/index/<dataset_id>/`, never inside the
 dataroot (which may be read-only), with a manifest of the tables' sizes and modification times: a
 changed table rebuilds it. A file lock keeps two processes from building it at once.
+
+A damaged index rebuilds too, saying which file was wrong (one line on stderr). The build writes each
+array's size, header (dtype, shape) and SHA-256 into meta.json, whose first line is the SHA-256 of the
+rest. Every open checks meta.json whole and that each array file is there with its size and header (a
+few system calls per file); an array's bytes are read and hashed again only when its stat (size,
+mtime, ctime, inode) differs from the one recorded in verified.json when they last matched, or its
+ctime is not older than that record (a change within the clock's last tick). Any write through the
+filesystem sets ctime, even when mtime is set back with os.utime, so a warm open reads no array while
+every such change is caught at the next open. Not caught: damage below the filesystem that changes no
+stat (a failing disk), a change while a process has the index open (seen from its next open), and a
+hand-made meta.json. Deleting verified.json makes the next open hash every file.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import mmap
 import os
@@ -26,9 +38,9 @@ from filelock import FileLock
 from tqdm import tqdm
 
 from openemma.data.errors import DatasetError
-from openemma.paths import cache_root, dataset_id
+from openemma.paths import cache_root, dataset_id, write_bytes_whole, write_text_whole
 
-FORMAT = 1  # bump when the arrays or their meaning change: older indexes are rebuilt
+FORMAT = 2  # bump when the arrays or their meaning change: older indexes are rebuilt
 READ_TABLES = ("category", "instance", "sensor", "calibrated_sensor", "log", "scene", "sample",
                "sample_data", "ego_pose", "sample_annotation")
 CAMERA = "CAM_FRONT"
@@ -37,6 +49,10 @@ MAX_TIME_DIFF_S = 1.5  # the devkit's `box_velocity` default
 CHUNK_BYTES = 32 << 20  # big tables decode in pieces of about this size, so a build never holds a whole table
 _ROW_END = re.compile(rb"\}\s*,")
 _NON_SPACE = re.compile(rb"\S")
+HASH_CHUNK_BYTES = 8 << 20  # an array file is hashed in pieces of this size, never read whole
+MAX_JSON_BYTES = 256 << 20  # meta.json of trainval is about 0.2 MB; a bigger file is not one the build wrote
+VERIFIED = "verified.json"  # each array file's stat when its bytes last matched the build's SHA-256
+_HEADER_READERS = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
 
 
 class _Category(msgspec.Struct):
@@ -190,10 +206,20 @@ def _build(dataroot: str, version: str, out: Path) -> None:
     tmp.mkdir(parents=True)
     for name, arr in arrays.items():
         np.save(tmp / f"{name}.npy", np.ascontiguousarray(arr))
-    (tmp / "meta.json").write_text(json.dumps(meta))
     for f in tmp.iterdir():  # readers that still map the old files keep their inodes
         os.replace(f, out / f.name)
     tmp.rmdir()
+    # hashed where they lie, after the renames (which set ctime), so that verified.json is newer than every file
+    specs, seen = {}, {}
+    for name, arr in arrays.items():
+        path = out / f"{name}.npy"
+        with open(path, "rb") as fh:
+            st, digest = os.fstat(fh.fileno()), _sha256(fh)
+        specs[name] = {"dtype": arr.dtype.str, "shape": list(arr.shape), "fortran": False, "bytes": st.st_size,
+                       "sha256": digest}
+        seen[name] = _stat_key(st, digest)
+    _write_meta(out, {**meta, "arrays": specs})
+    _record_verified(out, seen)
 
 
 def _build_arrays(paths: dict[str, str], progress: tqdm) -> tuple[dict[str, np.ndarray], dict]:
@@ -358,30 +384,158 @@ class TableIndex:
         return bytes(self.sd_file_blob[start:end]).decode()
 
 
+class _DamagedFile(Exception):
+    """An index file that is not what the build wrote: which one, and what is wrong with it."""
+
+    def __init__(self, path: Path, why: str):
+        super().__init__(f"{path} {why}")
+        self.path, self.why = path, why
+
+
+def _sha256(fh) -> str:
+    """SHA-256 (hex) of a whole open file, read HASH_CHUNK_BYTES at a time."""
+    digest, buf = hashlib.sha256(), bytearray(HASH_CHUNK_BYTES)
+    fh.seek(0)
+    while n := fh.readinto(buf):
+        digest.update(memoryview(buf)[:n])
+    return digest.hexdigest()
+
+
+def _stat_key(st: os.stat_result, digest: str) -> list:
+    """What verified.json records of a file whose bytes matched `digest`: any write changes one of these."""
+    return [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino, digest]
+
+
+def _read_bounded(path: Path) -> tuple[bytes, os.stat_result]:
+    """A small file of the index and its stat, read from one open file; at most MAX_JSON_BYTES."""
+    with open(path, "rb") as fh:
+        st, data = os.fstat(fh.fileno()), fh.read(MAX_JSON_BYTES + 1)
+    if len(data) > MAX_JSON_BYTES:
+        raise ValueError(f"over {MAX_JSON_BYTES} bytes")
+    return data, st
+
+
+def _write_meta(folder: Path, meta: dict) -> None:
+    """meta.json: its first line the SHA-256 of the rest, the JSON (small: checked whole at every open)."""
+    body = json.dumps(meta).encode()
+    write_bytes_whole(folder / "meta.json", hashlib.sha256(body).hexdigest().encode() + b"\n" + body)
+
+
+def _read_meta(folder: Path) -> dict:
+    path = folder / "meta.json"
+    try:
+        data, _ = _read_bounded(path)
+    except FileNotFoundError:
+        raise _DamagedFile(path, "is missing") from None
+    except (OSError, ValueError) as exc:
+        raise _DamagedFile(path, f"cannot be read ({exc})") from None
+    digest, _, body = data.partition(b"\n")
+    if hashlib.sha256(body).hexdigest().encode() != digest:
+        raise _DamagedFile(path, "holds other bytes than when built (its SHA-256 differs)")
+    return json.loads(body)
+
+
+def _verified(folder: Path) -> tuple[dict, int]:
+    """verified.json's records and its mtime (ns); nothing when it is missing or unreadable (all get hashed)."""
+    try:
+        data, st = _read_bounded(folder / VERIFIED)
+        records = json.loads(data)
+        return (records, st.st_mtime_ns) if isinstance(records, dict) else ({}, 0)
+    except (OSError, ValueError):
+        return {}, 0
+
+
+def _record_verified(folder: Path, records: dict) -> None:
+    try:
+        write_text_whole(folder / VERIFIED, json.dumps(records))
+    except OSError:  # a read-only cache: the next open hashes again
+        pass
+
+
+def _open_array(path: Path, spec: dict, record: list | None, recorded_at_ns: int) -> tuple[np.memmap, list, bool]:
+    """One array file memory-mapped, once it is the file the build wrote: there, of its size and header,
+    and of its bytes (hashed unless its stat is `record`, written at `recorded_at_ns` after a match).
+    Returns the map, the record to keep and whether the bytes were hashed."""
+    try:
+        fh = open(path, "rb")
+    except FileNotFoundError:
+        raise _DamagedFile(path, "is missing") from None
+    with fh:
+        st = os.fstat(fh.fileno())
+        if st.st_size != spec["bytes"]:
+            raise _DamagedFile(path, f"is {st.st_size} bytes long, {spec['bytes']} when built "
+                                     "(truncated or overwritten)")
+        try:
+            read_header = _HEADER_READERS[np.lib.format.read_magic(fh)]
+            shape, fortran, dtype = read_header(fh)
+        except (ValueError, KeyError, SyntaxError):
+            raise _DamagedFile(path, "has a damaged header") from None
+        if (dtype.str, list(shape), fortran) != (spec["dtype"], spec["shape"], spec["fortran"]):
+            raise _DamagedFile(path, f"has the header of a {dtype.str} array of shape {tuple(shape)}, a "
+                                     f"{spec['dtype']} array of shape {tuple(spec['shape'])} when built")
+        offset, key = fh.tell(), _stat_key(st, spec["sha256"])
+        hashed = key != record or st.st_ctime_ns >= recorded_at_ns  # changed since, or within the record's tick
+        if hashed and _sha256(fh) != spec["sha256"]:
+            raise _DamagedFile(path, "holds other bytes than when built (its SHA-256 differs)")
+        return np.memmap(fh, dtype, "r", offset, tuple(shape), "F" if fortran else "C"), key, hashed
+
+
 def _read(folder: Path) -> TableIndex:
-    meta = json.loads((folder / "meta.json").read_text())
-    arrays = {p.stem: np.load(p, mmap_mode="r") for p in folder.glob("*.npy")}
+    """The index, every file checked as the module's docstring says; raises _DamagedFile."""
+    meta = _read_meta(folder)
+    records, recorded_at_ns = _verified(folder)
+    arrays, seen, any_hashed = {}, {}, False
+    for name, spec in meta["arrays"].items():
+        arrays[name], seen[name], hashed = _open_array(folder / f"{name}.npy", spec, records.get(name),
+                                                       recorded_at_ns)
+        any_hashed |= hashed
+    if any_hashed:
+        _record_verified(folder, seen)
     return TableIndex(arrays, meta["scenes"], meta["categories"], meta["visibilities"], folder)
 
 
 def _current(folder: Path, manifest: dict) -> bool:
     try:
-        return json.loads((folder / "manifest.json").read_text()) == manifest
+        return json.loads(_read_bounded(folder / "manifest.json")[0]) == manifest
     except (OSError, ValueError):
         return False
 
 
+def _printable(text: object) -> str:
+    """Text for one terminal line: control characters (of a path, say) written as escapes."""
+    return "".join(c if c.isprintable() else ascii(c)[1:-1] for c in str(text))
+
+
+def _say_rebuilding(damage: _DamagedFile) -> None:
+    print(f"the table index file {_printable(damage.path)} {damage.why}; rebuilding the index",
+          file=sys.stderr, flush=True)
+
+
 def load_index(dataroot: str, version: str) -> TableIndex:
-    """The index of a dataroot's tables, built (with a progress bar) when missing or out of date."""
+    """The index of a dataroot's tables, built (with a progress bar) when missing or out of date, and
+    rebuilt when one of its files is not what the build wrote (one line on stderr names it first)."""
     folder = index_dir(dataroot, version)
     manifest = _manifest(dataroot, version)
-    if not _current(folder, manifest):
-        folder.mkdir(parents=True, exist_ok=True)
-        with FileLock(str(folder / "build.lock")):
-            if not _current(folder, manifest):  # another process may have built it while this one waited
-                (folder / "manifest.json").unlink(missing_ok=True)
-                _build(dataroot, version, folder)
-                tmp = folder / f"manifest-{os.getpid()}.json"
-                tmp.write_text(json.dumps(manifest))
-                os.replace(tmp, folder / "manifest.json")
-    return _read(folder)
+    damage = None
+    if _current(folder, manifest):
+        try:
+            return _read(folder)
+        except _DamagedFile as exc:
+            damage = exc
+            _say_rebuilding(damage)
+    folder.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(folder / "build.lock")):
+        if _current(folder, manifest):  # another process may have built it while this one waited
+            try:
+                return _read(folder)
+            except _DamagedFile as exc:
+                if damage is None:
+                    _say_rebuilding(exc)
+        (folder / "manifest.json").unlink(missing_ok=True)
+        _build(dataroot, version, folder)
+        write_text_whole(folder / "manifest.json", json.dumps(manifest))
+        try:
+            return _read(folder)
+        except _DamagedFile as exc:
+            raise DatasetError(f"the table index file {exc.path} {exc.why} right after it was built; the disk "
+                               f"or the cache folder {folder} may be failing") from None
