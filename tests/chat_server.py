@@ -2,7 +2,10 @@
 
 It records every request (lower-cased headers and JSON body), can play scripted failures first (status,
 body, headers; a str body goes out as it is, see `raw`), answers the rest with `reply(body) -> text` after
-`delay_s` (a hanging server: a long delay, ended by `close`), and counts concurrent requests.
+`delay_s` (a hanging server: a long delay, ended by `close`), and counts concurrent requests. With
+`stream` set, unscripted requests get `stream(body) -> (headers, chunks)` instead (None: the usual answer):
+HTTP 200 and the chunks as they come, the body ended by closing the connection (an endless, huge or
+trickled answer).
 """
 from __future__ import annotations
 
@@ -20,6 +23,7 @@ class ChatServer:
         self.script: list[tuple[int, dict, dict]] = []  # played first, one per request
         self.reply = lambda body: "Final answer: " + ", ".join("[5.0, 0.01]" for _ in range(10))
         self.delay_s = 0.0
+        self.stream = None  # body -> (headers, iterable of bytes), see the module's docstring
         self.closed = threading.Event()
         self.in_flight = self.max_in_flight = 0
         self._lock = threading.Lock()
@@ -42,6 +46,18 @@ class ChatServer:
                     server.closed.wait(server.delay_s)
                     if scripted:
                         status, payload, headers = scripted
+                    elif server.stream is not None and (streamed := server.stream(body)) is not None:
+                        headers, chunks = streamed
+                        with server._lock:
+                            server.in_flight -= 1
+                            counted = False
+                        self.send_response(200)
+                        for k, v in {"content-type": "application/json", **headers}.items():
+                            self.send_header(k, v)
+                        self.end_headers()
+                        for chunk in chunks:
+                            self.wfile.write(chunk)
+                        return
                     else:
                         text = server.reply(body)
                         status, headers = 200, {}

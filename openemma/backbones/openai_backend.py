@@ -10,10 +10,16 @@ error names the server and quotes what it answered (HTTP status, and the message
 body -- FastAPI's `detail`, OpenAI's `error.message` -- or the start of any other body), since a
 proxy's HTML page or a server's own error text says more than the client library's exception
 ("Error code: 400").
+
+An answer is read as it arrives, uncompressed (the request asks for identity encoding), and at most
+`max_answer_bytes` of it (4 MiB; a chat completion is kilobytes) within `timeout_s` of sending the request:
+a server streaming an endless or huge body, or trickling it byte by byte, fails that request with an error
+naming the server instead of filling the memory of the evaluation or of the inspector that shares it.
 """
 from __future__ import annotations
 
 import base64
+import importlib
 import io
 import json
 import os
@@ -28,6 +34,48 @@ from openemma.backbones.base import Backbone, BackboneError, Cancelled, Generati
 
 OPENAI_URL = "https://api.openai.com/v1"
 NO_KEY = "EMPTY"  # what local servers started without --api-key accept
+MAX_ANSWER_BYTES = 4 * 2 ** 20  # per response; a chat completion of 1024 tokens is about 10 kB
+_DEADLINE = "openemma_deadline"  # request extension: time.monotonic() by which the whole answer must be in
+
+
+def _http_library():
+    """The HTTP library the installed openai client is built on (httpx2 since openai 3, httpx before)."""
+    client = next(c for c in openai.DefaultHttpxClient.__mro__ if c.__name__ == "Client")
+    return importlib.import_module(client.__module__.partition(".")[0])
+
+
+_HTTP = _http_library()
+
+
+class AnswerRefused(Exception):
+    """A response read no further (too large, too slow, compressed): its message names the server."""
+
+
+class _BoundedBody(_HTTP.SyncByteStream):
+    """A response body passed on chunk by chunk as it arrives, ending in AnswerRefused past `max_bytes` in all
+    or past `deadline` (time.monotonic()), so that neither a fast endless stream nor a slow trickle is kept."""
+
+    def __init__(self, stream, url: str, max_bytes: int, deadline: float, timeout_s: float):
+        self._stream, self._url, self._max_bytes = stream, url, max_bytes
+        self._deadline, self._timeout_s = deadline, timeout_s
+
+    def __iter__(self):
+        n_bytes = 0
+        for chunk in self._stream:
+            n_bytes += len(chunk)
+            if n_bytes > self._max_bytes:
+                raise AnswerRefused(f"{self._url} sent an answer longer than {_mib(self._max_bytes)}: "
+                                    f"stopped reading it")
+            if time.monotonic() > self._deadline:
+                raise AnswerRefused(f"{self._url} did not finish its answer within {self._timeout_s:g} s")
+            yield chunk
+
+    def close(self) -> None:
+        self._stream.close()
+
+
+def _mib(n_bytes: int) -> str:
+    return f"{n_bytes / 2 ** 20:g} MiB"
 
 
 def _excerpt(body: str, n: int = 200) -> str:
@@ -65,7 +113,7 @@ class OpenAICompatibleBackbone(Backbone):
     def __init__(self, model: str = "gpt-4o", base_url: str | None = None, api_key_env: str | None = "OPENAI_API_KEY",
                  name: str | None = None, timeout_s: float = 120.0, max_retries: int = 4, backoff_s: float = 1.0,
                  max_backoff_s: float = 30.0, max_concurrency: int = 8, max_new_tokens: int = 1024,
-                 jpeg_quality: int = 90):
+                 jpeg_quality: int = 90, max_answer_bytes: int = MAX_ANSWER_BYTES):
         self.model = model
         self.name = name or model
         self.base_url = base_url
@@ -79,6 +127,7 @@ class OpenAICompatibleBackbone(Backbone):
         self._slots = threading.BoundedSemaphore(self.max_concurrency)  # requests in flight, all threads
         self.max_new_tokens = int(max_new_tokens)
         self.jpeg_quality = int(jpeg_quality)
+        self.max_answer_bytes = int(max_answer_bytes)
         self._api_key()  # fail at load, not at the first frame
 
     def _api_key(self) -> str:
@@ -90,6 +139,26 @@ class OpenAICompatibleBackbone(Backbone):
             raise BackboneError(f"no API key: set the environment variable {self.api_key_env} "
                                 f"(or name another one with api_key_env=...)")
         return NO_KEY
+
+    def _http_client(self):
+        """The openai client's HTTP client, reading every response (redirects and errors too) through
+        `_BoundedBody`: the hooks run for each request and response, before any of a body is read."""
+        def on_request(request) -> None:
+            request.headers["accept-encoding"] = "identity"  # the cap counts the bytes a body really is
+            request.extensions.setdefault(_DEADLINE, time.monotonic() + self.timeout_s)  # kept over redirects
+
+        def on_response(response) -> None:
+            encoding = response.headers.get("content-encoding", "identity").strip().lower()
+            if encoding not in ("", "identity"):
+                raise AnswerRefused(f"{self.url} sent a compressed answer (Content-Encoding {encoding!r}) "
+                                    f"though asked for a plain one")
+            length = response.headers.get("content-length", "").strip()
+            if length.isascii() and length.isdigit() and (len(length) > 15 or int(length) > self.max_answer_bytes):
+                raise AnswerRefused(f"{self.url} announced an answer of {length[:20]} bytes, over the "
+                                    f"{_mib(self.max_answer_bytes)} limit")
+            response.stream = _BoundedBody(response.stream, self.url, self.max_answer_bytes,
+                                           response.request.extensions[_DEADLINE], self.timeout_s)
+        return openai.DefaultHttpxClient(event_hooks={"request": [on_request], "response": [on_response]})
 
     def _messages(self, request: GenerationRequest, urls: dict[int, str]) -> list[dict]:
         """Chat messages: the system text, then the images, then the question, so that the requests of one keyframe
@@ -125,6 +194,8 @@ class OpenAICompatibleBackbone(Backbone):
             text = f"model {self.model!r} not found at {self.url} (HTTP 404): check the model name the server serves"
         elif isinstance(exc, openai.APITimeoutError):
             text = f"{self.url} did not answer within {self.timeout_s:g} s ({self.max_retries + 1} tries)"
+        elif isinstance(exc, openai.APIConnectionError) and isinstance(exc.__cause__, AnswerRefused):
+            text = str(exc.__cause__)  # openai before 3 wraps what the HTTP client's hooks raise
         elif isinstance(exc, openai.APIConnectionError):
             cause = exc.__cause__ or exc
             text = (f"could not connect to {self.url}: {type(cause).__name__}: {str(cause)[:200]}. "
@@ -184,6 +255,8 @@ class OpenAICompatibleBackbone(Backbone):
                     raise Cancelled("cancelled") from None
             except openai.OpenAIError as exc:
                 raise self._fail(exc, key) from None
+            except AnswerRefused as exc:  # not retried: the server would send it again
+                raise self._error(str(exc), key) from None
             finally:
                 self._slots.release()
         return self._answer(raw, key, time.perf_counter() - t0)
@@ -196,7 +269,8 @@ class OpenAICompatibleBackbone(Backbone):
         urls: dict[int, str] = {}
         messages = [self._messages(r, urls) for r in requests]
         # the client's own per-request timeout; its retries off, since _one retries
-        with openai.OpenAI(api_key=key, base_url=self.url, timeout=self.timeout_s, max_retries=0) as client:
+        with openai.OpenAI(api_key=key, base_url=self.url, timeout=self.timeout_s, max_retries=0,
+                           http_client=self._http_client()) as client:
             pool = ThreadPoolExecutor(max_workers=min(self.max_concurrency, len(requests)))
             try:
                 futures = [pool.submit(self._one, client, key, m, r, cancel) for m, r in zip(messages, requests)]

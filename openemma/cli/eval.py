@@ -25,7 +25,15 @@ from openemma.data.maps import MapLayer
 from openemma.evaluation.compare import Baseline, compare_all, load_runs
 from openemma.evaluation.records import Experiment, RunKey, RunRecord, plan_record
 from openemma.evaluation.results_file import ERRORS, RESULTS, ErrorsFile, ResultsFile
-from openemma.evaluation.runner import Group, ServerPool, plan_within, run_samples
+from openemma.evaluation.runner import (
+    FolderBusy,
+    Group,
+    ServerPool,
+    WriteFailed,
+    folder_lock,
+    plan_within,
+    run_samples,
+)
 from openemma.evaluation.safety_scores import CollisionGeometry, group_safety
 from openemma.evaluation.samples import eligible_samples, select_scenes
 from openemma.evaluation.summary import (
@@ -34,6 +42,7 @@ from openemma.evaluation.summary import (
     unresolved_errors,
     write_summary,
 )
+from openemma.evaluation.terminal import terminal_text
 from openemma.metrics import ConventionName
 from openemma.planner import METHOD_SPECS, Method, Planner
 from openemma.planner.settings import RunSettings
@@ -52,6 +61,8 @@ class EvalArgs:
     """Plan every eligible keyframe of a split and write results.jsonl, summary.json and summary.md."""
     out: Path = Path("runs/eval")
     """Output folder; running again into it resumes (samples already there are skipped)."""
+    wait: bool = False
+    """When another run is writing --out: wait for it to end, then resume after it (default: refuse, naming it)."""
     dataroot: Path | None = None
     """nuScenes dataroot; default: the bundled synthetic demo dataset."""
     version: str = "v1.0-mini"
@@ -169,10 +180,29 @@ def make_detector(weights: Path | None):
     return detect
 
 
+def say(text: object, file=None) -> None:
+    """Print a line that may hold text from files or servers (names, errors), its control characters escaped."""
+    print(terminal_text(text), file=file or sys.stdout, flush=True)
+
+
+def write_summary_in(out: Path, *args, **kwargs) -> list[dict]:
+    """`write_summary`, a failed write (a full disk) told as one line naming the folder."""
+    try:
+        return write_summary(out, *args, **kwargs)
+    except OSError as exc:
+        raise WriteFailed(out, exc) from None
+
+
 @COMMANDS.command(name="run", is_default=True, help=EvalArgs.__doc__)
 def run(args: Flags[EvalArgs]) -> int:
     if args.backbone not in BACKBONES:
         raise UsageError(f"unknown backbone {args.backbone!r}; choose one of: {', '.join(BACKBONES)}")
+    with folder_lock(args.out, args.wait, say):  # a second run on --out would plan and write every sample again
+        return evaluate(args)
+
+
+def evaluate(args: EvalArgs) -> int:
+    """The evaluation of `run`, once it holds the output folder."""
     ds = open_dataset(args.dataroot, args.version)
     prompts = PromptSet.load(args.prompts) if args.prompts else PromptSet.default()
     scenes = select_scenes(ds, args.split, args.scenes)
@@ -198,10 +228,10 @@ def run(args: Flags[EvalArgs]) -> int:
         detect = make_detector(args.detector_weights) if args.detections == "detector" else None
         results, errors = ResultsFile(args.out / RESULTS), ErrorsFile(args.out / ERRORS)
         experiment = Experiment.of(backbone.name, args.method, prompts.hash, settings)
-        print(f"{len(scenes)} scenes, {elig.n_keyframes} keyframes, {len(elig.samples)} eligible "
-              f"(>= {min_past} past and >= {min_future} future keyframes), planning {len(samples)} "
-              f"with {backbone.name} / {args.method} / prompts {prompts.hash}"
-              + (f" on {len(urls)} servers" if len(urls) > 1 else ""), flush=True)
+        say(f"{len(scenes)} scenes, {elig.n_keyframes} keyframes, {len(elig.samples)} eligible "
+            f"(>= {min_past} past and >= {min_future} future keyframes), planning {len(samples)} "
+            f"with {backbone.name} / {args.method} / prompts {prompts.hash}"
+            + (f" on {len(urls)} servers" if len(urls) > 1 else ""))
 
         maps = MapLayer(ds) if args.collision != "none" else None
 
@@ -243,15 +273,15 @@ def run(args: Flags[EvalArgs]) -> int:
     finally:
         for b in backbones:
             b.close()
-    rows = write_summary(args.out, results.records, errors.records, args.implausible == "exclude")
-    print(summary_markdown(rows, unresolved_errors(results.records, errors.records), args.conventions))
+    rows = write_summary_in(args.out, results.records, errors.records, args.implausible == "exclude")
+    say(summary_markdown(rows, unresolved_errors(results.records, errors.records), args.conventions))
     stage = ", ".join(f"{k} {v:.1f} s" for k, v in totals.stage_seconds.items()) or "–"
-    print(f"planned {totals.n_planned}, already done {totals.n_skipped_done}, errors {totals.n_errors}, "
-          f"in {totals.wall_seconds:.1f} s; time per stage (summed): {stage}; "
-          f"{tokens_text(totals.completion_tokens, totals.generate_seconds)}")
+    say(f"planned {totals.n_planned}, already done {totals.n_skipped_done}, errors {totals.n_errors}, "
+        f"in {totals.wall_seconds:.1f} s; time per stage (summed): {stage}; "
+        f"{tokens_text(totals.completion_tokens, totals.generate_seconds)}")
     for line in totals.errors[:5]:
-        print(f"  error: {line}", file=sys.stderr)
-    print(f"wrote {args.out / RESULTS}, {args.out / ERRORS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}")
+        say(f"  error: {terminal_text(line, keep_newlines=False)}", file=sys.stderr)
+    say(f"wrote {args.out / RESULTS}, {args.out / ERRORS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}")
     return 1 if totals.n_errors else 0
 
 
@@ -276,7 +306,7 @@ def compare_main(args: Flags[CompareArgs]) -> int:
     if not args.paths:
         raise UsageError("compare needs at least one results file or folder")
     runs = load_runs(args.paths, args.select, args.convention)
-    print(compare_all(runs, args.common, args.baseline).markdown(args.top))
+    say(compare_all(runs, args.common, args.baseline).markdown(args.top))
     return 0
 
 
@@ -289,6 +319,8 @@ class ImportArgs:
     """One model's run folder, or a folder of them (one per model)."""
     out: Path = Path("runs/imported")
     """Output folder; importing again adds only frames not there yet."""
+    wait: bool = False
+    """When another run is writing --out: wait for it to end (default: refuse, naming it)."""
     conventions: tuple[ConventionName, ...] = ("stp3", "uniad", "lightemma")
     """Conventions of the printed tables (summary.json and summary.md have every one)."""
     implausible: Literal["score", "exclude"] = "score"
@@ -298,14 +330,16 @@ class ImportArgs:
 @COMMANDS.command(name="import", help=ImportArgs.__doc__)
 def import_main(args: Flags[ImportArgs]) -> int:
     from openemma.evaluation.lightemma import import_lightemma
-    imported = import_lightemma(args.path, args.out)
-    results = ResultsFile(args.out / RESULTS)
-    results.close()
-    rows = write_summary(args.out, results.records, exclude_implausible=args.implausible == "exclude")
-    print(summary_markdown(rows, conventions=args.conventions))
+    with folder_lock(args.out, args.wait, say):
+        imported = import_lightemma(args.path, args.out)
+        results = ResultsFile(args.out / RESULTS)
+        results.close()
+        rows = write_summary_in(args.out, results.records, exclude_implausible=args.implausible == "exclude")
+    say(summary_markdown(rows, conventions=args.conventions))
     for model, n_frames, n_written in imported:
-        print(f"{model}: {n_frames} frames, {n_written} new records ({n_frames - n_written} already there)")
-    print(f"wrote {args.out / RESULTS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}")
+        say(f"{terminal_text(model, keep_newlines=False)}: {n_frames} frames, {n_written} new records "
+            f"({n_frames - n_written} already there)")
+    say(f"wrote {args.out / RESULTS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}")
     return 0
 
 
@@ -313,10 +347,10 @@ def main(argv: list[str] | None = None) -> None:
     try:  # no subcommand named: run (so today's `openemma-eval --out ...` lines keep working)
         code = COMMANDS.cli(prog="openemma-eval", args=argv, description=DESCRIPTION)
     except UsageError as exc:
-        print(f"openemma-eval: {exc}", file=sys.stderr)
+        say(f"openemma-eval: {exc}", file=sys.stderr)
         sys.exit(2)
-    except (DatasetError, BackboneError, PromptError, FileNotFoundError, ValueError) as exc:
-        sys.exit(f"openemma-eval: {exc}")
+    except (DatasetError, BackboneError, PromptError, FileNotFoundError, ValueError, FolderBusy, WriteFailed) as exc:
+        sys.exit(terminal_text(f"openemma-eval: {exc}"))
     sys.exit(code)
 
 

@@ -27,6 +27,7 @@ from openemma.planner import Planner
 from openemma.prompts import PromptError, PromptSet
 from openemma.evaluation.records import RunRecord, plan_record
 from openemma.evaluation.results_file import read_records
+from openemma.evaluation.terminal import terminal_text
 from openemma.render.video import VideoWriter
 
 
@@ -123,8 +124,9 @@ def run(args: RecordArgs) -> Path:
         with VideoWriter(args.out, args.fps, (args.width, args.height)) as video:
             for i, (frame, motion, record, frame_map) in enumerate(records_for(ds, chosen, runs, planner, maps)):
                 video.write(compose(frame, motion, record, layout=layout, frame_map=frame_map))
-                print(f"\r{args.out}: frame {i + 1}/{len(chosen)}", end="", flush=True)
-        print(f"\nwrote {args.out} ({len(chosen)} frames, {video.codec}, {args.width}x{args.height} at {args.fps:g} fps)")
+                print("\r" + terminal_text(f"{args.out}: frame {i + 1}/{len(chosen)}"), end="", flush=True)
+        print(terminal_text(f"\nwrote {args.out} ({len(chosen)} frames, {video.codec}, {args.width}x{args.height} "
+                            f"at {args.fps:g} fps)"))
         return args.out
     finally:
         if backbone is not None:
@@ -136,7 +138,7 @@ def main() -> None:
     try:
         run(args)
     except (DatasetError, BackboneError, PromptError, FileNotFoundError, ValueError) as exc:
-        sys.exit(f"openemma-record: {exc}")
+        sys.exit(terminal_text(f"openemma-record: {exc}"))
 
 
 if __name__ == "__main__":

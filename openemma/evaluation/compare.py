@@ -24,6 +24,7 @@ from typing import Literal
 from openemma.evaluation.records import Experiment, RunRecord
 from openemma.evaluation.results_file import read_records, results_path
 from openemma.evaluation.safety_scores import SAFETY_CONVENTIONS, safety_columns
+from openemma.evaluation.terminal import terminal_text
 from openemma.metrics import (CONVENTIONS_BY_NAME, ConventionName, ScoreSummary, finite, format_m, score,
                               summarize_scores)
 
@@ -40,7 +41,8 @@ def _experiments(path, select: str | None) -> tuple[Path, list[tuple[Experiment,
         groups.setdefault(r.experiment, []).append(r)
     chosen = [(e, recs) for e, recs in groups.items() if select is None or select in e.label]
     if not chosen:
-        listing = "\n  ".join(f"{e.label} ({len(recs)} samples)" for e, recs in groups.items())
+        listing = "\n  ".join(f"{terminal_text(e.label, keep_newlines=False)} ({len(recs)} samples)"
+                               for e, recs in groups.items())
         raise ValueError(f"{path}: no experiment matches {select!r}; pick one with a substring of:\n  {listing}")
     return path, chosen
 
@@ -49,7 +51,8 @@ def load_results(path, select: str | None = None) -> tuple[list[RunRecord], str]
     """Records of one experiment from a results file or folder; `select` picks among several by substring."""
     path, chosen = _experiments(path, select)
     if len(chosen) != 1:
-        listing = "\n  ".join(f"{e.label} ({len(recs)} samples)" for e, recs in chosen)
+        listing = "\n  ".join(f"{terminal_text(e.label, keep_newlines=False)} ({len(recs)} samples)"
+                               for e, recs in chosen)
         raise ValueError(f"{path}: several experiments match {select!r}; pick one with a substring of:\n  {listing}")
     experiment, records = chosen[0]
     return records, experiment.label
@@ -159,9 +162,11 @@ class Comparison:
     unpaired_b: int
 
     def markdown(self, top: int = 10) -> str:
-        """Counts per outcome, then the most improved and most worsened frames (only those beyond TIE_M)."""
+        """Counts per outcome, then the most improved and most worsened frames (only those beyond TIE_M); names
+        from the files with their control characters escaped (`terminal_text`)."""
         c = self.counts
-        lines = [f"A: {self.name_a}", f"B: {self.name_b}", "",
+        lines = [f"A: {terminal_text(self.name_a, keep_newlines=False)}",
+                 f"B: {terminal_text(self.name_b, keep_newlines=False)}", "",
                  f"paired samples: {len(self.rows)} (only in A: {self.unpaired_a}, only in B: {self.unpaired_b})",
                  f"mean change of L2 avg (B - A) over samples scored in both: {self.mean_delta:+.3f} m", "",
                  "| outcome | samples |", "|---|---|"]
@@ -175,8 +180,9 @@ class Comparison:
             if not subset:
                 continue
             lines += ["", f"{title}:", "", "| frame | A (m) | B (m) | B - A (m) |", "|---|---|---|---|"]
-            lines += [f"| {r['frame']} | {r['a']:.2f} | {r['b']:.2f} | {r['delta']:+.2f} |" for r in subset]
-        return "\n".join(lines) + "\n"
+            lines += [f"| {terminal_text(r['frame'], keep_newlines=False)} | {r['a']:.2f} | {r['b']:.2f} | "
+                      f"{r['delta']:+.2f} |" for r in subset]
+        return terminal_text("\n".join(lines) + "\n")
 
 
 def compare_runs(a: Run, b: Run) -> Comparison:
@@ -226,6 +232,7 @@ class Table:
     comparisons: list[Comparison]
 
     def markdown(self, top: int = 10) -> str:
+        """The table, then each comparison; names from the files with their control characters escaped."""
         conv = CONVENTIONS_BY_NAME[self.convention]
         miss = "miss_2m" in conv.metrics
         scope = (f"every run scored on the {self.n_common} frames that every run parsed (of {self.n_frames})"
@@ -239,7 +246,8 @@ class Table:
         for r in self.rows:
             s = r.summary
             rate = finite(s.miss_rate_2m if miss else s.failure_rate)
-            lines.append(f"| {r.name} | {format_m(s.l2_1s)} | {format_m(s.l2_2s)} | {format_m(s.l2_3s)} | "
+            lines.append(f"| {terminal_text(r.name, keep_newlines=False)} | {format_m(s.l2_1s)} | "
+                         f"{format_m(s.l2_2s)} | {format_m(s.l2_3s)} | "
                          f"{format_m(s.l2_avg)} | {_percent(rate)} | {s.n_scored} | {r.n_unparsed} of {r.n_frames} |"
                          + (f" {_rates(r.safety, 'collision')} | {_rates(r.safety, 'off_road')} |" if safety else ""))
         if safety:
@@ -247,7 +255,7 @@ class Table:
                       "drivable area) where the ground truth does not, "
                       + ("at t" if self.convention == "uniad" else "averaged over the steps up to t")
                       + "; – where the frames were not checked (the kinematic baseline's plans are not)."]
-        return "\n".join(lines + [""] + [c.markdown(top) for c in self.comparisons])
+        return terminal_text("\n".join(lines + [""] + [c.markdown(top) for c in self.comparisons]))
 
 
 def _percent(value) -> str:

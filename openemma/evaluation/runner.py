@@ -9,19 +9,87 @@ whose results line then supersedes the error.
 `ServerPool` spreads the samples over several servers of one model (one vLLM server per GPU node,
 or a deployment behind each URL): each sample goes whole to one server, and a server that fails a
 sample hands it to the next.
+
+One run at a time writes a results folder (`folder_lock`): a second one on the same folder is refused,
+naming the first, or waits for it. A write that fails (a full disk, a quota) stops the run with a
+`WriteFailed` naming the folder; no line is written after it, so the next run resumes from whole lines.
 """
 from __future__ import annotations
 
+import contextlib
+import json
+import os
+import sys
 import threading
 import time
 from collections import defaultdict
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+from filelock import FileLock, Timeout
 
 from openemma.backbones import BackboneError, Cancelled
 from openemma.evaluation.records import Experiment, RunKey, RunRecord
 from openemma.evaluation.results_file import ErrorsFile, ResultsFile
+from openemma.evaluation.terminal import terminal_text
+
+LOCK = ".openemma-eval.lock"  # held (flock) by the run writing the folder; the OS frees it when that run dies
+OWNER = ".openemma-eval.owner"  # who holds it: {"pid", "command", "started_unix"}, written once it is held
+MAX_OWNER_BYTES = 4096
+
+
+class FolderBusy(RuntimeError):
+    """Another run holds the results folder's lock."""
+
+
+class WriteFailed(RuntimeError):
+    """A results folder that could not be written (a full disk, a quota, a read-only mount)."""
+
+    def __init__(self, folder: Path, exc: OSError):
+        super().__init__(f"cannot write to {folder}: {exc.strerror or exc}; every line written before is kept, "
+                         f"and the same command resumes there once it can write")
+
+
+def _owner(folder: Path) -> str:
+    """Who holds the folder's lock, as people read it (the owner file is untrusted: bounded, escaped)."""
+    try:
+        with open(folder / OWNER, "rb") as fh:
+            owner = json.loads(fh.read(MAX_OWNER_BYTES))
+        pid, command = int(owner["pid"]), str(owner["command"])
+    except (OSError, ValueError, TypeError, KeyError):
+        return "another run (it has not said which yet)"
+    command = terminal_text(command, keep_newlines=False)
+    return f"another run (pid {pid}: {command[:300] + ('...' if len(command) > 300 else '')})"
+
+
+@contextlib.contextmanager
+def folder_lock(folder: Path, wait: bool = False, say: Callable[[str], None] = print) -> Iterator[None]:
+    """Hold `folder`'s lock while writing it: FolderBusy naming the holder when another run has it, or with
+    `wait`, `say` who it is and wait until it is done (two runs would each plan and write every sample)."""
+    folder = Path(folder)
+    lock = FileLock(str(folder / LOCK))
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            lock.acquire(timeout=0)
+        except Timeout:
+            holder = _owner(folder)
+            if not wait:
+                raise FolderBusy(f"{folder} is being written by {holder}; wait for it to end, or pass --wait "
+                                 f"to start once it has") from None
+            say(f"waiting for {holder} to finish with {folder}")
+            lock.acquire()
+        (folder / OWNER).write_text(json.dumps({"pid": os.getpid(), "command": " ".join(sys.argv),
+                                                "started_unix": time.time()}) + "\n")
+    except OSError as exc:  # a full disk, a read-only or missing parent: one line, not a traceback
+        lock.release()
+        raise WriteFailed(folder, exc) from None
+    try:
+        yield
+    finally:
+        lock.release()
 
 
 @dataclass
@@ -149,7 +217,8 @@ def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple
     keep an API server busy; `by_scene` makes each scene one group, in time order (for the intent
     carried from keyframe to keyframe). An exception in a group is counted and reported for each of its
     samples, and written to `errors` (they are retried by the next run); after `max_consecutive_errors`
-    in a row the run stops, since the backbone is then most likely unreachable.
+    in a row the run stops, since the backbone is then most likely unreachable. A write that fails stops
+    the run too: WriteFailed, raised once the samples in flight are done (and not written).
     """
     from tqdm.auto import tqdm
 
@@ -170,6 +239,23 @@ def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple
     bar = tqdm(total=len(todo), disable=not progress, unit="sample", dynamic_ncols=True, desc="planning")
     t0 = time.perf_counter()
 
+    write_failed: list[WriteFailed] = []
+    write_lock = threading.Lock()
+
+    def write(file: ResultsFile, line) -> bool:
+        """Write one line, unless a write has failed: it may have left a torn line, which the next run cuts
+        off with whatever follows it, so the run stops writing and planning at the first failure."""
+        with write_lock:
+            if write_failed:
+                return False
+            try:
+                file.write(line)
+            except OSError as exc:
+                write_failed.append(WriteFailed(file.path.parent, exc))
+                stop.set()
+                return False
+        return True
+
     def work(group: list[tuple[str, str]]) -> None:
         if stop.is_set():
             return
@@ -179,8 +265,8 @@ def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple
             error = f"{type(exc).__name__}: {exc}"
             if errors is not None:
                 for scene, tok in group:
-                    errors.write({"sample_token": tok, "scene_name": scene, **experiment.fields(), "error": error,
-                                  "created_unix": time.time()})
+                    write(errors, {"sample_token": tok, "scene_name": scene, **experiment.fields(), "error": error,
+                                   "created_unix": time.time()})
             with lock:
                 totals.n_errors += len(group)
                 consecutive[0] += len(group)
@@ -190,7 +276,8 @@ def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple
             bar.update(len(group))
             return
         for record in records:
-            results.write(record)
+            if not write(results, record):
+                return
             _account(totals, record, lock)
             if on_record is not None:
                 on_record(record)
@@ -209,4 +296,6 @@ def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple
     finally:
         bar.close()
         totals.wall_seconds = time.perf_counter() - t0
+    if write_failed:
+        raise write_failed[0]
     return totals

@@ -12,6 +12,7 @@ from typing import Iterable, Mapping
 from openemma.evaluation.records import Experiment, RunRecord, json_safe
 from openemma.evaluation.results_file import ERRORS, ErrorsFile
 from openemma.evaluation.safety_scores import SAFETY_CONVENTIONS, SAFETY_KEYS, safety_columns
+from openemma.evaluation.terminal import terminal_text
 from openemma.metrics import (ALL_CONVENTIONS, CONVENTIONS, CONVENTIONS_BY_NAME, ConventionName, finite, format_m,
                               score, summarize, summarize_scores)
 
@@ -81,8 +82,9 @@ def _cell(v: float, pct: bool = False) -> str:
 
 
 def _experiment(backbone: str, method: str, prompt_hash: str, settings: Mapping) -> list[str]:
-    """The cells that name an experiment in summary.md."""
-    return [method, backbone, prompt_hash[:8], ", ".join(f"{k}={v}" for k, v in settings.items()) or "–"]
+    """The cells that name an experiment in summary.md, each on one line."""
+    cells = [method, backbone, prompt_hash[:8], ", ".join(f"{k}={v}" for k, v in settings.items()) or "–"]
+    return [terminal_text(c, keep_newlines=False) for c in cells]
 
 
 MAX_ERRORS_LISTED = 20  # per experiment in summary.md; errors.jsonl has them all
@@ -116,7 +118,8 @@ def _safety_table(rows: list[dict], conv: ConventionName) -> list[str]:
 def summary_markdown(rows: list[dict], errors: Mapping[Experiment, Mapping[str, dict]] | None = None,
                      conventions: Iterable[ConventionName] = DEFAULT_PRINTED) -> str:
     """Table 1's layout, one table per chosen convention; then the samples that failed with an error
-    (`errors` as `unresolved_errors` gives them)."""
+    (`errors` as `unresolved_errors` gives them). Names and errors come from files: their control characters
+    are escaped (`terminal_text`), as the table is printed and summary.md may be."""
     out = []
     for conv in conventions:
         extra = "ade" in CONVENTIONS_BY_NAME[conv].metrics
@@ -156,7 +159,7 @@ def summary_markdown(rows: list[dict], errors: Mapping[Experiment, Mapping[str, 
                 list(failed.items())[:MAX_ERRORS_LISTED]]
         if len(failed) > MAX_ERRORS_LISTED:
             out.append(f"- ... and {len(failed) - MAX_ERRORS_LISTED} more in {ERRORS}")
-    return "\n".join(out) + "\n"
+    return terminal_text("\n".join(out) + "\n")
 
 
 def write_summary(out_dir: Path, records: list[RunRecord], errors: Iterable[dict] = (),
