@@ -16,22 +16,26 @@ from pathlib import Path
 import viser
 
 from openemma.evaluation.records import Experiment, RecordError
-from openemma.paths import write_text_whole
+from openemma.paths import plain_file_name, write_text_new, write_text_whole
 
 from .layers import LayerSettings
-from .panels.prompt_panel import FILE_NAME
+from .panels.prompt_panel import confirm_replace
 
 
 class LayoutError(ValueError):
     """A layout name or file that cannot be used; the message is for the page's user."""
 
 
+class LayoutExists(LayoutError):
+    """A layout of that name is saved already: saving replaces it only when the user says so."""
+
+
 def layout_file_name(name: str) -> str:
-    """`name` as a .json file name inside the layouts folder; LayoutError for anything else."""
-    name = name.strip()
-    if not FILE_NAME.fullmatch(name):
-        raise LayoutError("Use a plain layout name: letters, digits, spaces, '.', '_' or '-', no folders.")
-    return name if name.lower().endswith(".json") else name + ".json"
+    """`name` as a .json file name inside the layouts folder (a plain name as typed; LayoutError otherwise)."""
+    try:
+        return plain_file_name(name, (".json",), strict=True)
+    except ValueError:
+        raise LayoutError("Use a plain layout name: letters, digits, spaces, '.', '_' or '-', no folders.") from None
 
 
 @dataclass
@@ -60,8 +64,16 @@ class LayoutFolder:
     def names(self) -> list[str]:
         return sorted(p.stem for p in self.folder.glob("*.json")) if self.folder.is_dir() else []
 
-    def save(self, name: str, layout: Layout) -> Path:
-        return write_text_whole(self.folder / layout_file_name(name), json.dumps(asdict(layout), indent=1))
+    def save(self, name: str, layout: Layout, replace: bool = False) -> Path:
+        """Write the layout; LayoutExists when one of that name is saved (also by another tab right now),
+        unless `replace`."""
+        path, text = self.folder / layout_file_name(name), json.dumps(asdict(layout), indent=1)
+        if replace:
+            return write_text_whole(path, text)
+        try:
+            return write_text_new(path, text)
+        except FileExistsError:
+            raise LayoutExists(f"A layout named {path.stem} is saved already.") from None
 
     def load(self, name: str) -> Layout:
         path = self.folder / layout_file_name(name)
@@ -83,9 +95,11 @@ NO_LAYOUTS = "(none saved)"
 class LayoutPanel:
     """Save the tab's layout under a name; open a saved one."""
 
-    def __init__(self, gui: viser.GuiApi, folder: LayoutFolder, save: Callable[[str], None],
+    def __init__(self, gui: viser.GuiApi, folder: LayoutFolder, save: Callable[[str, bool], None],
                  open_: Callable[[str], None]):
-        self.folder = folder
+        """`save(name, replace)` saves the tab's layout; without `replace` it calls `ask_replace` when one
+        of that name exists."""
+        self.gui, self.folder, self._save = gui, folder, save
         self.name = gui.add_text("Layout name", "", hint="a plain name: letters, digits, spaces, '.', '_' or '-'")
         self.save_button = gui.add_button("Save layout", icon=viser.Icon.DEVICE_FLOPPY,
                                           hint="scene, keyframe, camera, layers, shown and compared variants")
@@ -93,9 +107,13 @@ class LayoutPanel:
         self.open_button = gui.add_button("Open layout", icon=viser.Icon.FOLDER_OPEN)
         self.note = gui.add_markdown("<small>A page link cannot carry a layout: start the inspector with "
                                      "--layout NAME to open every new tab on one.</small>")
-        self.save_button.on_click(lambda _: save(self.name.value))
+        self.save_button.on_click(lambda _: save(self.name.value, False))
         self.open_button.on_click(lambda _: self.saved.value != NO_LAYOUTS and open_(self.saved.value))
         self.list()
+
+    def ask_replace(self, name: str) -> None:
+        """Ask before saving over the layout `name` (as Save asks before replacing a prompt set)."""
+        confirm_replace(self.gui, layout_file_name(name), "A layout", lambda: self._save(name, True))
 
     def list(self, select: str | None = None) -> None:
         names = self.folder.names()

@@ -25,6 +25,14 @@ class Note:
     saved_unix_s: float = 0.0
 
 
+class NoteConflict(Exception):
+    """Another tab saved a different text since this one began editing; `stored` is that note."""
+
+    def __init__(self, stored: Note):
+        super().__init__("the note was changed in another tab")
+        self.stored = stored
+
+
 def notes_path(runs_path: Path) -> Path:
     """The notes file of the dataset whose runs go to `runs_path`."""
     return runs_path.with_name(runs_path.name.replace("runs-", "notes-", 1))
@@ -47,13 +55,34 @@ class NoteStore:
         return self._notes.get(sample_token)
 
     def save(self, sample_token: str, scene_name: str, index_in_scene: int, text: str, bookmark: bool) -> Note:
-        note = Note(sample_token, scene_name, index_in_scene, str(text)[:MAX_NOTE_CHARS], bool(bookmark), time.time())
+        """Store this note as given, over whatever is stored (the tab asked its user first)."""
         with self._lock:
-            self._notes[sample_token] = note
-            if self.path is not None:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
-                with self.path.open("a", encoding="utf-8") as f:
-                    f.write(json.dumps(asdict(note)) + "\n")
+            return self._write(Note(sample_token, scene_name, index_in_scene, str(text)[:MAX_NOTE_CHARS],
+                                    bool(bookmark), time.time()))
+
+    def save_text(self, sample_token: str, scene_name: str, index_in_scene: int, text: str, edited_from: str) -> Note:
+        """Store the note's text, only over the text `edited_from` (what the tab showed when its user began):
+        NoteConflict with the stored note when another tab saved a different text since. The bookmark stays."""
+        with self._lock:
+            stored = self._notes.get(sample_token)
+            if (stored.text if stored else "") != str(edited_from)[:MAX_NOTE_CHARS]:
+                raise NoteConflict(stored)
+            return self._write(Note(sample_token, scene_name, index_in_scene, str(text)[:MAX_NOTE_CHARS],
+                                    bool(stored and stored.bookmark), time.time()))
+
+    def set_bookmark(self, sample_token: str, scene_name: str, index_in_scene: int, bookmark: bool) -> Note:
+        """Mark or unmark the keyframe; the stored note text stays as it is."""
+        with self._lock:
+            stored = self._notes.get(sample_token)
+            return self._write(Note(sample_token, scene_name, index_in_scene, stored.text if stored else "",
+                                    bool(bookmark), time.time()))
+
+    def _write(self, note: Note) -> Note:
+        self._notes[note.sample_token] = note
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with self.path.open("a", encoding="utf-8") as f:
+                f.write(json.dumps(asdict(note)) + "\n")
         return note
 
     def listed(self) -> list[Note]:

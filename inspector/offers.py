@@ -5,10 +5,13 @@ come from the command line of whoever started the inspector, and the page picks 
 label. Every choice that comes back from a page is checked against a fresh listing, so a
 hand-made websocket message cannot name anything else, and an unknown label gets the same
 answer whether or not such a file exists (nothing is revealed about the rest of the disk).
+A results folder may hold files of someone else's making: only regular files that resolve inside
+it are listed (a link out of it, a FIFO or a device never is).
 """
 from __future__ import annotations
 
 import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -88,12 +91,14 @@ class Offers:
                          "add one with --api-server NAME=URL")
 
     def results_files(self) -> dict[str, Path]:
-        """label (ROOT-NAME/relative folder) -> results.jsonl, newest first, found under the results roots."""
+        """label (ROOT-NAME/relative folder) -> results.jsonl (its real path), newest first, found under the
+        results roots: regular files only, whose real path is inside their root."""
         found: list[tuple[float, str, Path]] = []
         for root in self.results_roots:
             root = Path(root).expanduser()
             if not root.is_dir():
                 continue
+            real_root = root.resolve()
             for folder, dirs, files in os.walk(root):
                 depth = len(Path(folder).relative_to(root).parts)
                 if depth >= MAX_DEPTH:
@@ -104,9 +109,12 @@ class Offers:
                     rel = Path(folder).relative_to(root)
                     label = f"{root.name}/{rel}" if rel.parts else root.name
                     try:
-                        found.append((path.stat().st_mtime, label, path))
-                    except OSError:
+                        real = path.resolve()
+                        info = real.stat()
+                    except (OSError, RuntimeError):  # RuntimeError: a loop of links
                         continue
+                    if real.is_relative_to(real_root) and stat.S_ISREG(info.st_mode):
+                        found.append((info.st_mtime, label, real))
         found.sort(key=lambda t: -t[0])
         return {label: path for _, label, path in found[:MAX_LISTED]}
 

@@ -28,8 +28,9 @@ from .controllers.recording import Recording
 from .controllers.scene_run import SceneRun
 from .frames import FrameView
 from .layers import LayerSettings, SceneLayers, pick_box
+from .guarded_inputs import guard_inputs
 from .layout import AdaptiveCameraColumn
-from .layouts import Layout, LayoutError, LayoutPanel
+from .layouts import Layout, LayoutError, LayoutExists, LayoutPanel
 from .messages import describe_failure, toast_text
 from .panels.backbone_panel import BackbonePanel
 from .panels.box_info import HINT as BOX_HINT
@@ -51,7 +52,7 @@ from .panels.scene_panel import KeyframeStrip, ScenePanel
 from .panels.timeline import TimelinePanel
 from .run_store import OpenedResults, Run, RunStore
 from .shortcuts import Shortcuts
-from .untrusted import as_html
+from .untrusted import as_html, as_markdown
 
 VIEWS = {
     "Chase": dict(position=(-18.0, -0.01, 14.0), look_at=(18.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
@@ -89,6 +90,7 @@ class Session:
         self.detection = LatestDetection(self)
         self.scene_run = SceneRun(self)
         gui = client.gui
+        guard_inputs(gui, lambda title, body, error: self.notify(title, body, error))  # before any input
         gui.configure_theme(control_width="large", show_share_button=False, brand_color=(30, 140, 255))
         gui.main_panel.dock_right()
         gui.set_panel_label("OpenEMMA Inspector")
@@ -158,7 +160,7 @@ class Session:
                                         self.prompt_lab.show_run, self.remove_compare)
             with gui.add_folder("Results file (openemma-eval)"):
                 self.results_file = ResultsFilePanel(gui, app.offers, self.open_results_path,
-                                                     self.open_results_upload, self.jump_to_run)
+                                                     self.open_results_upload, self.jump_to_run, self.notify)
                 self.results_file.list_files()
         with tabs.add_tab("Record", icon=viser.Icon.MOVIE):
             self.record_panel = RecordPanel(gui, self.recording.start, app.cache_dir / "recordings")
@@ -208,9 +210,12 @@ class Session:
                       self.shown.record.experiment.fields() if self.shown is not None else None,
                       [exp.fields() for exp, _ in self._compared])
 
-    def save_layout(self, name: str) -> None:
+    def save_layout(self, name: str, replace: bool = False) -> None:
         try:
-            path = self.app.layouts.save(name, self.current_layout())
+            path = self.app.layouts.save(name, self.current_layout(), replace)
+        except LayoutExists:
+            self.layout_panel.ask_replace(name)
+            return
         except LayoutError as exc:
             self.notify("Could not save layout", str(exc), True)
             return
@@ -278,7 +283,7 @@ class Session:
         i = pick_box(boxes, ray_origin, ray_direction)
         if i is None:
             return
-        where = f"{view.frame.scene_name} · keyframe {view.frame.index_in_scene}. "
+        where = f"{as_markdown(view.frame.scene_name)} · keyframe {view.frame.index_in_scene}. "
         self.layers.show_selected(boxes[i])
         if i < len(gt):
             self.box_info.show(where + box_text(boxes[i], detected=False))
@@ -492,10 +497,8 @@ class Session:
 
     def open_results_upload(self, name: str, content: bytes) -> None:
         try:
-            records, skipped = parse_records(content.decode("utf-8"))
+            records, skipped = parse_records(content, name)  # line by line; lines not UTF-8 JSON are counted
             self._list_results(self.app.add_results(name, records, self.own_runs, self.own_imported, skipped))
-        except UnicodeDecodeError:
-            self.notify("Could not open results", f"{name} is not a UTF-8 text file.", True)
         except ValueError as exc:
             self.notify("Could not open results", str(exc), True)
 

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import difflib
 import json
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from openemma.evaluation.records import Experiment
-from openemma.paths import write_text_whole
+from openemma.paths import plain_file_name, write_text_new, write_text_whole
 from openemma.planner import METHODS
-from openemma.planner.settings import RunSettings
+from openemma.planner.settings import MAX_NEW_TOKENS_RANGE, RunSettings, check_whole_number
 from openemma.prompts import PROMPT_KEYS, PromptError, PromptSet
 
 # Short names of the prompts, as a variant's default name says them.
@@ -26,7 +25,7 @@ SHORT = {"system": "system", "scene_description": "stage 1 scene", "critical_obj
          "trajectory": "stage 2", "zero_shot": "zero-shot", "lightemma_scene": "lightemma scene",
          "lightemma_intent": "lightemma intent", "lightemma_waypoints": "lightemma waypoints"}
 MAX_NAME_CHARS = 80
-_NOT_PLAIN = re.compile(r"[^A-Za-z0-9 ._-]+")
+MAX_OPTION_CHARS = 500  # a backbone option's text (a model folder, a served model name)
 
 
 class VariantError(ValueError):
@@ -80,10 +79,11 @@ def clean_name(name: str) -> str:
 
 def variant_file_name(name: str) -> str:
     """The plain .json file name a variant is saved under (no folders, no leading dot)."""
-    stem = _NOT_PLAIN.sub("_", clean_name(name)).strip(" ._-")[:90]
-    if not stem:
-        raise VariantError("Use a name with at least one letter or digit.")
-    return stem + ".json"
+    name = clean_name(name)
+    try:
+        return plain_file_name(name, (".json",))
+    except ValueError:
+        raise VariantError("Use a name with at least one letter or digit.") from None
 
 
 @dataclass
@@ -122,8 +122,12 @@ class Variant:
             RunSettings(**settings)  # unknown switches or values fail here
             method, backbone = data["method"], data["backbone"]
             options = data.get("backbone_options") or {}
-            if method not in METHODS or not isinstance(backbone, str) or not isinstance(options, dict):
+            if method not in METHODS or not isinstance(backbone, str) or not isinstance(options, dict) \
+                    or any(not isinstance(v, (str, int, float, bool, type(None))) or len(str(v)) > MAX_OPTION_CHARS
+                           for v in options.values()):
                 raise VariantError(f"{source}: its method, backbone or backbone options are not valid.")
+            if "max_new_tokens" in options:
+                check_whole_number("max_new_tokens", options["max_new_tokens"], MAX_NEW_TOKENS_RANGE)
         except (KeyError, TypeError, AttributeError) as exc:
             raise VariantError(f"{source} is not a saved variant ({exc}).") from None
         except (PromptError, ValueError) as exc:
@@ -138,6 +142,7 @@ class VariantBook:
         self.folder = folder
         self._named: dict[Experiment, Variant] = {}
         self._prompts: dict[str, PromptSet] = {PromptSet.default().hash: PromptSet.default()}
+        self._written: dict[Path, str] = {}  # the files this tab saved, with the text it wrote
 
     def remember(self, prompts: PromptSet) -> None:
         """Keep these texts, so that runs made with them get a name that says what changed."""
@@ -164,7 +169,36 @@ class VariantBook:
         return self.folder / variant_file_name(name)
 
     def save(self, variant: Variant) -> Path:
-        return write_text_whole(self.path_of(variant.name), variant.dumps())
+        text = variant.dumps()
+        path = write_text_whole(self.path_of(variant.name), text)
+        self._written[path] = text
+        return path
+
+    def move_saved(self, old_name: str, variant: Variant) -> Path | None:
+        """Save renamed `variant` under its new name in place of the file this tab saved under `old_name`.
+
+        Only a file this tab wrote, still as it wrote it, moves; None when there is none (another tab's
+        file of that name stays). VariantError when the new name's file exists: it is never replaced."""
+        try:
+            old_path, new_path = self.path_of(old_name), self.path_of(variant.name)
+        except VariantError:
+            return None
+        try:
+            ours = old_path.read_text(encoding="utf-8") == self._written.get(old_path)
+        except (OSError, UnicodeDecodeError):
+            ours = False
+        if not ours or old_path == new_path:
+            return None
+        text = variant.dumps()
+        try:
+            write_text_new(new_path, text)
+        except FileExistsError:
+            raise VariantError(f"A variant file {new_path.name} is saved already (perhaps from another tab): your "
+                               f"saved file stays {old_path.name}. Save variant replaces that one after asking.") from None
+        self._written[new_path] = text
+        old_path.unlink(missing_ok=True)
+        self._written.pop(old_path, None)
+        return new_path
 
     def saved(self) -> dict[str, Path]:
         """Saved variants by name (files that are not variants are left out)."""

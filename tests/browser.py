@@ -23,13 +23,44 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+# Toasts (the app's and viser's own "WebGL is running in software mode", which SwiftShader always gets)
+# stack over the panels for seconds and take the clicks a test aims at the control below: under load a
+# test then waits out its click timeout. In test pages they let clicks through; they are still drawn
+# and read as before.
+TOASTS_CLICK_THROUGH = """document.addEventListener("DOMContentLoaded", () => {
+  const style = document.createElement("style");
+  style.textContent = ".mantine-Notifications-root, .mantine-Notifications-root * { pointer-events: none !important; }";
+  document.head.appendChild(style);
+});"""
+
+
+class TestBrowser:
+    """A Chromium whose every new page and context gets TOASTS_CLICK_THROUGH; otherwise the Browser itself."""
+
+    def __init__(self, chromium):
+        self._chromium = chromium
+
+    def new_page(self, **kwargs):
+        page = self._chromium.new_page(**kwargs)
+        page.add_init_script(TOASTS_CLICK_THROUGH)
+        return page
+
+    def new_context(self, **kwargs):
+        context = self._chromium.new_context(**kwargs)
+        context.add_init_script(TOASTS_CLICK_THROUGH)
+        return context
+
+    def __getattr__(self, name):
+        return getattr(self._chromium, name)
+
+
 @pytest.fixture(scope="module")
 def browser(app):
     """One headless Chromium per test module, started once the module's `app` fixture serves."""
     from playwright.sync_api import sync_playwright
     with sync_playwright() as p:
         chromium = launch_chromium(p)
-        yield chromium
+        yield TestBrowser(chromium)
         chromium.close()
 
 
@@ -102,16 +133,3 @@ def go_to_keyframe(page, app, index: int):
     wait_until(lambda: s.view is not None and s.view.frame.index_in_scene == index, what=f"keyframe {index}")
     assert s.wait_for_target(30.0) is not None  # drawn, not only loaded
     return s
-
-
-def close_toasts(page) -> None:
-    """Close the toasts on screen (they sit over the canvas and the lab's tab bar and would take clicks).
-    One may go by itself between being listed and clicked: that one is left."""
-    from playwright.sync_api import Error as PlaywrightError
-
-    for button in page.locator(".mantine-Notification-root .mantine-CloseButton-root").all():
-        try:
-            if button.is_visible():
-                button.click(timeout=2_000)
-        except PlaywrightError:  # gone meanwhile
-            pass

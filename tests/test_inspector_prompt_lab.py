@@ -25,7 +25,6 @@ from openemma.prompts import PromptSet
 from .browser import (  # noqa: F401  fixture
     SHOTS,
     browser,
-    close_toasts,
     serve_inspector,
     session,
     text_input,
@@ -130,7 +129,6 @@ def open_lab(page, tab: str) -> None:
     opener = page.get_by_role("button", name="Open the prompt lab")
     if opener.is_enabled():
         opener.click()
-    close_toasts(page)
     page.get_by_role("tab", name=tab, exact=True).click()
 
 

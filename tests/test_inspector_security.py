@@ -121,7 +121,9 @@ def test_the_model_tab_offers_servers_not_urls_or_variables(page_and_session, ap
     panel = s.backbone_panel
     panel.choice.value = "Any OpenAI-compatible server (vLLM, SGLang, Ollama)"
     for forged in ("http://127.0.0.1:9/v1", "attacker (http://127.0.0.1:9/v1)", "HOME"):
-        panel.server.value = forged  # what a hand-made websocket message can set
+        panel.server.value = forged  # what a hand-made websocket message can set: set back at once
+        assert panel.server.value != forged
+        panel.server._impl.value = forged  # as viser holds it before that check runs: Load refuses it too
         panel.served_model.value = "m"
         with pytest.raises(NotOffered):
             panel.options()
@@ -228,5 +230,145 @@ def test_a_load_in_one_tab_is_announced_in_another_and_never_used_unseen(page_an
             other.planning.plan(other.view, other.prompt_panel.prompts, "openemma", other.run_settings(),
                                 expected=seen_by_other)
         assert len(app.runs.history(other.view.frame.sample_token)) == before  # nothing ran, nothing stored
+    finally:
+        other_page.close()
+
+
+# --- #23 items 9 and 14: forged widget values are refused in the page; the tab keeps working ---------
+def forge(session, handle, value) -> None:
+    """Set `handle` to `value` as a hand-made websocket message of this tab does (viser's own handler)."""
+    import asyncio
+
+    from viser._messages import GuiUpdateMessage
+    gui = session.client.gui
+    asyncio.run_coroutine_threadsafe(gui._handle_gui_updates(session.client.client_id, GuiUpdateMessage(
+        handle._impl.uuid, {"value": value})), gui._event_loop).result(timeout=10)
+
+
+def test_a_forged_choice_in_any_dropdown_is_refused_and_the_tab_keeps_working(page_and_session, app):
+    import viser
+    page, s = page_and_session
+    notes = recorded_notifications(s)
+    dropdowns = [h for h in list(s.client.gui._gui_input_handle_from_uuid.values())
+                 if isinstance(h, viser.GuiDropdownHandle) and not h._impl.removed]
+    assert len(dropdowns) >= 10  # backbone, method, scene, detections, layers, runs, layouts, ...
+    for handle in dropdowns:
+        forge(s, handle, "forged")
+        wait_until(lambda: handle.value in handle.options, what=f"{handle.label} set back")
+    wait_until(lambda: sum(t == "Value not used" for t, _, _ in notes) >= len(dropdowns), what="every refusal")
+    page.get_by_text("was not used").first.wait_for(timeout=30_000)  # said in the page
+    # the same from code in this process (a test's shortcut for a forged message)
+    for handle in (s.backbone_panel.choice, s.prompt_panel.method, s.timeline.scene, s.inputs.detections):
+        handle.value = "forged"
+        assert handle.value != "forged"
+    assert s.prompt_panel.method_name in ("openemma", "zero-shot", "lightemma")
+    # the tab still answers: another keyframe, then a run with its inputs
+    scene = s.timeline.scene_name
+    s.timeline.set_position(scene, 3)
+    wait_until(lambda: s.view.frame.index_in_scene == 3, what="keyframe 3")
+    s.planning.start(stage2_only=False)
+    wait_until(lambda: s.job is None and s.shown is not None and s.shown.record.sample_token ==
+               s.view.frame.sample_token, timeout_s=60, what="the run")
+
+
+def test_forged_numbers_are_refused_and_never_reach_a_run(page_and_session, app):
+    page, s = page_and_session
+    notes = recorded_notifications(s)
+    for handle, forged in ((s.inputs.n_samples, 3000), (s.inputs.temperature, float("nan")),
+                           (s.inputs.n_images, 99), (s.backbone_panel.fields["max_new_tokens"], 10 ** 9),
+                           (s.backbone_panel.temperature, float("inf")), (s.timeline.slider, 9999),
+                           (s.record_panel.fps, -5.0), (s.layers_panel.point_size, float("nan"))):
+        before = handle.value
+        forge(s, handle, forged)
+        wait_until(lambda: handle.value == before, what=f"{handle.label} set back")
+        wait_until(lambda: any(handle.label in b for t, b, _ in notes if t == "Value not used"),
+                   what=f"the page told that {handle.label}'s value was not used")
+    settings = s.run_settings()
+    assert settings.n_samples <= 16 and settings.n_images <= 10
+    size = app.runs.path.stat().st_size if app.runs.path.is_file() else 0
+    s.planning.start(stage2_only=False)
+    wait_until(lambda: s.job is None, timeout_s=60, what="the run")
+    assert (app.runs.path.stat().st_size - size) < 200_000  # one ordinary line, not 3000 samples
+    assert "n_samples" not in s.shown.record.experiment.settings
+
+
+# --- #23 item 11: one tab never destroys another's saved work -------------------------------------
+def test_a_note_of_another_tab_is_never_overwritten_unasked(page_and_session, app, browser):
+    page, s = page_and_session
+    other_page, other = open_page(browser, app)
+    try:
+        scene = s.timeline.scene_name
+        for tab in (s, other):
+            tab.timeline.set_position(scene, 6)
+        wait_until(lambda: s.view.frame.index_in_scene == 6 and other.view.frame.index_in_scene == 6,
+                   what="both tabs on keyframe 6")
+        token = s.view.frame.sample_token
+        wait_until(lambda: all(t.notes_panel.keyframe and t.notes_panel.keyframe[0] == token for t in (s, other)),
+                   what="both Notes panels on keyframe 6")
+        time.sleep(0.5)  # the panels have loaded the (empty) note they show
+        other.notes_panel.text.value = "B's newer note"
+        other.notes_panel.save()
+        s.notes_panel.bookmark.value = True  # A's Note field is still the empty text it opened with
+        wait_until(lambda: app.notes.get(token).bookmark, what="A's bookmark")
+        assert app.notes.get(token).text == "B's newer note"
+        s.notes_panel.text.value = "A's note"
+        s.notes_panel.save()
+        page.get_by_text("This note was changed in another tab").wait_for(timeout=30_000)
+        assert app.notes.get(token).text == "B's newer note"  # nothing replaced before the user chose
+        page.locator("pre", has_text="B's newer note").wait_for(timeout=10_000)  # both are shown
+        page.locator("pre", has_text="A's note").wait_for(timeout=10_000)
+        page.get_by_role("button", name="Keep both, one after the other").click()
+        wait_until(lambda: app.notes.get(token).text == "B's newer note\n\nA's note", what="both kept")
+        assert app.notes.get(token).bookmark and s.notes_panel.text.value == "B's newer note\n\nA's note"
+    finally:
+        other_page.close()
+
+
+def test_a_layout_asks_before_replacing_and_a_rename_moves_only_this_tabs_file(page_and_session, app, browser,
+                                                                             cache):
+    from inspector.variants import Variant
+    from openemma.prompts import PromptSet
+    page, s = page_and_session
+    scene = s.timeline.scene_name
+    s.timeline.set_position(scene, 2)
+    wait_until(lambda: s.view.frame.index_in_scene == 2, what="keyframe 2")
+    s.save_layout("team view")
+    saved = cache / "layouts" / "team view.json"
+    wait_until(saved.is_file, what="the layout")
+    first = saved.read_text()
+    s.timeline.set_position(scene, 4)
+    wait_until(lambda: s.view.frame.index_in_scene == 4, what="keyframe 4")
+    s.save_layout("team view")  # as another tab saving the same name would
+    page.get_by_text("Replace team view.json?").wait_for(timeout=30_000)
+    page.get_by_role("button", name="Keep the saved one").click()
+    time.sleep(1.0)
+    assert saved.read_text() == first
+    s.save_layout("team view")
+    page.get_by_role("button", name="Replace it").click()
+    wait_until(lambda: json.loads(saved.read_text())["index_in_scene"] == 4, what="the confirmed replacement")
+
+    other_page, other = open_page(browser, app)
+    try:
+        theirs = other.prompt_lab.book.save(Variant("their variant", PromptSet.default().replace(
+            system="B's system prompt."), "kinematic", "openemma", {}, "kinematic", {}))
+        their_text = theirs.read_text()
+        lab = s.prompt_lab
+        lab.name.value = "my variant"
+        lab._save()
+        mine = cache / "variants" / "my variant.json"
+        wait_until(mine.is_file, what="A's variant")
+        notes = recorded_notifications(s)
+        lab.name.value = "their variant"
+        lab._rename()
+        wait_until(lambda: any(t == "The saved variant did not move" for t, _, _ in notes), what="the refusal")
+        assert theirs.read_text() == their_text and mine.is_file()
+        lab.name.value = "my variant"  # named back: B's file is not A's to move
+        lab._rename()
+        assert theirs.read_text() == their_text
+        lab.name.value = "my variant renamed"
+        lab._rename()
+        wait_until(lambda: (cache / "variants" / "my variant renamed.json").is_file() and not mine.exists(),
+                   what="A's own file to move")
+        assert theirs.read_text() == their_text
     finally:
         other_page.close()

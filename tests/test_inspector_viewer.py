@@ -16,7 +16,6 @@ from openemma.detection.quality import gt_in_camera
 from .browser import (  # noqa: F401  (fixture)
     SHOTS,
     browser,
-    close_toasts,
     free_port,
     open_page,
     serve_inspector,
@@ -65,7 +64,6 @@ def test_clicking_a_box_shows_its_class_distance_speed_visibility_and_tokens(app
         s.set_view("Bird's-eye")
         wait_until(lambda: abs(s.client.camera.position[2] - 75.0) < 0.5, what="the bird's-eye camera")
         wait_until(lambda: s.layers.shown_gt_boxes, what="boxes on screen")
-        close_toasts(page)  # a toast over the canvas would take the click
         page.wait_for_timeout(1000)  # the camera settled and the toasts gone
         box = isolated_box(s.layers.shown_gt_boxes)
         top = box.center + np.array([0.0, 0.0, box.wlh[2] / 2])

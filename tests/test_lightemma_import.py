@@ -33,6 +33,7 @@ def test_every_frame_of_a_model_becomes_one_record(runs, tmp_path):
     records, bad = read_records(tmp_path / RESULTS)
     assert (model, n_frames, n_written, bad) == ("gpt-4o", len(frames), len(frames), 0) and len(frames) == 3908
     assert [r.sample_token for r in records] == [f["sample_token"] for f in frames]
+    assert not any(r.invalid_fields for r in records)  # every field of published answers has its type
     first, frame = records[0], frames[0]
     assert (first.method, first.backbone, first.scene_name) == ("lightemma", "gpt-4o", "scene-0077")
     assert first.stages["trajectory"].output == frame["inference"]["pred_actions_str"]

@@ -15,6 +15,7 @@ import viser
 
 from openemma.backbones import BACKBONES, list_backbones
 from openemma.backbones.registry import GENERIC
+from openemma.planner.settings import MAX_NEW_TOKENS_RANGE, TEMPERATURE_RANGE, check_whole_number
 
 from ..backbone_manager import BackboneManager, LoadedBackbone, memory_text
 from ..offers import Offers
@@ -48,9 +49,10 @@ class BackbonePanel:
         self.fields = {
             "dtype": gui.add_dropdown("dtype", ["auto", "bfloat16", "float16", "float32"], initial_value="auto"),
             "quantization": gui.add_dropdown("Quantization", ["none", "4bit", "8bit"], initial_value="none"),
-            "max_new_tokens": gui.add_number("Max new tokens", 1024, min=16, max=8192, step=16),
+            "max_new_tokens": gui.add_number("Max new tokens", 1024, min=MAX_NEW_TOKENS_RANGE[0], max=MAX_NEW_TOKENS_RANGE[1],
+                                             step=16),
         }
-        self.temperature = gui.add_number("Temperature", 0.0, min=0.0, max=2.0, step=0.05,
+        self.temperature = gui.add_number("Temperature", 0.0, min=TEMPERATURE_RANGE[0], max=TEMPERATURE_RANGE[1], step=0.05,
                                           hint="of every request; 0 = greedy decoding (applies to the next run)")
         self.load = gui.add_button("Load backbone", icon=viser.Icon.DOWNLOAD)
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
@@ -81,11 +83,12 @@ class BackbonePanel:
             label = self._server_label(opts.get("base_url"))
             if label in self.server.options:
                 self.server.value = label
-        for name in ("dtype", "quantization"):
-            if opts.get(name):
+        for name in ("dtype", "quantization"):  # only what the widgets offer (a command line may load others)
+            if str(opts.get(name)) in self.fields[name].options:
                 self.fields[name].value = str(opts[name])
-        if opts.get("max_new_tokens"):
-            self.fields["max_new_tokens"].value = int(opts["max_new_tokens"])
+        low, high = MAX_NEW_TOKENS_RANGE
+        if isinstance(opts.get("max_new_tokens"), int) and low <= opts["max_new_tokens"] <= high:
+            self.fields["max_new_tokens"].value = opts["max_new_tokens"]
 
     def _server_label(self, base_url: str | None) -> str | None:
         return next((s.label for s in self.offers.api_servers if s.base_url == base_url), None)
@@ -123,7 +126,8 @@ class BackbonePanel:
             value = self.fields[name].value
             if name == "quantization" and value == "none":
                 continue
-            opts[name] = int(value) if name == "max_new_tokens" else value
+            opts[name] = check_whole_number("max new tokens", int(value), MAX_NEW_TOKENS_RANGE) \
+                if name == "max_new_tokens" else value
         return opts
 
     def _start_load(self) -> None:

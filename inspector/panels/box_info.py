@@ -42,9 +42,9 @@ def box_lines(box: Box3D) -> list[str]:
     if box.num_lidar_pts >= 0:
         lines.append(f"- LiDAR points: {box.num_lidar_pts:,}")
     if box.token:
-        lines.append(f"- annotation: `{as_markdown(box.token)}`")
+        lines.append(f"- annotation: <code>{as_markdown(box.token)}</code>")
     if box.instance_token:
-        lines.append(f"- instance: `{as_markdown(box.instance_token)}`")
+        lines.append(f"- instance: <code>{as_markdown(box.instance_token)}</code>")
     return lines
 
 

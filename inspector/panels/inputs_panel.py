@@ -10,21 +10,21 @@ from typing import Callable
 
 import viser
 
-from openemma.planner.settings import RunSettings
+from openemma.planner.settings import N_IMAGES_RANGE, N_SAMPLES_RANGE, TEMPERATURE_RANGE, RunSettings
 
 DETECTION_LABELS = {"none": "none", "ground truth (upper bound)": "gt", "detector": "detector"}
 
 
 class InputsPanel:
     def __init__(self, gui: viser.GuiApi, on_change: Callable[[], None], detector_note: str):
-        self.n_images = gui.add_slider("Images per request", 1, 10, 1, 1,
+        self.n_images = gui.add_slider("Images per request", *N_IMAGES_RANGE, 1, 1,
                                        hint="1 = the current frame; 10 = the last 5 s (multi-image backbones)")
         self.detections = gui.add_dropdown("Detections in prompt", list(DETECTION_LABELS), initial_value="none",
                                            hint="fills the {detections} placeholder")
         self.detector_note = gui.add_markdown(f"<small>{detector_note}</small>")
-        self.n_samples = gui.add_number("Self-consistency samples", 1, min=1, max=16, step=1,
+        self.n_samples = gui.add_number("Self-consistency samples", 1, min=N_SAMPLES_RANGE[0], max=N_SAMPLES_RANGE[1], step=1,
                                         hint="N stage-2 answers; the trajectory is their per-step median")
-        self.temperature = gui.add_number("Sampling temperature", 0.7, min=0.05, max=2.0, step=0.05)
+        self.temperature = gui.add_number("Sampling temperature", 0.7, min=0.05, max=TEMPERATURE_RANGE[1], step=0.05)
         self.sample_stage1 = gui.add_checkbox("Sample stage 1 too", False)
         self.plan_while_playing = gui.add_checkbox("Plan while playing", False,
                                                    hint="Play runs the planner on each keyframe before moving on")

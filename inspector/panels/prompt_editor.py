@@ -19,6 +19,7 @@ from openemma.planner import METHOD_SPECS
 from openemma.planner.methods import TRAJECTORY
 from openemma.prompts import PLACEHOLDER_HELP, PLACEHOLDERS, PromptError, PromptSet
 
+from ..messages import describe_failure
 from ..run_store import Run
 from ..untrusted import as_html
 from ..variants import Variant, VariantBook, VariantError, clean_name
@@ -107,7 +108,7 @@ def sent_html(record: RunRecord, heading: str) -> str:
         out.append(f"<div style='font-size:0.8em;font-weight:600'>{as_html(title)}</div>{badge}"
                    + PRE.format(as_html(text)))
     if record.retries:
-        out.append(f"<small>Stage 2 was asked {record.retries + 1} times; the text above is the last one sent."
+        out.append(f"<small>Stage 2 was asked {record.retries + 1:d} times; the text above is the last one sent."
                    "</small>")
     return "".join(out) + "</div>"
 
@@ -331,14 +332,16 @@ class PromptLab:
         return variant
 
     def _move_saved(self, old: str, variant: Variant) -> None:
-        """A renamed variant that was saved under its old name is saved under the new one instead."""
+        """A renamed variant that this tab saved under its old name is saved under the new one instead."""
         try:
-            old_path, new_path = self.book.path_of(old), self.book.path_of(variant.name)
-        except VariantError:
+            moved = self.book.move_saved(old, variant)
+        except VariantError as exc:
+            self.s.notify("The saved variant did not move", str(exc), True)
             return
-        if old_path.is_file() and old_path != new_path and not new_path.exists():
-            self.book.save(variant)
-            old_path.unlink()
+        except OSError as exc:
+            self.s.notify("The saved variant did not move", describe_failure(exc), True)
+            return
+        if moved is not None:
             self._list_saved()
 
     def _rename(self) -> None:

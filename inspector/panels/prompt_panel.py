@@ -2,15 +2,17 @@
 from __future__ import annotations
 
 import html
-import re
 from collections.abc import Callable
 from pathlib import Path
 
 import viser
 
 from openemma.evaluation.records import RunRecord
+from openemma.evaluation.results_file import size_text
+from openemma.paths import plain_file_name
 from openemma.planner import METHOD_SPECS, METHODS, Method
 from openemma.prompts import (
+    MAX_FILE_CHARS,
     PLACEHOLDER_HELP,
     PLACEHOLDERS,
     PROMPT_KEYS,
@@ -19,22 +21,19 @@ from openemma.prompts import (
     PromptSet,
 )
 
+from ..uploads import refuse_uploads_over
+
 TITLES = {"system": "System", "scene_description": "Stage 1 · scene description",
           "critical_objects": "Stage 1 · critical objects", "driving_intent": "Stage 1 · driving intent",
           "driving_intent_update": "Stage 1 · intent (with previous intent)", "trajectory": "Stage 2 · trajectory",
           "zero_shot": "Zero-shot", "lightemma_scene": "LightEMMA · 1 scene",
           "lightemma_intent": "LightEMMA · 2 intent", "lightemma_waypoints": "LightEMMA · 3 waypoints"}
-# A saved set's name: a plain file name (no folders, no leading dot), so saving writes only in save_dir.
-FILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 ._-]{0,99}")
-
-
 def prompt_file_name(name: str) -> str:
-    """`name` as a .yaml file name inside the prompts folder; ValueError for anything else."""
-    name = name.strip()
-    if not FILE_NAME.fullmatch(name):
-        raise ValueError("use a plain file name: letters, digits, spaces, '.', '_' or '-', no folders "
-                         "(e.g. my_prompts.yaml)")
-    return name if name.lower().endswith((".yaml", ".yml")) else name + ".yaml"
+    """`name` as a .yaml file name inside the prompts folder (a plain name as typed; ValueError otherwise)."""
+    try:
+        return plain_file_name(name, (".yaml", ".yml"), strict=True)
+    except ValueError as exc:
+        raise ValueError(f"{exc} (e.g. my_prompts.yaml)") from None
 
 
 class PromptPanel:
@@ -74,6 +73,10 @@ class PromptPanel:
             self.upload = gui.add_upload_button("Load YAML file", icon=viser.Icon.UPLOAD, mime_type=".yaml,.yml")
             self.reset = gui.add_button("Reset to default", icon=viser.Icon.RESTORE, color="gray")
         self.save.on_click(lambda e: self._save(e.client))
+        # a prompt file has at most MAX_FILE_CHARS characters, so at most 4 bytes each: refused before it is kept
+        refuse_uploads_over(gui, self.upload, 4 * MAX_FILE_CHARS, lambda name, size: self.notify(
+            "Could not load prompts", f"{name} is {size_text(size)}; a prompt file may have at most "
+            f"{MAX_FILE_CHARS:,} characters.", True))
         self.upload.on_upload(lambda e: self._load(e.target.value.name, e.target.value.content))
         self.reset.on_click(lambda _: self.set_prompts(PromptSet.default()))
         self._update_mark()

@@ -11,6 +11,8 @@ from typing import Callable
 
 import viser
 
+from openemma.paths import plain_file_name
+
 from ..controllers.recording import RecordingKind
 
 RESOLUTIONS = {"1280 x 720": (1280, 720), "1920 x 1080": (1920, 1080), "960 x 540": (960, 540)}
@@ -47,7 +49,8 @@ class RecordPanel:
         return RESOLUTIONS[self.resolution.value]
 
     def path(self, scene_name: str, suffix: str) -> Path:
-        return self.out_dir / f"{scene_name}-{time.strftime('%Y%m%d-%H%M%S')}{suffix}"
+        """A new file directly inside the recordings folder, whatever the dataset calls the scene."""
+        return self.out_dir / plain_file_name(f"{scene_name}-{time.strftime('%Y%m%d-%H%M%S')}{suffix}", (suffix,))
 
     def set_busy(self, busy: bool) -> None:
         for b in (self.video, self.screenshot, self.camera_path, self.viser_file):

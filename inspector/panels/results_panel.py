@@ -111,7 +111,7 @@ def metrics_html(runs: list[tuple[str, str, RunRecord | None]]) -> str:
                 + "".join(f"<td>{format_m(l2.get(h))}</td>" for h in ("1s", "2s", "3s", "avg"))
                 + f"<td>{'<b style=color:#c62828>FAILED</b>' if failed else 'ok' if failed is not None else '–'}</td>"
                 + (f"<td rowspan={len(convs)} style='color:{status_colour}'>{as_html(status_text)}"
-                   f"{f' · {rec.retries} retries' if rec.retries else ''}</td>" if conv == "ST-P3" else "")
+                   f"{f' · {rec.retries:d} retries' if rec.retries else ''}</td>" if conv == "ST-P3" else "")
                 + "</tr>")
     if not rows:
         return ""
@@ -165,7 +165,7 @@ def detection_html(q: dict | None, demo_weights: bool = False) -> str:
     demo = (" · <i>demo weights, trained on synthetic frames only: expect few matches on real images; "
             "pass --detector-weights for real ones</i>" if demo_weights else "")
     return (f"<div style='font-size:0.8em'><b>Detections vs ground truth</b> (2 m rule, in view, 50 m): "
-            f"{q['n_tp']} of {q['n_gt']} found, {q['n_pred']} detected · precision {f(q['precision'], '{:.0%}')} · "
+            f"{q['n_tp']:d} of {q['n_gt']:d} found, {q['n_pred']:d} detected · precision {f(q['precision'], '{:.0%}')} · "
             f"recall {f(q['recall'], '{:.0%}')} · translation {f(q['mean_translation_error_m'], '{:.2f} m')} · "
             f"scale {f(q['mean_scale_error'], '{:.2f}')} · orientation "
             f"{f(q['mean_orientation_error_rad'], '{:.2f} rad')}{flip}{demo}</div>")

@@ -137,6 +137,11 @@ def _duration(seconds: float | None) -> str:
     return f"{seconds * 1e3:.0f} ms" if seconds < 1.0 else f"{seconds:.1f} s"
 
 
+def _cell(text: str) -> str:
+    """Dataset text as one cell of a markdown table: escaped, its bars and line breaks kept in the cell."""
+    return as_markdown(text).replace("|", "\\|").replace("\n", " ")
+
+
 def scene_table(rows: list[SceneRow], total: SceneRow | None, conventions: tuple[str, ...], variant: str) -> str:
     """The table as markdown: the runs of each scene, then L2 1/2/3 s per convention (all text escaped)."""
     lines = list(rows) + ([total] if total is not None else [])
@@ -146,7 +151,7 @@ def scene_table(rows: list[SceneRow], total: SceneRow | None, conventions: tuple
            "|---|---|---|---|" + ("---|" if errors else "")]
     for r in lines:
         secs = _duration(r.seconds_per_keyframe)
-        out.append(f"| {as_markdown(r.name)} | {r.n_runs}/{r.n_keyframes} | {r.n_planned} | {secs} |"
+        out.append(f"| {_cell(r.name)} | {r.n_runs}/{r.n_keyframes} | {r.n_planned} | {secs} |"
                    + (f" {r.n_errors} |" if errors else ""))
     for i, conv in enumerate(conventions):
         own = " (the method's)" if i == 0 else ""
@@ -155,7 +160,7 @@ def scene_table(rows: list[SceneRow], total: SceneRow | None, conventions: tuple
         for r in lines:
             row = r.by_convention.get(conv)
             l2 = " | ".join(format_m(row[k] if row else None) for k in ("l2_1s", "l2_2s", "l2_3s"))
-            out.append(f"| {as_markdown(r.name)} | {l2} | {_rate(row)} | {row['n_unparsed'] if row else 0} |")
+            out.append(f"| {_cell(r.name)} | {l2} | {_rate(row)} | {row['n_unparsed'] if row else 0} |")
     out += ["", ("<small>As Table 1 (openemma-eval's summary): L2 over the keyframes scored and not failed; failed: "
             "L2 at 1 s over 10 m; unparsed: no usable answer, or a plan or ground truth shorter than 3 s (a scene's "
             "last keyframes). Time: the planning time of each run, reused runs as they were planned.</small>")]

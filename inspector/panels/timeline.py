@@ -9,6 +9,8 @@ import viser
 
 from openemma.data import SceneInfo
 
+from ..untrusted import as_markdown
+
 PLAY_RATES_HZ = {"2 Hz (real time)": 2.0, "4 Hz": 4.0, "8 Hz": 8.0, "1 Hz": 1.0}
 
 
@@ -44,8 +46,9 @@ class TimelinePanel:
 
     @staticmethod
     def _describe(s: SceneInfo) -> str:
-        count = "1 keyframe" if s.n_keyframes == 1 else f"{s.n_keyframes} keyframes"
-        return f"**{s.name}** · {count}  \n{s.description}"
+        """The scene's name and description (the dataroot's text, shown as text) and its keyframe count."""
+        count = "1 keyframe" if s.n_keyframes == 1 else f"{s.n_keyframes:,} keyframes"
+        return f"**{as_markdown(s.name)}** · {count}  \n{as_markdown(s.description)}"
 
     @property
     def scene_name(self) -> str:
@@ -56,7 +59,10 @@ class TimelinePanel:
         return int(self.slider.value)
 
     def set_position(self, scene_name: str, index: int) -> None:
-        """Jump to a keyframe from code (e.g. a results file row); emits one change."""
+        """Jump to a keyframe from code (e.g. a results file row); emits one change. ValueError for a scene
+        this dataset lacks (a note or layout of another dataset)."""
+        if scene_name not in self.scenes:
+            raise ValueError(f"This dataset has no scene {str(scene_name)[:80]}.")
         with self._lock:
             if scene_name != self.scene.value:
                 self.scene.value = scene_name

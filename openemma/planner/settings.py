@@ -15,6 +15,20 @@ from openemma.planner.types import PlanItem
 
 DetectionSource = Literal["none", "gt", "detector"]
 DETECTION_SOURCES: tuple[DetectionSource, ...] = get_args(DetectionSource)
+# The bounds of every number (inclusive), checked wherever settings come from: a page, a saved variant,
+# a command line. 10 images are the 5 s of history; more answers or hotter sampling only cost time.
+N_IMAGES_RANGE = (1, 10)
+N_SAMPLES_RANGE = (1, 16)
+TEMPERATURE_RANGE = (0.0, 2.0)
+MAX_NEW_TOKENS_RANGE = (16, 8192)  # a backbone's answer length, as the Model tab offers it
+
+
+def check_whole_number(name: str, value, bounds: tuple[int, int]) -> int:
+    """`value` when it is a whole number within `bounds` (inclusive); ValueError naming `name` otherwise."""
+    low, high = bounds
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ValueError(f"{name} must be a whole number from {low} to {high}, not {str(value)[:40]}")
+    return value
 
 
 @dataclass(frozen=True)
@@ -28,8 +42,20 @@ class RunSettings:
     decoding_temperature: float = 0.0  # of the ordinary requests; 0 = greedy
 
     def __post_init__(self):
+        """Refuse what no widget or flag offers (a forged page value, a hand-edited variant): ValueError
+        naming the field."""
         if self.detections not in DETECTION_SOURCES:
-            raise ValueError(f"detections must be one of {DETECTION_SOURCES}, not {self.detections!r}")
+            raise ValueError(f"detections must be one of {', '.join(DETECTION_SOURCES)}, not {str(self.detections)[:40]!r}")
+        check_whole_number("n_images", self.n_images, N_IMAGES_RANGE)
+        check_whole_number("n_samples", self.n_samples, N_SAMPLES_RANGE)
+        low, high = TEMPERATURE_RANGE
+        for name in ("temperature", "decoding_temperature"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+                raise ValueError(f"{name} must be a number from {low:g} to {high:g}, not {str(value)[:40]}")
+        for name in ("sample_stage1", "carry_intent"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, not {str(getattr(self, name))[:40]}")
 
     def identity(self) -> dict:
         """The non-default switches (an empty dict for a default run)."""

@@ -25,6 +25,7 @@ from openemma.paths import write_text_whole
 STAGE1_KEYS = ("scene_description", "critical_objects", "driving_intent")
 LIGHTEMMA_KEYS = ("lightemma_scene", "lightemma_intent", "lightemma_waypoints")  # its three chained calls
 PROMPT_KEYS = ("system", *STAGE1_KEYS, "driving_intent_update", "trajectory", "zero_shot", *LIGHTEMMA_KEYS)
+MAX_FILE_CHARS = 1_000_000  # a prompt file; the default set is about 10 kB
 
 PLACEHOLDER_HELP = {
     "history": "past [speed m/s, curvature 1/m] pairs, oldest first (5 s; lightemma: 3 s)",
@@ -136,15 +137,24 @@ class PromptSet:
 
     @classmethod
     def loads(cls, text: str, source: str = "<text>") -> "PromptSet":
+        """A prompt set from YAML text; PromptError (naming `source`) for anything that is not one."""
+        if len(text) > MAX_FILE_CHARS:
+            raise PromptError(f"{source} is longer than {MAX_FILE_CHARS:,} characters, the most a prompt file may have")
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise PromptError(f"{source} is not valid YAML: {exc}") from None
+        except RecursionError:
+            raise PromptError(f"{source} nests lists or mappings too deep to read; a prompt set is a mapping "
+                              "of texts") from None
         if not isinstance(data, dict) or not isinstance(data.get("prompts"), dict):
             raise PromptError(f"{source} must be a YAML mapping with a 'prompts' mapping of {list(PROMPT_KEYS)}")
         extra = sorted(set(data) - {"name", "description", "prompts"})
         if extra:
             raise PromptError(f"{source}: unknown top-level keys {extra}; allowed: name, description, prompts")
+        for key in ("name", "description"):  # text (a list of aliases could print as gigabytes)
+            if not isinstance(data.get(key, ""), (str, int, float)):
+                raise PromptError(f"{source}: {key} must be text")
         prompts = data["prompts"]
         if not any(k in prompts for k in LIGHTEMMA_KEYS):  # a set saved before the lightemma method existed
             prompts = {**prompts, **{k: _default().prompts[k] for k in LIGHTEMMA_KEYS}}
@@ -158,7 +168,8 @@ class PromptSet:
     def load(cls, path) -> "PromptSet":
         path = Path(path)
         try:
-            text = path.read_text(encoding="utf-8")
+            with open(path, encoding="utf-8") as fh:
+                text = fh.read(MAX_FILE_CHARS + 1)  # longer: refused by loads, unread past the cap
         except FileNotFoundError:
             raise PromptError(f"prompt file not found: {path}") from None
         except (OSError, UnicodeDecodeError) as exc:
