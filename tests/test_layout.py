@@ -9,11 +9,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 # openemma's parts and the parts each may import (DESIGN.md, "Layout"). Leaves import nothing of ours,
-# but metrics integrates pairs with kinematics to score them.
+# but metrics integrates pairs with kinematics to score them, and pdm also places footprints with safety.
 ALLOWED = {
     "paths": set(), "categories": set(), "geometry": set(), "kinematics": set(), "metrics": {"kinematics"},
-    "parsing": set(), "prompts": {"paths"}, "backbones": set(), "safety": set(),
-    "data": {"geometry", "paths", "safety"},
+    "parsing": set(), "prompts": {"paths"}, "backbones": set(), "safety": set(), "pdm": {"kinematics", "safety"},
+    "data": {"geometry", "paths", "pdm", "safety"},
     "demo": {"categories", "data", "geometry", "paths"},
     "detection": {"categories", "data", "geometry", "paths"},
     "planner": {"backbones", "data", "kinematics", "parsing", "prompts"},

@@ -1,0 +1,315 @@
+"""What `openemma.pdm` needs of a nuScenes keyframe: boxes at 10 Hz, the route's lanes, the ego's states.
+
+- `interpolated_boxes`: the annotated boxes (every category) of the keyframe and the keyframes of the
+  next 4 s, in the keyframe's ego frame, interpolated at 10 Hz along each instance (centre and yaw
+  linear in time between two keyframes that both annotate it, its speed that motion's; a box annotated
+  in one of them only stands at that keyframe's step, with the devkit's velocity). Never
+  extrapolated: the steps end at the last keyframe.
+- `lane_map`: the map expansion's lanes and lane connectors (their polygons; their arc-line paths,
+  discretised every 0.5 m, as centrelines), intersections (road segments marked `is_intersection`,
+  and lane connectors) and road blocks, decoded once per location through the devkit's
+  `NuScenesMap`. nuScenes has no route, so the route is what the logged ego drove: the lanes its
+  positions from 1 s before to 8 s after the keyframe lie in (of overlapping lanes, the one whose
+  centreline is nearest), in the order it reached them, then the first lane out of the last; the
+  route's centreline chains their arc-line paths. On-route (for DDC) are those lanes, the lanes
+  within 1 m of them that run the same way (start-to-end directions less than 90 degrees apart), the
+  other lanes out of the last, and the road blocks the positions lie in (the demo's map has none).
+- `pdm_scores`: the entry point, one keyframe's plan scored against its logged trajectory.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import weakref
+from typing import Literal
+
+import numpy as np
+import shapely
+
+from openemma.data.dataset import LIDAR, Dataset
+from openemma.data.maps import MapLayer, ground_pose
+from openemma.geometry import invert
+from openemma.pdm import (DT_S, HORIZON_S, Agents, EgoStates, LaneMap, PdmScores, absent_scores, points_in_polygons,
+                          score, time_grid)
+from openemma.safety import CENTER_AHEAD_OF_LIDAR_M, Rectangles
+
+log = logging.getLogger(__name__)
+
+AGENT_CATEGORIES = ("vehicle.", "human.", "animal")  # NAVSIM's agents (vehicle, pedestrian, bicycle); the rest static
+ROUTE_BEFORE_KEYFRAMES, ROUTE_AFTER_KEYFRAMES = 2, 16  # 1 s before, 8 s after
+ROUTE_SPACING_M = 1.0  # logged positions densified to this spacing, so that no short lane is skipped
+NEIGHBOUR_M = 1.0
+ROUTE_CACHE = 256  # routes assembled, per location
+CENTRELINE_STEP_M = 0.5
+CENTRELINE_REACH_M = 150.0  # of the route's centreline, the part this near the keyframe's ego is kept
+_SAME_STEP_S = DT_S / 2  # a keyframe's boxes stand at the 10 Hz step nearest its time
+
+
+def interpolated_boxes(ds: Dataset, sample_token: str, horizon_s: float = HORIZON_S) -> Agents:
+    """The annotated boxes of the next `horizon_s` at 10 Hz in this keyframe's ego frame (step 0 = it)."""
+    scene = ds.scene_of(sample_token)
+    index = ds.sample_tokens(scene).index(sample_token)
+    T_world_ego, stamps = ds.scene_poses(scene)
+    t_kf = (stamps - stamps[index]) * 1e-6
+    later = np.flatnonzero(t_kf[index:] >= horizon_s - _SAME_STEP_S)  # keyframes are 0.5 s apart, give or take ms
+    stop = index + (int(later[0]) + 1 if len(later) else len(t_kf) - index)
+    ann = ds.annotations(scene, range(index, stop), invert(T_world_ego[index]))
+    ix = ds.index
+    kf = ann.keyframe - index  # 0 .. stop - index - 1
+    t_step = time_grid(0.0, min(horizon_s, float(t_kf[stop - 1]) + _SAME_STEP_S))
+    kf_t = t_kf[index:stop]
+    n_kf = len(kf_t)
+    instance = np.asarray(ix.ann_instance[ann.rows], dtype=np.int64).reshape(-1)
+    # each box's row in the next keyframe, by (instance, keyframe) keys
+    key = instance * (n_kf + 1) + kf
+    order = np.argsort(key)
+    at = np.searchsorted(key[order], key + 1)
+    found = at < len(key)
+    nxt = np.where(found, order[np.minimum(at, len(key) - 1)], -1)
+    nxt = np.where(found & (key[np.maximum(nxt, 0)] == key + 1), nxt, -1)
+    has_prev = np.zeros(len(key), bool)
+    has_prev[nxt[nxt >= 0]] = True
+    # the steps of each keyframe's interval (the last keyframe's steps belong to the interval before it)
+    seg_of_step = np.clip(np.searchsorted(kf_t, t_step + _SAME_STEP_S, side="right") - 1, 0, max(n_kf - 2, 0))
+    first = np.searchsorted(seg_of_step, np.arange(n_kf + 1))
+    seg = np.minimum(kf, max(n_kf - 2, 0))
+    late = (kf == n_kf - 1) & (n_kf > 1)  # boxes of the last keyframe: its nearest step only, if new there
+    counts = np.where(late & has_prev, 0, first[seg + 1] - first[seg])
+    row = np.repeat(np.arange(len(key)), counts)
+    step = np.repeat(first[seg], counts) + np.arange(counts.sum()) - np.repeat(np.cumsum(np.r_[0, counts[:-1]]), counts)
+    near_own = np.abs(t_step[step] - kf_t[kf[row]]) < _SAME_STEP_S
+    moving = (nxt[row] >= 0) & ~late[row]
+    keep = moving | near_own
+    row, step, moving = row[keep], step[keep], moving[keep]
+    b = np.where(moving, nxt[row], row)
+    ta, tb = kf_t[kf[row]], kf_t[np.minimum(kf[row] + 1, n_kf - 1)]
+    alpha = np.where(moving, np.clip((t_step[step] - ta) / np.where(moving, tb - ta, 1.0), 0.0, 1.0), 0.0)
+    ca, cb = ann.center[row, :2], ann.center[b, :2]
+    dyaw = np.angle(np.exp(1j * (ann.yaw[b] - ann.yaw[row])))
+    devkit_speed = np.linalg.norm(np.nan_to_num(np.asarray(ix.ann_velocity[ann.rows[row]], dtype=float)), axis=1) \
+        if len(row) else np.zeros(0)
+    speed = np.where(moving, np.linalg.norm(cb - ca, axis=1) / np.where(moving, tb - ta, 1.0), devkit_speed)
+    center, yaw = ca + alpha[:, None] * (cb - ca), ann.yaw[row] + alpha * dyaw
+    order = np.argsort(step, kind="stable")
+    row = row[order]
+    tracks, track = np.unique(instance[row], return_inverse=True)
+    agent_category = np.array([c.startswith(AGENT_CATEGORIES) for c in ix.categories], dtype=bool)
+    return Agents(step[order], Rectangles(center[order], yaw[order], ann.wlh[row][:, [1, 0]]), track.reshape(-1),
+                  speed[order], agent_category[ann.category[row]],
+                  ix.instance_token[tracks], len(t_step))
+
+
+# --------------------------------------------------------------------------- the map's lanes
+class _LaneIndex:
+    """One location's lanes and lane connectors, intersections and road blocks, decoded once."""
+
+    def __init__(self, nusc_map):
+        self.nusc_map = nusc_map
+        records = [r for r in nusc_map.lane] + [r for r in nusc_map.lane_connector]
+        polygons = [nusc_map.extract_polygon(r["polygon_token"]) for r in records]
+        keep = [i for i, g in enumerate(polygons) if not g.is_empty and g.is_valid]
+        self.tokens = [records[i]["token"] for i in keep]
+        self.row_of = {t: i for i, t in enumerate(self.tokens)}
+        self.polygons = np.array([polygons[i] for i in keep], dtype=object)
+        shapely.prepare(self.polygons)
+        self.tree = shapely.STRtree(self.polygons)
+        n_lanes = len(nusc_map.lane)
+        connectors = [self.polygons[j] for j, i in enumerate(keep) if i >= n_lanes]
+        crossings = [nusc_map.extract_polygon(r["polygon_token"]) for r in nusc_map.road_segment
+                     if r.get("is_intersection")]
+        self.intersections = shapely.union_all([*connectors, *crossings]) if connectors or crossings \
+            else shapely.GeometryCollection()
+        shapely.prepare(self.intersections)
+        blocks = [nusc_map.extract_polygon(r["polygon_token"]) for r in nusc_map.road_block]
+        self.blocks = np.array([g for g in blocks if not g.is_empty], dtype=object)
+        self.block_tree = shapely.STRtree(self.blocks)
+        self._centrelines: dict[int, np.ndarray] = {}
+        self._routes: dict[tuple, tuple] = {}
+        self._lock = threading.RLock()
+
+    def centreline(self, row: int) -> np.ndarray:
+        """(k, 2) points of a lane's arc-line path every 0.5 m (empty where the map has none)."""
+        with self._lock:
+            if row not in self._centrelines:
+                token = self.tokens[row]
+                try:
+                    poses = self.nusc_map.discretize_lanes([token], CENTRELINE_STEP_M)[token]
+                except (KeyError, ValueError, AssertionError):  # a lane without an arc-line path
+                    poses = []
+                self._centrelines[row] = np.array([p[:2] for p in poses], dtype=float).reshape(-1, 2)
+            return self._centrelines[row]
+
+    def route_parts(self, route: tuple[int, ...], blocks: tuple[int, ...]):
+        """(on-route mask, chained centreline or None, road-block area) of a route: consecutive keyframes
+        of a scene mostly drive one route, so each is assembled once."""
+        key = (route, blocks)
+        with self._lock:
+            if key in self._routes:
+                return self._routes[key]
+        on_route = np.zeros(len(self.tokens), dtype=bool)
+        line = None
+        if route:
+            after = self.outgoing(route[-1])
+            chain = list(route) + after[:1]
+            on_route[chain + after] = True
+            pieces = [q for q in (self.centreline(r) for r in chain) if len(q)]
+            line = _drop_repeats(np.vstack(pieces)) if pieces else None
+            _same_way_neighbours(self, list(route), on_route)
+        area = shapely.union_all(self.blocks[list(blocks)]) if blocks else shapely.GeometryCollection()
+        if not area.is_empty:
+            shapely.prepare(area)
+        with self._lock:
+            if len(self._routes) >= ROUTE_CACHE:
+                self._routes.pop(next(iter(self._routes)))
+            self._routes[key] = (on_route, line, area)
+        return on_route, line, area
+
+    def outgoing(self, row: int) -> list[int]:
+        try:
+            tokens = self.nusc_map.get_outgoing_lane_ids(self.tokens[row])
+        except (KeyError, AttributeError):
+            return []
+        return [self.row_of[t] for t in tokens if t in self.row_of]
+
+
+_INDEXES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # MapLayer -> {location: _LaneIndex | None}
+_INDEX_LOCK = threading.Lock()
+
+
+def _lane_index(maps: MapLayer, location: str) -> _LaneIndex | str:
+    """The location's lanes, decoded on first use, or why there are none."""
+    with _INDEX_LOCK:
+        per_location = _INDEXES.setdefault(maps, {})
+        if location not in per_location:
+            nusc_map = maps.devkit_map(location)
+            if nusc_map is None:
+                per_location[location] = f"no map expansion for {location} in the dataroot"
+            else:
+                try:
+                    per_location[location] = _LaneIndex(nusc_map)
+                except Exception as exc:  # noqa: BLE001 - a damaged map file: its terms are absent, and say so
+                    log.warning("lanes of the %s map expansion not read: %s: %s", location, type(exc).__name__, exc)
+                    per_location[location] = f"the map expansion of {location} has lanes that cannot be read"
+        return per_location[location]
+
+
+def lane_map(ds: Dataset, maps: MapLayer | None, sample_token: str) -> tuple[LaneMap | None, str]:
+    """The keyframe's `LaneMap` (the route from its logged positions), or None and why."""
+    if maps is None:
+        return None, "no map layer"
+    location = ds.location_of(sample_token)
+    index, drivable = _lane_index(maps, location), maps.drivable_area_world(location)
+    if isinstance(index, str):
+        return None, index
+    if drivable is None:
+        return None, f"no map expansion for {location} in the dataroot"
+    scene = ds.scene_of(sample_token)
+    i = ds.sample_tokens(scene).index(sample_token)
+    T_world_ego, _ = ds.scene_poses(scene)
+    logged = T_world_ego[max(0, i - ROUTE_BEFORE_KEYFRAMES):i + ROUTE_AFTER_KEYFRAMES + 1, :2, 3]
+    points = _densify(logged, ROUTE_SPACING_M)
+    route = tuple(_route(index, points))
+    blocks = tuple(np.unique(index.block_tree.query(shapely.points(points), predicate="intersects")[1]).tolist()) \
+        if len(index.blocks) else ()
+    on_route, line, route_area = index.route_parts(route, blocks)
+    centreline = None
+    if line is not None:
+        near = np.flatnonzero(np.linalg.norm(line - T_world_ego[i, :2, 3], axis=1) <= CENTRELINE_REACH_M)
+        if len(near) > 1:  # the stretch a 4 s plan can reach
+            centreline = line[near[0]:near[-1] + 1]
+    return LaneMap(ground_pose(T_world_ego[i]), drivable, index.tree, on_route, route_area, index.intersections,
+                   centreline), ""
+
+
+def _route(index: _LaneIndex, points: np.ndarray) -> list[int]:
+    """The lanes the logged positions lie in, in the order reached; where lanes overlap at a point, the
+    one with the nearest centreline point."""
+    candidates, inside = points_in_polygons(index.tree, points)
+    p, column = np.nonzero(inside)
+    if not len(p):
+        return []
+    lane = candidates[column]
+    several = np.flatnonzero(np.bincount(p, minlength=len(points)) > 1)
+    chosen = dict(zip(p.tolist(), lane.tolist()))  # the last of each point's lanes, unless it has several
+    for q in several.tolist():
+        options = lane[p == q].tolist()
+        gaps = [np.min(np.linalg.norm(c - points[q], axis=1)) if len(c := index.centreline(r)) else np.inf
+                for r in options]
+        chosen[q] = options[int(np.argmin(gaps))]
+    route: list[int] = []
+    for q in sorted(chosen):
+        if chosen[q] not in route:
+            route.append(chosen[q])
+    return route
+
+
+def _same_way_neighbours(index: _LaneIndex, route: list[int], on_route: np.ndarray) -> None:
+    """Mark the lanes within NEIGHBOUR_M of a route lane that run its way (a parallel lane of one road)."""
+    r, c = index.tree.query(index.polygons[route], predicate="dwithin", distance=NEIGHBOUR_M)
+    for rr, cc in zip(np.asarray(route)[r].tolist(), c.tolist()):
+        if on_route[cc]:
+            continue
+        a, b = index.centreline(rr), index.centreline(cc)
+        if len(a) > 1 and len(b) > 1 and float(np.dot(a[-1] - a[0], b[-1] - b[0])) > 0:
+            on_route[cc] = True
+
+
+def _drop_repeats(xy: np.ndarray) -> np.ndarray:
+    keep = np.r_[True, np.any(np.abs(np.diff(xy, axis=0)) > 1e-6, axis=1)]
+    return xy[keep]
+
+
+def _densify(xy: np.ndarray, spacing_m: float) -> np.ndarray:
+    """A polyline's points every `spacing_m` along it (its vertices kept), so a query misses no lane."""
+    if len(xy) < 2:
+        return xy.reshape(-1, 2)
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
+    at = np.union1d(s, np.arange(0.0, s[-1], spacing_m))
+    return np.stack([np.interp(at, s, xy[:, 0]), np.interp(at, s, xy[:, 1])], 1)
+
+
+# --------------------------------------------------------------------------- the entry point
+def _scene_annotation_count(ds: Dataset, scene_name: str) -> int:
+    s = next(s for s in ds.index.scenes if s["name"] == scene_name)
+    starts = ds.index.sample_ann_start
+    return int(starts[s["first"] + s["count"]]) - int(starts[s["first"]])
+
+
+def pdm_scores(ds: Dataset, frame_or_token, plan, gt_future_xy=None, maps: MapLayer | None = None, *,
+               plan_kind: Literal["pairs", "xy"] = "pairs", previous: EgoStates | None = None) -> PdmScores:
+    """NAVSIM's sub-scores, PDMS and EPDMS of one keyframe's plan: (speed, curvature) pairs one per 0.5 s
+    (`plan_kind="pairs"`), or points at t = 0.5, 1.0, ... s in the keyframe's ego frame (`"xy"`), against
+    the logged trajectory (`gt_future_xy`, default the dataset's), the annotations and `maps`' map.
+    `previous`: the `states` of the same run's PdmScores at the keyframe before, for EC."""
+    token = getattr(frame_or_token, "sample_token", frame_or_token)
+    scene = ds.scene_of(token)
+    i = ds.sample_tokens(scene).index(token)
+    _, stamps = ds.scene_poses(scene)
+    motion = ds.ego_motion(token)
+    ahead_m = float(ds.T_ego_sensor(token, LIDAR)[0, 3]) + CENTER_AHEAD_OF_LIDAR_M
+    # t = 0's speed and curvature: the last step's, unknown at a scene's first keyframe
+    v0, k0 = (motion.speed_mps, motion.curvature_per_m) if motion.n_past else (None, None)
+    stamp = int(stamps[i])
+    plan = np.asarray(plan, dtype=float).reshape(-1, 2)
+    if not np.isfinite(plan).all():
+        return absent_scores("the plan holds values that are not finite numbers")
+    if plan_kind == "pairs":
+        states = EgoStates.from_pairs(plan, v0, k0, ahead_m, timestamp_us=stamp)
+    else:
+        states = EgoStates.from_xy(plan, 0.5 * np.arange(1, len(plan) + 1), v0, ahead_m, timestamp_us=stamp)
+    gt = motion.future_xy if gt_future_xy is None else np.asarray(gt_future_xy, dtype=float).reshape(-1, 2)
+    logged, why_logged = None, "no logged future (the scene's last keyframe)"
+    if len(gt):
+        t_gt = motion.future_t_s[:len(gt)] if len(gt) <= len(motion.future_t_s) else 0.5 * np.arange(1, len(gt) + 1)
+        logged = EgoStates.from_xy(gt, t_gt, v0, ahead_m, timestamp_us=stamp)
+    history = EgoStates.history(motion.past_xy, motion.past_t_s, v0, ahead_m) if motion.n_past else None
+    agents, why_agents = None, ""
+    if _scene_annotation_count(ds, scene) == 0:
+        why_agents = "the scene has no annotations (a test split)"
+    elif motion.n_future == 0:
+        why_agents = "no annotated keyframe after this one"
+    else:
+        agents = interpolated_boxes(ds, token)
+    lanes, why_map = lane_map(ds, maps, token)
+    return score(states, logged, agents, lanes, history, previous, why_no_agents=why_agents, why_no_map=why_map,
+                 why_no_logged=why_logged)

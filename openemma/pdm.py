@@ -1,0 +1,799 @@
+"""NAVSIM's PDM score (PDMS) and extended PDM score (EPDMS) of a plan on a nuScenes keyframe, on arrays (a leaf).
+
+The rules and thresholds are NAVSIM's (autonomousvision/navsim v2: `pdm_scorer.py`,
+`pdm_comfort_metrics.py`, `pdm_scorer_utils.py`, `scene_aggregator.py`, `docs/metrics.md`), learnt
+from its code and restated here; nuPlan's map, agents and simulator are replaced by what a nuScenes
+keyframe has. Every term is evaluated at 10 Hz over 4 s (states t = 0, 0.1, ..., 4.0 s, 41 of them):
+
+- Ego states. A plan of (speed, curvature) pairs is integrated at 10 Hz with both rates linear in
+  time between the logged speed and curvature at t = 0 and each pair at the end of its 0.5 s step
+  (NAVSIM tracks the plan's poses with an LQR controller and a bicycle model; we have no simulator,
+  so the plan's own rates are the motion). A trajectory of points (the logged future, a plan given as
+  points) is a cubic spline in time through t = 0, its velocity there the logged speed along +x
+  (free at a scene's first keyframe, natural at the far end); the logged 1.5 s before t = 0 likewise.
+  The footprint is nuScenes' ego, 4.084 m x 1.85 m, centred `center_ahead_m` ahead of the ego origin
+  (the rear axle) as in `safety` (NAVSIM: the Pacifica's box about its rear axle). Accelerations are
+  the body frame's at the rear axle (NAVSIM takes the longitudinal and lateral ones at the box centre).
+- NC (multiplier, {0, 0.5, 1}): a footprint meeting an annotated box (`Agents`: every category,
+  interpolated at 10 Hz along its instance, never extrapolated) is at fault when the ego is not
+  stopped (over 0.05 m/s) and the box is stopped (a static object, or an agent at 0.05 m/s or
+  less), or the ego's front edge meets it, or it is a lateral hit while the ego is across lanes or
+  off the drivable area; an agent behind (over 150 degrees from the ego's heading, seen from its rear
+  axle) hitting the ego is not. At fault with a vehicle, pedestrian, cyclist or animal: 0; with a
+  static object (nuScenes' movable_object.* and static_object.*): 0.5. A box met without fault is
+  not counted again. nuScenes boxes carry no velocity: an agent's is its interpolated motion
+  between keyframes (a box annotated in one keyframe only: the devkit's velocity, 0 where unknown).
+  Across lanes: corners in more than one of the map's lane and lane connector polygons, none holding
+  all four (NAVSIM's lanes and lane connectors).
+- DAC (multiplier): 0 when a footprint corner leaves the map's drivable area at some step.
+- DDC (multiplier, {0, 0.5, 1}): the distance the footprint's centre covers outside the route's
+  lanes (oncoming) over any 1 s window (NAVSIM's 11 samples), intersections excluded: under 2 m 1,
+  under 6 m 0.5, else 0. nuScenes has no route: the route is what the logged ego drove (lanes and
+  lane connectors it passed through from 1 s before to 8 s after, the road blocks it crossed, and the
+  lanes beside those that run the same way), see `openemma.data.pdm_inputs`.
+- TLC (multiplier): not computable on nuScenes (no traffic light states): always absent, never 1.
+- EP (weight 5): progress of the footprint's centre along the route's centreline (the lanes' arc-line
+  paths), over the larger of the plan's and the logged trajectory's progress, each times its own
+  multipliers; 1 when that is 5 m or less. NAVSIM normalises by the PDM-Closed planner's progress;
+  we use the logged trajectory's.
+- TTC (weight 5): the footprint at each step, moved at its constant velocity 0, 0.3, 0.6, 0.9 s
+  ahead, meeting an agent there: 0 when the agent is ahead (within 30 degrees of the heading), or the
+  ego is across lanes, off the drivable area or in an intersection and the agent is not behind (the
+  angle seen from the ego's rear axle at step t to the agent at t + j, as NAVSIM measures it); steps
+  where the ego is under 5e-3 m/s are ignored, and so is an agent once met without fault.
+- LK (weight 2): 0 when the footprint's centre is more than 0.5 m from the centreline for 2 s running
+  (20 steps), steps in intersections skipped (road segments marked as intersections, and lane
+  connectors).
+- HC (weight 2): NAVSIM's six comfort bounds on the logged 1.5 s before t = 0 followed by the plan
+  (Savitzky-Golay filtered as NAVSIM filters them): longitudinal acceleration in (-4.05, 2.40) m/s^2,
+  |lateral acceleration| < 4.89 m/s^2, |jerk| < 8.37 and |longitudinal jerk| < 4.13 m/s^3, |yaw
+  acceleration| < 1.93 rad/s^2, |yaw rate| < 0.95 rad/s. Without history (a scene's first keyframe)
+  the plan alone, as NAVSIM's v1 comfort.
+- EC (weight 2, `extended_comfort`): between consecutive keyframes' plans of one run (its
+  `PdmScores.states` passed as the next keyframe's `previous`), over the time
+  both cover, the RMS of the differences of acceleration, jerk, yaw rate and yaw acceleration within
+  0.7 m/s^2, 0.5 m/s^3, 0.1 rad/s and 0.1 rad/s^2. These are frame-free quantities, so the two plans
+  need no common frame.
+
+PDMS = NC x DAC x (5 TTC + 5 EP + 2 HC) / 12 (NAVSIM v1 weighed comfort on the plan alone; this is
+HC). EPDMS = NC x DAC x DDC x (5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16, TLC left out; without EC
+(no previous plan) the weighted part is over 14, as NAVSIM's per-frame score before EC is added.
+Human filter (NAVSIM v2): a term on which the logged trajectory itself scores 0 is 1 for the plan (not
+EP: NAVSIM scores the human alone, so its progress is its own norm and never 0).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from functools import cached_property, lru_cache
+
+import numpy as np
+import shapely
+from scipy.spatial import cKDTree
+from scipy.signal import savgol_filter
+
+from openemma.kinematics import integrate
+from openemma.safety import EGO_LENGTH_M, EGO_WIDTH_M, DrivableArea, Rectangles
+
+DT_S = 0.1
+HORIZON_S = 4.0
+HISTORY_S = 1.5  # NAVSIM's four history frames at 2 Hz
+PLAN_STEP_S = 0.5
+
+# NAVSIM's thresholds
+COLLISION_STOPPED_MPS = 5e-2  # an ego or agent this slow is stopped (at-fault rules)
+TTC_STOPPED_MPS = 5e-3  # an ego this slow sets no TTC
+TTC_LOOKAHEAD_STEPS = (0, 3, 6, 9)  # 0, 0.3, 0.6, 0.9 s at 10 Hz
+AHEAD_DEG, BEHIND_DEG = 30.0, 150.0
+PROGRESS_MIN_M = 5.0
+LK_DEVIATION_M, LK_WINDOW_S = 0.5, 2.0
+DDC_WINDOW_S, DDC_COMPLY_M, DDC_VIOLATE_M = 1.0, 2.0, 6.0
+STATIC_OBJECT_NC = 0.5
+COMFORT_BOUNDS = {  # name -> (lower, upper), both exclusive
+    "lon_acceleration": (-4.05, 2.40), "lat_acceleration": (-4.89, 4.89), "jerk": (-8.37, 8.37),
+    "lon_jerk": (-4.13, 4.13), "yaw_acceleration": (-1.93, 1.93), "yaw_rate": (-0.95, 0.95)}
+EC_LIMITS = {"acceleration": 0.7, "jerk": 0.5, "yaw_rate": 0.1, "yaw_acceleration": 0.1}  # RMS, inclusive
+WEIGHTS = {"EP": 5.0, "TTC": 5.0, "LK": 2.0, "HC": 2.0, "EC": 2.0}
+PDMS_WEIGHTS = {"TTC": 5.0, "EP": 5.0, "HC": 2.0}
+TERMS = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")
+TLC_ABSENT = "nuScenes has no traffic light states"
+MANY_POLYGONS = 12  # more lanes than this near a trajectory: found point by point in the tree
+HEADING_HELD_MPS = 0.05  # slower than this, a trajectory of points keeps its previous heading
+
+
+# --------------------------------------------------------------------------- ego states
+@dataclass(frozen=True)
+class EgoStates:
+    """The ego at 10 Hz: origin (rear axle) positions and headings in the keyframe's ego frame, speed and
+    the body-frame accelerations; the footprint is centred `center_ahead_m` ahead of the origin."""
+    t_s: np.ndarray  # (n,) seconds after the keyframe, DT_S apart
+    xy: np.ndarray  # (n, 2) m
+    heading: np.ndarray  # (n,) rad
+    speed_mps: np.ndarray
+    accel_lon_mps2: np.ndarray
+    accel_lat_mps2: np.ndarray
+    center_ahead_m: float = 0.0
+    timestamp_us: int = 0  # the keyframe's time (t = 0), to align consecutive plans
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def head(self, n: int) -> EgoStates:
+        return replace(self, **{k: getattr(self, k)[:n] for k in _STATE_ARRAYS})
+
+    def tail(self, start: int) -> EgoStates:
+        return replace(self, **{k: getattr(self, k)[start:] for k in _STATE_ARRAYS})
+
+    @cached_property
+    def _forward(self) -> np.ndarray:
+        return np.stack([np.cos(self.heading), np.sin(self.heading)], 1)
+
+    @cached_property
+    def center_xy(self) -> np.ndarray:
+        return self.xy + self.center_ahead_m * self._forward
+
+    @cached_property
+    def velocity_xy(self) -> np.ndarray:
+        return self.speed_mps[:, None] * self._forward
+
+    def footprints(self) -> Rectangles:
+        return self._footprints
+
+    @cached_property
+    def _footprints(self) -> Rectangles:
+        return Rectangles(self.center_xy, self.heading, np.broadcast_to([EGO_LENGTH_M, EGO_WIDTH_M], (len(self), 2)))
+
+    @classmethod
+    def from_pairs(cls, pairs, speed0_mps: float | None, curvature0_per_m: float | None, center_ahead_m: float = 0.0,
+                   horizon_s: float = HORIZON_S, step_s: float = PLAN_STEP_S, timestamp_us: int = 0) -> EgoStates:
+        """A plan's (speed, curvature) pairs, one per `step_s`, integrated at 10 Hz (both rates linear in
+        time from t = 0's values to each pair at the end of its step), up to `horizon_s` or the plan's end.
+        t = 0's values unknown (None: a scene's first keyframe): the first pair's."""
+        p = np.asarray(pairs, dtype=float).reshape(-1, 2)
+        if speed0_mps is None or curvature0_per_m is None:
+            speed0_mps, curvature0_per_m = (float(p[0, 0]), float(p[0, 1])) if len(p) else (0.0, 0.0)
+        end_s = min(horizon_s, len(p) * step_s)
+        t = time_grid(0.0, end_s)
+        knots = np.arange(len(p) + 1) * step_s
+        v = np.interp(t, knots, np.r_[speed0_mps, p[:, 0]])
+        k = np.interp(t, knots, np.r_[curvature0_per_m, p[:, 1]])
+        yaw_rate = k * v
+        heading = np.r_[0.0, np.cumsum((yaw_rate[1:] + yaw_rate[:-1]) * DT_S / 2)]
+        # kinematics' trapezoid turns and moves with the same rule, from these t = 0 rates
+        xy = np.vstack([[0.0, 0.0], integrate(v[1:], k[1:], DT_S, "trapezoid", speed0_mps=v[0], curvature0_per_m=k[0])])
+        accel = np.gradient(v, DT_S) if len(t) > 1 else np.zeros(1)
+        return cls(t, xy, heading, v, accel, v * yaw_rate, center_ahead_m, timestamp_us)
+
+    @classmethod
+    def from_xy(cls, xy, t_s, speed0_mps: float | None, center_ahead_m: float = 0.0, horizon_s: float = HORIZON_S,
+                timestamp_us: int = 0) -> EgoStates:
+        """Points at times `t_s` (> 0) after the keyframe, as a cubic spline in time through the origin
+        (velocity there: `speed0_mps` along +x; None, unknown: free), sampled at 10 Hz up to `horizon_s`
+        or the step nearest the last point."""
+        xy, t_s = np.asarray(xy, dtype=float).reshape(-1, 2), np.asarray(t_s, dtype=float).reshape(-1)
+        keep = t_s > 0
+        xy, t_s = xy[keep], t_s[keep]
+        if not len(t_s):
+            return cls.from_pairs(np.zeros((0, 2)), speed0_mps or 0.0, 0.0, center_ahead_m, 0.0,
+                                  timestamp_us=timestamp_us)
+        # a last point a few ms short of a step still reaches it (keyframes are 0.5 s apart, give or take ms)
+        t = time_grid(0.0, min(horizon_s, float(t_s[-1]) + DT_S / 2))
+        v0 = None if speed0_mps is None else [speed0_mps, 0.0]
+        return cls._of_spline(np.r_[0.0, t_s], np.vstack([[0.0, 0.0], xy]), v0, None, t, center_ahead_m, timestamp_us)
+
+    @classmethod
+    def history(cls, past_xy, past_t_s, speed0_mps: float, center_ahead_m: float = 0.0,
+                history_s: float = HISTORY_S) -> EgoStates | None:
+        """The logged ego before the keyframe (points oldest first, ending at the origin at t = 0) at 10 Hz
+        from `history_s` before it to one step before t = 0; None without a past keyframe."""
+        xy, t_s = np.asarray(past_xy, dtype=float).reshape(-1, 2), np.asarray(past_t_s, dtype=float).reshape(-1)
+        if len(t_s) < 2:
+            return None
+        start = max(-history_s, float(t_s[0]))
+        t = -time_grid(0.0, -start)[::-1][:-1]  # ..., -0.2, -0.1
+        if not len(t):
+            return None
+        v0 = None if speed0_mps is None else [speed0_mps, 0.0]
+        return cls._of_spline(t_s, xy, None, v0, t, center_ahead_m, 0)
+
+    @classmethod
+    def _of_spline(cls, knots_s, knots_xy, v_first, v_last, t: np.ndarray, center_ahead_m: float,
+                   timestamp_us: int) -> EgoStates:
+        p, v, a = cubic_spline(knots_s, knots_xy, t, v_first, v_last)
+        speed = np.hypot(v[:, 0], v[:, 1])
+        moving = speed >= HEADING_HELD_MPS
+        raw = np.where(moving, np.arctan2(v[:, 1], v[:, 0]), 0.0)
+        held = np.maximum.accumulate(np.where(moving, np.arange(len(t)), -1))
+        heading = np.where(held >= 0, raw[np.maximum(held, 0)], 0.0)
+        c, s = np.cos(heading), np.sin(heading)
+        return cls(t, p, np.unwrap(heading), speed, a[:, 0] * c + a[:, 1] * s, a[:, 1] * c - a[:, 0] * s,
+                   center_ahead_m, timestamp_us)
+
+
+_STATE_ARRAYS = ("t_s", "xy", "heading", "speed_mps", "accel_lon_mps2", "accel_lat_mps2")
+
+
+def time_grid(start_s: float, end_s: float) -> np.ndarray:
+    """start, start + DT_S, ... up to end (inclusive, to within a millisecond)."""
+    return start_s + DT_S * np.arange(int(math.floor((end_s - start_s) / DT_S + 1e-2)) + 1)
+
+
+def _tridiagonal_solve(sub: np.ndarray, diag: np.ndarray, sup: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """The Thomas algorithm (a dozen knots: a loop beats a LAPACK call and its threads)."""
+    n = len(diag)
+    c, d = np.zeros(n), np.zeros_like(rhs)
+    c[0], d[0] = sup[0] / diag[0], rhs[0] / diag[0]
+    for i in range(1, n):
+        m = diag[i] - sub[i] * c[i - 1]
+        c[i] = sup[i] / m
+        d[i] = (rhs[i] - sub[i] * d[i - 1]) / m
+    for i in range(n - 2, -1, -1):
+        d[i] -= c[i] * d[i + 1]
+    return d
+
+
+def cubic_spline(knots_s: np.ndarray, knots_xy: np.ndarray, t: np.ndarray, v_first=None, v_last=None):
+    """Positions, velocities and accelerations at `t` of the cubic spline through (knots_s, knots_xy): the
+    velocity fixed at an end where given (`v_first`, `v_last`), else natural there (no acceleration)."""
+    h = np.diff(knots_s)
+    n = len(knots_s)
+    if n < 2:
+        z = np.zeros((len(t), 2))
+        return z + knots_xy[:1], z, z
+    slope = np.diff(knots_xy, axis=0) / h[:, None]
+    # the tridiagonal system for the second derivatives M at the knots: sub, diag, sup, rhs
+    sub, diag, sup, rhs = np.zeros(n), np.ones(n), np.zeros(n), np.zeros((n, 2))
+    sub[1:-1], diag[1:-1], sup[1:-1] = h[:-1], 2 * (h[:-1] + h[1:]), h[1:]
+    rhs[1:-1] = 6 * (slope[1:] - slope[:-1])
+    if v_first is not None:
+        diag[0], sup[0], rhs[0] = 2 * h[0], h[0], 6 * (slope[0] - np.asarray(v_first, dtype=float))
+    if v_last is not None:
+        sub[-1], diag[-1], rhs[-1] = h[-1], 2 * h[-1], 6 * (np.asarray(v_last, dtype=float) - slope[-1])
+    M = _tridiagonal_solve(sub, diag, sup, rhs)
+    k = np.clip(np.searchsorted(knots_s, t, side="right") - 1, 0, n - 2)
+    hk = h[k][:, None]
+    u, w = (knots_s[k + 1][:, None] - t[:, None]), (t[:, None] - knots_s[k][:, None])  # to the right / left knot
+    c0 = knots_xy[k] / hk - M[k] * hk / 6
+    c1 = knots_xy[k + 1] / hk - M[k + 1] * hk / 6
+    p = M[k] * u ** 3 / (6 * hk) + M[k + 1] * w ** 3 / (6 * hk) + c0 * u + c1 * w
+    v = -M[k] * u ** 2 / (2 * hk) + M[k + 1] * w ** 2 / (2 * hk) - c0 + c1
+    a = (M[k] * u + M[k + 1] * w) / hk
+    return p, v, a
+
+
+# --------------------------------------------------------------------------- agents and map
+@dataclass(frozen=True)
+class Agents:
+    """Annotated boxes at 10 Hz steps (step 0 = the keyframe) in the keyframe's ego frame, by track."""
+    step: np.ndarray  # (n,) ascending
+    rectangles: Rectangles
+    track: np.ndarray  # (n,) index into `tokens`
+    speed_mps: np.ndarray  # (n,)
+    is_agent: np.ndarray  # (n,) vehicle, pedestrian, cyclist or animal; else a static object
+    tokens: Sequence  # instance token of each track (str, or bytes as the index keeps them: decoded when reported)
+    n_steps: int  # steps known: 0 .. n_steps - 1
+
+    def token(self, track: int) -> str:
+        t = self.tokens[track]
+        return t.decode() if isinstance(t, bytes) else str(t)
+
+
+@dataclass(frozen=True)
+class LaneMap:
+    """What the terms need of the map, in world coordinates; `world_from_ego` places the keyframe's ego frame."""
+    world_from_ego: np.ndarray  # 3x3, 2-D homogeneous
+    drivable: DrivableArea
+    lane_tree: shapely.STRtree  # of the location's lanes and lane connectors (polygons)
+    on_route: np.ndarray  # (m,) bool per polygon of the tree: the route's lanes (DDC)
+    route_area: shapely.Geometry  # more on-route area (the road blocks crossed), possibly empty
+    intersections: shapely.Geometry  # prepared
+    centreline: np.ndarray | None  # (k, 2) the route's centreline, a polyline (EP, LK); None where it has none
+
+    def to_world(self, xy: np.ndarray) -> np.ndarray:
+        return xy @ self.world_from_ego[:2, :2].T + self.world_from_ego[:2, 2]
+
+    @cached_property
+    def centreline_tree(self) -> cKDTree:
+        return cKDTree(self.centreline)
+
+
+# --------------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class Term:
+    """One sub-score of a plan: its value (None: not computable, `why_absent` says why) and, for a
+    failing value, what set it: the 10 Hz step and time, the agent (instance token), a detail."""
+    value: float | None
+    why_absent: str = ""
+    step: int | None = None
+    t_s: float | None = None
+    agent_token: str | None = None
+    detail: str = ""
+    human: float | None = None  # the logged trajectory's own value
+    filtered: bool = False  # the human filter set it to 1
+
+    def to_json(self) -> dict:
+        return {k: getattr(self, k) for k in ("value", "why_absent", "step", "t_s", "agent_token", "detail",
+                                              "human", "filtered")}
+
+
+def _absent(why: str) -> Term:
+    return Term(None, why)
+
+
+@dataclass(frozen=True)
+class PdmScores:
+    """The sub-scores of one plan on one keyframe, its PDMS and EPDMS (None where a term they need is
+    absent), the terms left out of EPDMS, and which terms the human filter set to 1."""
+    terms: dict[str, Term]
+    pdms: float | None
+    epdms: float | None
+    left_out: tuple[str, ...]  # terms EPDMS is taken without (TLC always; EC without a previous plan)
+    human_filtered: tuple[str, ...]
+    horizon_s: float
+    states: EgoStates | None = field(default=None, repr=False, compare=False)  # for the next keyframe's EC
+
+    def __getitem__(self, name: str) -> Term:
+        return self.terms[name]
+
+    def to_json(self) -> dict:
+        return {"terms": {k: t.to_json() for k, t in self.terms.items()}, "pdms": self.pdms, "epdms": self.epdms,
+                "left_out": list(self.left_out), "human_filtered": list(self.human_filtered),
+                "horizon_s": self.horizon_s}
+
+
+def absent_scores(why: str, states: EgoStates | None = None) -> PdmScores:
+    """Every term absent for one reason (a plan that cannot be scored)."""
+    terms = {k: _absent(TLC_ABSENT if k == "TLC" else why) for k in TERMS}
+    return PdmScores(terms, None, None, ("TLC", "EC"), (), 0.0, states)
+
+
+def aggregate(values: dict[str, float | None]) -> tuple[float | None, float | None, tuple[str, ...]]:
+    """(PDMS, EPDMS, terms EPDMS leaves out) from sub-score values (None: absent). PDMS needs NC, DAC,
+    TTC, EP, HC; EPDMS also DDC and LK, and takes EC when present (else weighs the rest over 14)."""
+    v = values
+    pdms = None
+    if all(v.get(k) is not None for k in ("NC", "DAC", *PDMS_WEIGHTS)):
+        pdms = v["NC"] * v["DAC"] * sum(w * v[k] for k, w in PDMS_WEIGHTS.items()) / sum(PDMS_WEIGHTS.values())
+    left_out = tuple(k for k in ("TLC", "EC") if v.get(k) is None)
+    epdms = None
+    if all(v.get(k) is not None for k in ("NC", "DAC", "DDC", "EP", "TTC", "LK", "HC")):
+        weights = {k: w for k, w in WEIGHTS.items() if v.get(k) is not None}
+        multiplier = v["NC"] * v["DAC"] * v["DDC"] * (v["TLC"] if v.get("TLC") is not None else 1.0)
+        epdms = multiplier * sum(w * v[k] for k, w in weights.items()) / sum(weights.values())
+    return pdms, epdms, left_out
+
+
+# --------------------------------------------------------------------------- comfort
+@lru_cache(maxsize=256)
+def _savgol_matrix(n: int, window: int, poly: int, deriv: int) -> np.ndarray:
+    """scipy's Savitzky-Golay filter (its default edge handling) of a length-n series as an (n, n)
+    matrix: the filter is linear, so filtering many series is one product."""
+    window = min(window, n)
+    if poly >= window:
+        raise ValueError(f"a comfort series of {n} samples is too short to filter")
+    return savgol_filter(np.eye(n), window, poly, deriv=deriv, delta=DT_S, axis=0)
+
+
+def _filt(series: np.ndarray, window: int, poly: int, deriv: int = 0) -> np.ndarray:
+    """(b, n) series filtered along time, rounded to 8 decimals as NAVSIM rounds them."""
+    return np.round(series @ _savgol_matrix(series.shape[1], window, poly, deriv).T, 8)
+
+
+def comfort_series(lon: np.ndarray, lat: np.ndarray, heading: np.ndarray) -> dict[str, np.ndarray]:
+    """NAVSIM's comfort quantities of (b, n) series of body accelerations and headings at 10 Hz."""
+    lon_f, lat_f = _filt(lon, 8, 2), _filt(lat, 8, 2)
+    magnitude = _filt(np.hypot(lon, lat), 8, 2)
+    return {"lon_acceleration": lon_f, "lat_acceleration": lat_f, "acceleration": magnitude,
+            "jerk": _filt(magnitude, 15, 2, 1), "lon_jerk": _filt(lon_f, 15, 2, 1),
+            "yaw_rate": _filt(heading, 5, 2, 1), "yaw_acceleration": _filt(heading, 5, 3, 2),
+            "ec_yaw_acceleration": _filt(heading, 5, 2, 2)}
+
+
+def history_comfort(states: list[EgoStates], history: EgoStates | None) -> list[Term]:
+    """HC of each trajectory (all of one length), with the logged history before it: 0 with every comfort
+    bound broken (its name, value and first time; the earliest sets the step), or 1."""
+    if not states:
+        return []
+    parts = [history] if history is not None else []
+    t = np.concatenate([p.t_s for p in parts] + [states[0].t_s])
+    if len(t) < 4:
+        return [_absent("the trajectory is too short to judge its comfort") for _ in states]
+    series = comfort_series(*(np.stack([np.concatenate([getattr(p, k) for p in parts] + [getattr(s, k)])
+                                        for s in states]) for k in ("accel_lon_mps2", "accel_lat_mps2", "heading")))
+    out = []
+    for row in range(len(states)):
+        broken = []  # (time of the first violation, term, its value there)
+        for name, (lo, hi) in COMFORT_BOUNDS.items():
+            bad = np.flatnonzero(~((series[name][row] > lo) & (series[name][row] < hi)))
+            if len(bad):
+                broken.append((float(t[bad[0]]), name, float(series[name][row][bad[0]])))
+        if not broken:
+            out.append(Term(1.0))
+            continue
+        broken.sort()
+        out.append(Term(0.0, step=int(round(broken[0][0] / DT_S)), t_s=round(broken[0][0], 3),
+                        detail="; ".join(f"{name} {value:.2f} at {t_first:.1f} s" for t_first, name, value in broken)))
+    return out
+
+
+def extended_comfort(previous: EgoStates, current: EgoStates) -> Term:
+    """EC between the plans of two consecutive keyframes of one run (states from t = 0 of each), over the
+    time both cover: 1 when the RMS differences of acceleration, jerk, yaw rate and yaw acceleration are
+    all within EC_LIMITS."""
+    interval_s = (current.timestamp_us - previous.timestamp_us) * 1e-6
+    if not 0 < interval_s < 0.55:  # NAVSIM's bound on consecutive frames
+        return _absent(f"the previous plan is {interval_s:.2f} s earlier, not the keyframe before")
+    shift = int(round(interval_s / DT_S))
+    n = min(len(current) - shift, len(previous) - shift)
+    if n < 4:
+        return _absent("the two plans overlap for too short a time")
+    a, b = current.head(n), previous.tail(shift).head(n)
+    series = comfort_series(*(np.stack([getattr(a, k), getattr(b, k)])
+                              for k in ("accel_lon_mps2", "accel_lat_mps2", "heading")))
+    names = {"acceleration": "acceleration", "jerk": "jerk", "yaw_rate": "yaw_rate",
+             "yaw_acceleration": "ec_yaw_acceleration"}
+    for name, key in names.items():
+        rms = float(np.sqrt(np.mean((series[key][0] - series[key][1]) ** 2)))
+        if rms > EC_LIMITS[name]:
+            return Term(0.0, detail=f"{name} RMS difference {rms:.2f}")
+    return Term(1.0)
+
+
+# --------------------------------------------------------------------------- map terms
+@dataclass(frozen=True)
+class _Areas:
+    """Per step of one trajectory, where its footprint is (NAVSIM's ego areas), in world coordinates."""
+    off_road: np.ndarray  # (n,) a corner outside the drivable area
+    multiple_lanes: np.ndarray  # (n,) corners in more than one lane and no lane holding all four
+    oncoming: np.ndarray  # (n,) the centre in no on-route lane
+    centre_in_intersection: np.ndarray
+    rear_axle_in_intersection: np.ndarray
+    centre_world: np.ndarray  # (n, 2)
+
+
+def points_in_polygons(tree: shapely.STRtree, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The tree's polygons near the points, and (points, those) whether each point is inside each
+    (`contains_xy`, NAVSIM's test: a point on the edge is outside), one vectorised call per polygon."""
+    if not len(xy):
+        return np.zeros(0, int), np.zeros((0, 0), bool)
+    candidates = tree.query(shapely.box(*xy.min(0), *xy.max(0)))
+    if len(candidates) > MANY_POLYGONS:  # a long or winding stretch of a city: ask the tree point by point
+        point, polygon = tree.query(shapely.points(xy), predicate="within")
+        candidates, column = np.unique(polygon, return_inverse=True)
+        inside = np.zeros((len(xy), len(candidates)), dtype=bool)
+        inside[point, column.reshape(-1)] = True
+        return candidates, inside
+    inside = np.zeros((len(xy), len(candidates)), dtype=bool)
+    for column, polygon in enumerate(tree.geometries[candidates]):
+        inside[:, column] = shapely.contains_xy(polygon, xy[:, 0], xy[:, 1])
+    return candidates, inside
+
+
+def _areas(states: EgoStates, lanes: LaneMap) -> _Areas:
+    n = len(states)
+    corners = lanes.to_world(states.footprints().corners().reshape(-1, 2))
+    centre = lanes.to_world(states.center_xy)
+    axle = lanes.to_world(states.xy)
+    points = np.vstack([corners, centre, axle])
+    off = ~shapely.intersects_xy(lanes.drivable.area, corners[:, 0], corners[:, 1])
+    in_x = shapely.contains_xy(lanes.intersections, points[4 * n:, 0], points[4 * n:, 1])
+    candidates, inside = points_in_polygons(lanes.lane_tree, points[:5 * n])
+    corners_in = inside[:4 * n].reshape(n, 4, -1)
+    multiple = (corners_in.any(1).sum(1) > 1) & ~corners_in.all(1).any(1)
+    on = (inside[4 * n:] & lanes.on_route[candidates]).any(1)
+    return _Areas(off.reshape(n, 4).any(1), multiple, ~on, in_x[:n], in_x[n:], centre)
+
+
+def _areas_of(trajectories: list[EgoStates], lanes: LaneMap) -> list[_Areas]:
+    """`_areas` of several trajectories in one pass (each step is judged on its own)."""
+    both = replace(trajectories[0], **{k: np.concatenate([getattr(s, k) for s in trajectories]) for k in _STATE_ARRAYS})
+    a = _areas(both, lanes)
+    ends = np.cumsum([len(s) for s in trajectories])
+    return [_Areas(*(getattr(a, f)[lo:hi] for f in _Areas.__dataclass_fields__))
+            for lo, hi in zip([0, *ends[:-1]], ends)]
+
+
+def drivable_area_compliance(areas: _Areas, states: EgoStates) -> Term:
+    bad = np.flatnonzero(areas.off_road)
+    if not len(bad):
+        return Term(1.0)
+    return Term(0.0, step=int(bad[0]), t_s=round(float(states.t_s[bad[0]]), 3),
+                detail="a corner leaves the drivable area")
+
+
+def driving_direction_compliance(areas: _Areas, states: EgoStates) -> Term:
+    step_m = np.r_[0.0, np.linalg.norm(np.diff(areas.centre_world, axis=0), axis=1)]
+    step_m[~areas.oncoming | areas.centre_in_intersection] = 0.0
+    w = int(DDC_WINDOW_S / DT_S)
+    c = np.r_[0.0, np.cumsum(step_m)]
+    idx = np.arange(len(step_m))
+    window_m = c[idx + 1] - c[np.maximum(0, idx - w)]  # NAVSIM sums steps t - w .. t
+    worst = int(np.argmax(window_m)) if len(window_m) else 0
+    m = float(window_m[worst]) if len(window_m) else 0.0
+    value = 1.0 if m < DDC_COMPLY_M else 0.5 if m < DDC_VIOLATE_M else 0.0
+    if value == 1.0:
+        return Term(1.0)
+    return Term(value, step=worst, t_s=round(float(states.t_s[worst]), 3),
+                detail=f"{m:.1f} m against the route's direction in 1 s")
+
+
+def along_polyline(points: np.ndarray, line: np.ndarray, tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(distance to the polyline, arc length of the nearest point on it) of each point, as shapely's
+    `distance` and `line_locate_point` give them, measured to the segments beside the point's 4 nearest
+    vertices (`tree`: a KD-tree of the line's vertices): a centreline has a vertex every 0.5 m."""
+    tree = tree if tree is not None else cKDTree(line)
+    _, nearest = tree.query(points, k=min(4, len(line)))
+    nearest = nearest.reshape(len(points), -1)
+    seg = np.clip(np.concatenate([nearest - 1, nearest], axis=1), 0, len(line) - 2)  # (n, 8) segment indices
+    a, b = line[seg], line[seg + 1]
+    ab = b - a
+    length2 = np.maximum(np.einsum("nkj,nkj->nk", ab, ab), 1e-12)
+    u = np.clip(np.einsum("nkj,nkj->nk", points[:, None] - a, ab) / length2, 0.0, 1.0)
+    gap = np.linalg.norm(points[:, None] - (a + u[..., None] * ab), axis=-1)
+    best = np.argmin(gap, 1)
+    rows = np.arange(len(points))
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))]
+    s_best = seg[rows, best]
+    return gap[rows, best], arc[s_best] + u[rows, best] * np.sqrt(length2[rows, best])
+
+
+def lane_keeping(areas: _Areas, states: EgoStates, lanes: LaneMap, distance_m: np.ndarray | None = None) -> Term:
+    """LK; `distance_m`, each step's distance to the centreline, where already measured."""
+    if distance_m is None:
+        distance_m = along_polyline(areas.centre_world, lanes.centreline, lanes.centreline_tree)[0]
+    off = distance_m > LK_DEVIATION_M
+    need = int(math.ceil(LK_WINDOW_S / DT_S - 1e-9))
+    run = 0
+    for i in range(len(off)):
+        if areas.centre_in_intersection[i]:
+            continue  # NAVSIM skips these steps without ending the run
+        run = run + 1 if off[i] else 0
+        if run >= need:
+            return Term(0.0, step=i, t_s=round(float(states.t_s[i]), 3),
+                        detail=f"over {LK_DEVIATION_M} m from the centreline for {LK_WINDOW_S:g} s")
+    return Term(1.0)
+
+
+# --------------------------------------------------------------------------- collisions
+def _relative_angle(origin_xy: np.ndarray, heading: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
+    """Angle (rad, 0..pi) between a heading and the direction from origin to target (0 where they coincide)."""
+    d = target_xy - origin_xy
+    norm = np.hypot(d[:, 0], d[:, 1])
+    cos = (d[:, 0] * np.cos(heading) + d[:, 1] * np.sin(heading)) / np.where(norm > 0, norm, 1.0)
+    return np.where(norm > 0, np.arccos(np.clip(cos, -1.0, 1.0)), 0.0)
+
+
+def overlapping(a: Rectangles, b: Rectangles) -> np.ndarray:
+    """Whether rectangles a[i] and b[i] overlap or touch, for every i: no separating axis among their
+    four edge normals (the separating-axis test of `safety.overlap`, on arrays)."""
+    d = b.center_xy - a.center_xy
+    ua = np.stack([np.cos(a.yaw), np.sin(a.yaw)], 1)
+    ub = np.stack([np.cos(b.yaw), np.sin(b.yaw)], 1)
+    separated = np.zeros(len(d), dtype=bool)
+    for axis in (ua, ua[:, ::-1] * [-1, 1], ub, ub[:, ::-1] * [-1, 1]):
+        ra = (a.length_width[:, 0] * np.abs(np.einsum("ij,ij->i", ua, axis))
+              + a.length_width[:, 1] * np.abs(ua[:, 0] * axis[:, 1] - ua[:, 1] * axis[:, 0])) / 2
+        rb = (b.length_width[:, 0] * np.abs(np.einsum("ij,ij->i", ub, axis))
+              + b.length_width[:, 1] * np.abs(ub[:, 0] * axis[:, 1] - ub[:, 1] * axis[:, 0])) / 2
+        separated |= np.abs(np.einsum("ij,ij->i", d, axis)) > ra + rb + 1e-9
+    return ~separated
+
+
+def _touching(ego: Rectangles, agents: Agents, agent_step: np.ndarray):
+    """Pairs (ego row, agent row) whose rectangles overlap, ego row e meeting the agents of step
+    agent_step[e]: a distance test on arrays, then the separating-axis test on the pairs near enough."""
+    if not len(agents.step) or not len(ego.yaw):
+        return np.zeros(0, int), np.zeros(0, int)
+    # boxes that no footprint comes near at any step are dropped before pairing by step
+    lo_xy, hi_xy = ego.center_xy.min(0), ego.center_xy.max(0)
+    reach_any = np.hypot(*agents.rectangles.length_width.T) / 2 + math.hypot(EGO_LENGTH_M, EGO_WIDTH_M) / 2
+    gap = np.maximum(0.0, np.maximum(lo_xy - agents.rectangles.center_xy, agents.rectangles.center_xy - hi_xy))
+    rows = np.flatnonzero(np.einsum("ij,ij->i", gap, gap) <= reach_any ** 2)
+    if not len(rows):
+        return np.zeros(0, int), np.zeros(0, int)
+    agents = replace(agents, step=agents.step[rows], rectangles=agents.rectangles.take(rows))
+    e, k = _touching_near(ego, agents, agent_step)
+    return e, rows[k]
+
+
+def _touching_near(ego: Rectangles, agents: Agents, agent_step: np.ndarray):
+    """`_touching` on boxes already near the footprints (their rows renumbered)."""
+    starts = np.searchsorted(agents.step, np.arange(agents.n_steps + 1))
+    e_rows = np.flatnonzero(agent_step < agents.n_steps)
+    lo, hi = starts[agent_step[e_rows]], starts[agent_step[e_rows] + 1]
+    counts = hi - lo
+    e = np.repeat(e_rows, counts)
+    k = np.repeat(lo - np.cumsum(np.r_[0, counts[:-1]]), counts) + np.arange(counts.sum())
+    reach = (np.hypot(*agents.rectangles.length_width[k].T) + math.hypot(EGO_LENGTH_M, EGO_WIDTH_M)) / 2
+    d = agents.rectangles.center_xy[k] - ego.center_xy[e]
+    near = np.einsum("ij,ij->i", d, d) <= reach ** 2
+    e, k = e[near], k[near]
+    hit = overlapping(ego.take(e), agents.rectangles.take(k))
+    return e[hit], k[hit]
+
+
+def no_at_fault_collisions(states: EgoStates, agents: Agents, areas: _Areas | None, hits=None) -> Term:
+    """NC: the lowest at-fault score over the steps, in time order (an agent met without fault is ignored
+    afterwards); `hits`, the (step, agent row) pairs that touch, where already found."""
+    n = min(len(states), agents.n_steps)
+    fp = states.footprints()
+    e, k = hits if hits is not None else _touching(fp.take(np.arange(n)), agents, np.arange(n))
+    if not len(e):
+        return Term(1.0)
+    order = np.lexsort((k, e))
+    e, k = e[order], k[order]
+    corners = fp.take(e).corners()
+    front = shapely.linestrings(corners[:, [0, 3]])  # front left, front right: the front bumper
+    front_hit = shapely.intersects(front, agents.rectangles.take(k).polygons())
+    behind = _relative_angle(states.xy[e], states.heading[e], agents.rectangles.center_xy[k]) > math.radians(BEHIND_DEG)
+    ignored: set[int] = set()
+    score, worst = 1.0, None
+    for i, (ee, kk) in enumerate(zip(e.tolist(), k.tolist())):
+        track = int(agents.track[kk])
+        if track in ignored:
+            continue
+        if abs(states.speed_mps[ee]) <= COLLISION_STOPPED_MPS:
+            kind = "stopped_ego"
+        elif not agents.is_agent[kk] or abs(agents.speed_mps[kk]) <= COLLISION_STOPPED_MPS:
+            kind = "stopped_track"
+        elif behind[i]:
+            kind = "rear"
+        elif front_hit[i]:
+            kind = "front"
+        else:
+            kind = "lateral"
+        across = areas is not None and bool(areas.multiple_lanes[ee] or areas.off_road[ee])
+        if kind in ("stopped_track", "front") or (kind == "lateral" and across):
+            value = 0.0 if agents.is_agent[kk] else STATIC_OBJECT_NC
+            if value < score:
+                score, worst = value, (ee, kk, kind)
+                if score == 0.0:  # nothing scores lower
+                    break
+        else:
+            ignored.add(track)
+    if worst is None:
+        return Term(1.0)
+    ee, kk, kind = worst
+    return Term(score, step=ee, t_s=round(float(states.t_s[ee]), 3), agent_token=agents.token(int(agents.track[kk])),
+                detail=f"{kind.replace('_', ' ')} collision")
+
+
+def _projected(states: EgoStates) -> tuple[Rectangles, np.ndarray, np.ndarray] | None:
+    """TTC's footprints: at each step t (as far as 0.9 s ahead is known) moved at its velocity j steps on."""
+    last = len(states) - 1 - max(TTC_LOOKAHEAD_STEPS)
+    if last < 0:
+        return None
+    fp, vel = states.footprints(), states.velocity_xy
+    t = np.repeat(np.arange(last + 1), len(TTC_LOOKAHEAD_STEPS))
+    j = np.tile(TTC_LOOKAHEAD_STEPS, last + 1)
+    return Rectangles(fp.center_xy[t] + vel[t] * (j * DT_S)[:, None], fp.yaw[t], fp.length_width[t]), t, j
+
+
+def time_to_collision(states: EgoStates, agents: Agents, areas: _Areas | None, hits=None) -> Term:
+    """TTC: the footprint at step t moved at its velocity j steps ahead against the agents of step t + j;
+    `hits`, the (projected row, agent row) pairs that touch, where already found."""
+    projected = _projected(states)
+    if projected is None:
+        return _absent("the trajectory is shorter than TTC's 0.9 s look-ahead")
+    moved, t, j = projected
+    r, k = hits if hits is not None else _touching(moved, agents, t + j)
+    if not len(r):
+        return Term(1.0)
+    order = np.lexsort((k, r))
+    r, k = r[order], k[order]
+    tt = t[r]
+    angle = _relative_angle(states.xy[tt], states.heading[tt], agents.rectangles.center_xy[k])
+    ignored: set[int] = set()
+    for i, (ti, kk) in enumerate(zip(tt.tolist(), k.tolist())):
+        track = int(agents.track[kk])
+        if track in ignored or abs(states.speed_mps[ti]) < TTC_STOPPED_MPS:
+            continue
+        loose = areas is not None and bool(areas.multiple_lanes[ti] or areas.off_road[ti]
+                                           or areas.rear_axle_in_intersection[ti])
+        if angle[i] < math.radians(AHEAD_DEG) or (loose and angle[i] <= math.radians(BEHIND_DEG)):
+            return Term(0.0, step=ti, t_s=round(float(states.t_s[ti]), 3), agent_token=agents.token(track),
+                        detail=f"within {j[r[i]] * DT_S:.1f} s at constant velocity")
+        ignored.add(track)
+    return Term(1.0)
+
+
+def _collision_hits(trajectories: list[EgoStates], agents: Agents) -> list[tuple]:
+    """For each trajectory, the (step, agent row) pairs whose footprints touch (NC) and the (projected row,
+    agent row) pairs of TTC's projections: all trajectories in one `_touching` pass."""
+    parts, steps, sizes = [], [], []
+    for s in trajectories:
+        n = min(len(s), agents.n_steps)
+        parts.append(s.footprints().take(np.arange(n)))
+        steps.append(np.arange(n))
+        projected = _projected(s)
+        moved, t, j = projected if projected is not None else (Rectangles.empty(), np.zeros(0, int), np.zeros(0, int))
+        parts.append(moved)
+        steps.append(t + j)
+        sizes += [n, len(t)]
+    e, k = _touching(Rectangles.concatenate(parts), agents, np.concatenate(steps))
+    starts = np.cumsum([0, *sizes])
+    pieces = [(e[(e >= lo) & (e < hi)] - lo, k[(e >= lo) & (e < hi)]) for lo, hi in zip(starts[:-1], starts[1:])]
+    return [(pieces[2 * i], pieces[2 * i + 1]) for i in range(len(trajectories))]
+
+
+# --------------------------------------------------------------------------- the score
+def score(plan: EgoStates, logged: EgoStates | None, agents: Agents | None, lanes: LaneMap | None,
+          history: EgoStates | None = None, previous: EgoStates | None = None,
+          why_no_agents: str = "", why_no_map: str = "", why_no_logged: str = "") -> PdmScores:
+    """Every term of `plan` (and of the logged trajectory, for EP's normalisation and the human filter),
+    PDMS and EPDMS. `agents` None: NC and TTC absent (`why_no_agents`); `lanes` None: DAC, DDC, EP and LK
+    absent (`why_no_map`); `logged` None: EP absent and no human filter; `previous`: the last keyframe's
+    plan of the same run, for EC. A plan short of the 4 s horizon leaves every term absent (NAVSIM
+    scores 4 s); a logged trajectory or annotations short of it count as none."""
+    n = 1 + int(round(HORIZON_S / DT_S))
+    if len(plan) < n:
+        return absent_scores(f"the plan reaches {max(0, len(plan) - 1) * DT_S:.1f} s, short of the "
+                             f"{HORIZON_S:g} s horizon", plan)
+    if logged is not None and len(logged) < n:
+        why_no_logged = f"the logged trajectory reaches {(len(logged) - 1) * DT_S:.1f} s, short of {HORIZON_S:g} s"
+        logged = None
+    if agents is not None and agents.n_steps < n:
+        why_no_agents = f"the annotations reach {(agents.n_steps - 1) * DT_S:.1f} s, short of {HORIZON_S:g} s"
+        agents = None
+    trajectories = [plan.head(n)] + ([logged.head(n)] if logged is not None else [])
+    out: list[dict[str, Term]] = [{"TLC": _absent(TLC_ABSENT)} for _ in trajectories]
+    areas = _areas_of(trajectories, lanes) if lanes is not None else [None] * len(trajectories)
+    if agents is None:
+        why = why_no_agents or "no annotated boxes over the plan's horizon"
+        for terms in out:
+            terms["NC"], terms["TTC"] = _absent(why), _absent(why)
+    else:
+        for terms, s, a, (nc_hits, ttc_hits) in zip(out, trajectories, areas, _collision_hits(trajectories, agents)):
+            terms["NC"] = no_at_fault_collisions(s, agents, a, nc_hits)
+            terms["TTC"] = time_to_collision(s, agents, a, ttc_hits)
+    if lanes is None:
+        for terms in out:
+            for name in ("DAC", "DDC", "EP", "LK"):
+                terms[name] = _absent(why_no_map or "no map")
+    else:
+        for terms, s, a in zip(out, trajectories, areas):
+            terms["DAC"] = drivable_area_compliance(a, s)
+            terms["DDC"] = driving_direction_compliance(a, s)
+        if lanes.centreline is None:
+            for terms in out:
+                terms["EP"] = terms["LK"] = _absent("the logged ego drove on no lane of the map (no route)")
+        else:
+            centres = np.concatenate([a.centre_world for a in areas])
+            distance_m, arc_m = along_polyline(centres, lanes.centreline, lanes.centreline_tree)
+            raw = [max(0.0, float(arc_m[(i + 1) * n - 1] - arc_m[i * n])) for i in range(len(trajectories))]
+            for i, (terms, s, a) in enumerate(zip(out, trajectories, areas)):
+                terms["LK"] = lane_keeping(a, s, lanes, distance_m[i * n:(i + 1) * n])
+            # EP: each trajectory's progress over the larger of the two, each times its own multipliers
+            if logged is None:
+                out[0]["EP"] = _absent(why_no_logged or "no logged trajectory to measure progress against")
+            else:
+                masked = [r * math.prod(t[m].value for m in ("NC", "DAC", "DDC") if t[m].value is not None)
+                          for r, t in zip(raw, out)]
+                norm = max(masked)
+                for terms, r in zip(out, raw):
+                    value = 1.0 if norm <= PROGRESS_MIN_M else min(1.0, max(0.0, r / norm))
+                    terms["EP"] = Term(value, detail=f"{r:.1f} m of {norm:.1f} m" if value < 1 else "")
+    for terms, hc in zip(out, history_comfort(trajectories, history)):
+        terms["HC"] = hc
+    mine = out[0]
+    filtered = []
+    if logged is not None:
+        for name, term in list(mine.items()):
+            human = out[1][name].value
+            if term.value is None:
+                continue
+            # the logged ego breaks this rule too: not held against the plan. Not EP: NAVSIM scores the human
+            # alone, whose progress is its own norm (never 0); here it shares the plan's norm
+            if human == 0.0 and name != "EP":
+                mine[name] = replace(term, value=1.0, human=human, filtered=True)
+                filtered.append(name)
+            else:
+                mine[name] = replace(term, human=human)
+    if previous is None:
+        mine["EC"] = _absent("no plan of the same run at the keyframe before")
+    else:
+        mine["EC"] = extended_comfort(previous, plan)
+    pdms, epdms, left_out = aggregate({k: t.value for k, t in mine.items()})
+    return PdmScores({k: mine[k] for k in TERMS}, pdms, epdms, left_out, tuple(filtered),
+                     round(float(plan.t_s[n - 1]), 3), plan)
