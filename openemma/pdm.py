@@ -74,7 +74,7 @@ from scipy.spatial import cKDTree
 from scipy.signal import savgol_filter
 
 from openemma.kinematics import integrate
-from openemma.safety import EGO_LENGTH_M, EGO_WIDTH_M, DrivableArea, Rectangles
+from openemma.safety import DISC_OFFSET_M, EGO_LENGTH_M, EGO_WIDTH_M, DrivableArea, Rectangles
 
 DT_S = 0.1
 HORIZON_S = 4.0
@@ -391,29 +391,41 @@ def comfort_series(lon: np.ndarray, lat: np.ndarray, heading: np.ndarray) -> dic
 
 
 def history_comfort(states: list[EgoStates], history: EgoStates | None) -> list[Term]:
-    """HC of each trajectory (all of one length), with the logged history before it: 0 with every comfort
-    bound broken (its name, value and first time; the earliest sets the step), or 1."""
-    if not states:
-        return []
-    parts = [history] if history is not None else []
-    t = np.concatenate([p.t_s for p in parts] + [states[0].t_s])
-    if len(t) < 4:
-        return [_absent("the trajectory is too short to judge its comfort") for _ in states]
-    series = comfort_series(*(np.stack([np.concatenate([getattr(p, k) for p in parts] + [getattr(s, k)])
-                                        for s in states]) for k in ("accel_lon_mps2", "accel_lat_mps2", "heading")))
-    out = []
-    for row in range(len(states)):
-        broken = []  # (time of the first violation, term, its value there)
-        for name, (lo, hi) in COMFORT_BOUNDS.items():
-            bad = np.flatnonzero(~((series[name][row] > lo) & (series[name][row] < hi)))
-            if len(bad):
-                broken.append((float(t[bad[0]]), name, float(series[name][row][bad[0]])))
-        if not broken:
-            out.append(Term(1.0))
+    """HC of each trajectory, with the logged history before it: 0 with every comfort bound broken (its
+    name, value and first time; the earliest sets the step), or 1."""
+    return _history_comfort_many([(s, history) for s in states])
+
+
+def _history_comfort_many(pairs: list[tuple[EgoStates, EgoStates | None]]) -> list[Term]:
+    """`history_comfort` of (trajectory, its history) pairs: those of one length filtered in one product."""
+    out: list[Term | None] = [None] * len(pairs)
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, (s, h) in enumerate(pairs):
+        groups.setdefault((0 if h is None else len(h), len(s)), []).append(i)
+    for rows in groups.values():
+        parts = [pairs[rows[0]][1]] if pairs[rows[0]][1] is not None else []
+        t = np.concatenate([p.t_s for p in parts] + [pairs[rows[0]][0].t_s])
+        if len(t) < 4:
+            for i in rows:
+                out[i] = _absent("the trajectory is too short to judge its comfort")
             continue
-        broken.sort()
-        out.append(Term(0.0, step=int(round(broken[0][0] / DT_S)), t_s=round(broken[0][0], 3),
-                        detail="; ".join(f"{name} {value:.2f} at {t_first:.1f} s" for t_first, name, value in broken)))
+        series = comfort_series(*(np.stack([np.concatenate(([getattr(pairs[i][1], k)] if pairs[i][1] is not None
+                                                            else []) + [getattr(pairs[i][0], k)]) for i in rows])
+                                  for k in ("accel_lon_mps2", "accel_lat_mps2", "heading")))
+        ok = {name: (series[name] > lo) & (series[name] < hi) for name, (lo, hi) in COMFORT_BOUNDS.items()}
+        fine = np.logical_and.reduce(list(ok.values())).all(1)
+        for row, i in enumerate(rows):
+            if fine[row]:
+                out[i] = Term(1.0)
+                continue
+            broken = []  # (time of the first violation, term, its value there)
+            for name, good in ok.items():
+                bad = np.flatnonzero(~good[row])
+                if len(bad):
+                    broken.append((float(t[bad[0]]), name, float(series[name][row][bad[0]])))
+            broken.sort()
+            out[i] = Term(0.0, step=int(round(broken[0][0] / DT_S)), t_s=round(broken[0][0], 3),
+                          detail="; ".join(f"{name} {value:.2f} at {t_first:.1f} s" for t_first, name, value in broken))
     return out
 
 
@@ -421,23 +433,42 @@ def extended_comfort(previous: EgoStates, current: EgoStates) -> Term:
     """EC between the plans of two consecutive keyframes of one run (states from t = 0 of each), over the
     time both cover: 1 when the RMS differences of acceleration, jerk, yaw rate and yaw acceleration are
     all within EC_LIMITS."""
-    interval_s = (current.timestamp_us - previous.timestamp_us) * 1e-6
-    if not 0 < interval_s < 0.55:  # NAVSIM's bound on consecutive frames
-        return _absent(f"the previous plan is {interval_s:.2f} s earlier, not the keyframe before")
-    shift = int(round(interval_s / DT_S))
-    n = min(len(current) - shift, len(previous) - shift)
-    if n < 4:
-        return _absent("the two plans overlap for too short a time")
-    a, b = current.head(n), previous.tail(shift).head(n)
-    series = comfort_series(*(np.stack([getattr(a, k), getattr(b, k)])
-                              for k in ("accel_lon_mps2", "accel_lat_mps2", "heading")))
-    names = {"acceleration": "acceleration", "jerk": "jerk", "yaw_rate": "yaw_rate",
-             "yaw_acceleration": "ec_yaw_acceleration"}
-    for name, key in names.items():
-        rms = float(np.sqrt(np.mean((series[key][0] - series[key][1]) ** 2)))
-        if rms > EC_LIMITS[name]:
-            return Term(0.0, detail=f"{name} RMS difference {rms:.2f}")
-    return Term(1.0)
+    return _extended_comfort_many([(previous, current)])[0]
+
+
+_EC_SERIES = {"acceleration": "acceleration", "jerk": "jerk", "yaw_rate": "yaw_rate",
+              "yaw_acceleration": "ec_yaw_acceleration"}
+
+
+def _extended_comfort_many(pairs: list[tuple[EgoStates, EgoStates]]) -> list[Term]:
+    """`extended_comfort` of (previous, current) pairs: those overlapping for as long filtered in one product."""
+    out: list[Term | None] = [None] * len(pairs)
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, (previous, current) in enumerate(pairs):
+        interval_s = (current.timestamp_us - previous.timestamp_us) * 1e-6
+        if not 0 < interval_s < 0.55:  # NAVSIM's bound on consecutive frames
+            out[i] = _absent(f"the previous plan is {interval_s:.2f} s earlier, not the keyframe before")
+            continue
+        shift = int(round(interval_s / DT_S))
+        n = min(len(current) - shift, len(previous) - shift)
+        if n < 4:
+            out[i] = _absent("the two plans overlap for too short a time")
+            continue
+        groups.setdefault((shift, n), []).append(i)
+    for (shift, n), rows in groups.items():
+        a = [pairs[i][1].head(n) for i in rows]
+        b = [pairs[i][0].tail(shift).head(n) for i in rows]
+        series = comfort_series(*(np.stack([getattr(s, k) for s in a + b])
+                                  for k in ("accel_lon_mps2", "accel_lat_mps2", "heading")))
+        m = len(rows)
+        for row, i in enumerate(rows):
+            out[i] = Term(1.0)
+            for name, key in _EC_SERIES.items():
+                rms = float(np.sqrt(np.mean((series[key][row] - series[key][m + row]) ** 2)))
+                if rms > EC_LIMITS[name]:
+                    out[i] = Term(0.0, detail=f"{name} RMS difference {rms:.2f}")
+                    break
+    return out
 
 
 # --------------------------------------------------------------------------- map terms
@@ -458,8 +489,10 @@ def points_in_polygons(tree: shapely.STRtree, xy: np.ndarray) -> tuple[np.ndarra
     if not len(xy):
         return np.zeros(0, int), np.zeros((0, 0), bool)
     candidates = tree.query(shapely.box(*xy.min(0), *xy.max(0)))
-    if len(candidates) > MANY_POLYGONS:  # a long or winding stretch of a city: ask the tree point by point
-        point, polygon = tree.query(shapely.points(xy), predicate="within")
+    if len(candidates) > MANY_POLYGONS:  # a long or winding stretch of a city: point by point, in its boxes
+        point, polygon = tree.query(shapely.points(xy))
+        keep = shapely.contains_xy(tree.geometries[polygon], xy[point, 0], xy[point, 1])  # `within`, faster
+        point, polygon = point[keep], polygon[keep]
         candidates, column = np.unique(polygon, return_inverse=True)
         inside = np.zeros((len(xy), len(candidates)), dtype=bool)
         inside[point, column.reshape(-1)] = True
@@ -471,27 +504,55 @@ def points_in_polygons(tree: shapely.STRtree, xy: np.ndarray) -> tuple[np.ndarra
 
 
 def _areas(states: EgoStates, lanes: LaneMap) -> _Areas:
-    n = len(states)
-    corners = lanes.to_world(states.footprints().corners().reshape(-1, 2))
-    centre = lanes.to_world(states.center_xy)
-    axle = lanes.to_world(states.xy)
-    points = np.vstack([corners, centre, axle])
-    off = ~shapely.intersects_xy(lanes.drivable.area, corners[:, 0], corners[:, 1])
-    in_x = shapely.contains_xy(lanes.intersections, points[4 * n:, 0], points[4 * n:, 1])
-    candidates, inside = points_in_polygons(lanes.lane_tree, points[:5 * n])
+    return _areas_many([(states, lanes)])[0]
+
+
+def _areas_many(pairs: list[tuple[EgoStates, LaneMap]]) -> list[_Areas]:
+    """`_areas` of (trajectory, its keyframe's map) pairs: those on one location's map in one pass (each
+    step is judged on its own)."""
+    out: list[_Areas | None] = [None] * len(pairs)
+    groups: dict[tuple[int, int, int], list[int]] = {}
+    for i, (_, lanes) in enumerate(pairs):
+        groups.setdefault((id(lanes.drivable), id(lanes.lane_tree), id(lanes.intersections)), []).append(i)
+    for rows in groups.values():
+        for i, areas in zip(rows, _areas_one_map([pairs[i] for i in rows])):
+            out[i] = areas
+    return out
+
+
+def _areas_one_map(pairs: list[tuple[EgoStates, LaneMap]]) -> list[_Areas]:
+    """`_areas_many` of trajectories whose maps share the drivable area, lanes and intersections (their
+    keyframes' frames and routes may differ)."""
+    sizes = [len(s) for s, _ in pairs]
+    n = sum(sizes)
+    ends = np.cumsum(sizes)
+    starts = ends - sizes
+    fp = Rectangles.concatenate([s.footprints() for s, _ in pairs])
+    corners_ego = fp.corners()
+    along = DISC_OFFSET_M * np.stack([np.cos(fp.yaw), np.sin(fp.yaw)], 1)
+    corners, centre, axle, discs = np.zeros((n, 4, 2)), np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((2, n, 2))
+    for (s, lanes), lo, hi in zip(pairs, starts, ends):
+        corners[lo:hi] = lanes.to_world(corners_ego[lo:hi].reshape(-1, 2)).reshape(-1, 4, 2)
+        centre[lo:hi], axle[lo:hi] = lanes.to_world(s.center_xy), lanes.to_world(s.xy)
+        for side, sign in enumerate((1, -1)):
+            discs[side, lo:hi] = lanes.to_world(fp.center_xy[lo:hi] + sign * along[lo:hi])
+    drivable, first = pairs[0][1].drivable, pairs[0][1]
+    # the two discs covering a footprint in the drivable area's interior: all four corners are inside
+    # (as in `safety.off_road_steps`); only the other footprints' corners are tested
+    inside_discs = shapely.contains_xy(drivable.interior, discs[..., 0].ravel(), discs[..., 1].ravel())
+    edge = np.flatnonzero(~inside_discs.reshape(2, n).all(0))
+    off = np.zeros(n, dtype=bool)
+    if len(edge):
+        c = corners[edge].reshape(-1, 2)
+        off[edge] = ~shapely.intersects_xy(drivable.area, c[:, 0], c[:, 1]).reshape(-1, 4).all(1)
+    in_x = shapely.contains_xy(first.intersections, np.r_[centre[:, 0], axle[:, 0]], np.r_[centre[:, 1], axle[:, 1]])
+    candidates, inside = points_in_polygons(first.lane_tree, np.vstack([corners.reshape(-1, 2), centre]))
     corners_in = inside[:4 * n].reshape(n, 4, -1)
     multiple = (corners_in.any(1).sum(1) > 1) & ~corners_in.all(1).any(1)
-    on = (inside[4 * n:] & lanes.on_route[candidates]).any(1)
-    return _Areas(off.reshape(n, 4).any(1), multiple, ~on, in_x[:n], in_x[n:], centre)
-
-
-def _areas_of(trajectories: list[EgoStates], lanes: LaneMap) -> list[_Areas]:
-    """`_areas` of several trajectories in one pass (each step is judged on its own)."""
-    both = replace(trajectories[0], **{k: np.concatenate([getattr(s, k) for s in trajectories]) for k in _STATE_ARRAYS})
-    a = _areas(both, lanes)
-    ends = np.cumsum([len(s) for s in trajectories])
-    return [_Areas(*(getattr(a, f)[lo:hi] for f in _Areas.__dataclass_fields__))
-            for lo, hi in zip([0, *ends[:-1]], ends)]
+    on_route = np.repeat(np.stack([lanes.on_route[candidates] for _, lanes in pairs]), sizes, axis=0)
+    on = (inside[4 * n:] & on_route).any(1)
+    return [_Areas(off[lo:hi], multiple[lo:hi], ~on[lo:hi], in_x[lo:hi], in_x[n + lo:n + hi], centre[lo:hi])
+            for lo, hi in zip(starts, ends)]
 
 
 def drivable_area_compliance(areas: _Areas, states: EgoStates) -> Term:
@@ -544,14 +605,15 @@ def lane_keeping(areas: _Areas, states: EgoStates, lanes: LaneMap, distance_m: n
         distance_m = along_polyline(areas.centre_world, lanes.centreline, lanes.centreline_tree)[0]
     off = distance_m > LK_DEVIATION_M
     need = int(math.ceil(LK_WINDOW_S / DT_S - 1e-9))
-    run = 0
-    for i in range(len(off)):
-        if areas.centre_in_intersection[i]:
-            continue  # NAVSIM skips these steps without ending the run
-        run = run + 1 if off[i] else 0
-        if run >= need:
-            return Term(0.0, step=i, t_s=round(float(states.t_s[i]), 3),
-                        detail=f"over {LK_DEVIATION_M} m from the centreline for {LK_WINDOW_S:g} s")
+    steps = np.flatnonzero(~areas.centre_in_intersection)  # NAVSIM skips these steps without ending the run
+    o = off[steps]
+    i = np.arange(len(o))
+    run = i - np.maximum.accumulate(np.where(o, -1, i))  # off steps in a row, up to each kept step
+    failed = np.flatnonzero(run >= need)
+    if len(failed):
+        step = int(steps[failed[0]])
+        return Term(0.0, step=step, t_s=round(float(states.t_s[step]), 3),
+                    detail=f"over {LK_DEVIATION_M} m from the centreline for {LK_WINDOW_S:g} s")
     return Term(1.0)
 
 
@@ -698,26 +760,53 @@ def time_to_collision(states: EgoStates, agents: Agents, areas: _Areas | None, h
     return Term(1.0)
 
 
-def _collision_hits(trajectories: list[EgoStates], agents: Agents) -> list[tuple]:
-    """For each trajectory, the (step, agent row) pairs whose footprints touch (NC) and the (projected row,
-    agent row) pairs of TTC's projections: all trajectories in one `_touching` pass."""
+def _collision_hits(pairs: list[tuple[EgoStates, Agents]]) -> tuple[Agents, list[tuple]]:
+    """For (trajectory, its keyframe's agents) pairs, the (step, agent row) pairs whose footprints touch
+    (NC) and the (projected row, agent row) pairs of TTC's projections, all in one `_touching` pass: the
+    keyframes' agents laid end to end (their steps, rows and tracks offset, so that a footprint meets only
+    its own keyframe's boxes), returned with the hits, whose agent rows are that combination's."""
+    sets = list({id(a): a for _, a in pairs}.values())
+    step_off = dict(zip(map(id, sets), np.cumsum([0, *(a.n_steps for a in sets)]).tolist()))
+    track_off = np.cumsum([0, *(len(a.tokens) for a in sets)]).tolist()
+    total = sum(a.n_steps for a in sets)
+    agents = Agents(np.concatenate([a.step + step_off[id(a)] for a in sets]) if sets else np.zeros(0, int),
+                    Rectangles.concatenate([a.rectangles for a in sets]) if sets else Rectangles.empty(),
+                    np.concatenate([a.track + off for a, off in zip(sets, track_off)]) if sets else np.zeros(0, int),
+                    np.concatenate([a.speed_mps for a in sets]) if sets else np.zeros(0),
+                    np.concatenate([a.is_agent for a in sets]) if sets else np.zeros(0, bool),
+                    [t for a in sets for t in a.tokens], total)
     parts, steps, sizes = [], [], []
-    for s in trajectories:
-        n = min(len(s), agents.n_steps)
-        parts.append(s.footprints().take(np.arange(n)))
-        steps.append(np.arange(n))
+    for s, own in pairs:
+        n = min(len(s), own.n_steps)
         projected = _projected(s)
         moved, t, j = projected if projected is not None else (Rectangles.empty(), np.zeros(0, int), np.zeros(0, int))
-        parts.append(moved)
-        steps.append(t + j)
+        parts += [s.footprints().take(np.arange(n)), moved]
+        # a step past this keyframe's annotations meets nothing (rather than the next keyframe's boxes)
+        steps += [np.arange(n) + step_off[id(own)], np.where(t + j < own.n_steps, t + j + step_off[id(own)], total)]
         sizes += [n, len(t)]
-    e, k = _touching(Rectangles.concatenate(parts), agents, np.concatenate(steps))
+    e, k = _touching(Rectangles.concatenate(parts), agents, np.concatenate(steps)) if parts \
+        else (np.zeros(0, int), np.zeros(0, int))
+    order = np.argsort(e, kind="stable")
+    e, k = e[order], k[order]
     starts = np.cumsum([0, *sizes])
-    pieces = [(e[(e >= lo) & (e < hi)] - lo, k[(e >= lo) & (e < hi)]) for lo, hi in zip(starts[:-1], starts[1:])]
-    return [(pieces[2 * i], pieces[2 * i + 1]) for i in range(len(trajectories))]
+    cut = np.searchsorted(e, starts)
+    pieces = [(e[lo:hi] - first, k[lo:hi]) for lo, hi, first in zip(cut[:-1], cut[1:], starts[:-1])]
+    return agents, [(pieces[2 * i], pieces[2 * i + 1]) for i in range(len(pairs))]
 
 
 # --------------------------------------------------------------------------- the score
+@dataclass(frozen=True)
+class Keyframe:
+    """What `score` needs of a keyframe besides the plan; None where absent, and why."""
+    logged: EgoStates | None
+    agents: Agents | None
+    lanes: LaneMap | None
+    history: EgoStates | None = None
+    why_no_agents: str = ""
+    why_no_map: str = ""
+    why_no_logged: str = ""
+
+
 def score(plan: EgoStates, logged: EgoStates | None, agents: Agents | None, lanes: LaneMap | None,
           history: EgoStates | None = None, previous: EgoStates | None = None,
           why_no_agents: str = "", why_no_map: str = "", why_no_logged: str = "") -> PdmScores:
@@ -726,74 +815,104 @@ def score(plan: EgoStates, logged: EgoStates | None, agents: Agents | None, lane
     absent (`why_no_map`); `logged` None: EP absent and no human filter; `previous`: the last keyframe's
     plan of the same run, for EC. A plan short of the 4 s horizon leaves every term absent (NAVSIM
     scores 4 s); a logged trajectory or annotations short of it count as none."""
+    keyframe = Keyframe(logged, agents, lanes, history, why_no_agents, why_no_map, why_no_logged)
+    return score_many([plan], [keyframe], [previous])[0]
+
+
+def score_many(plans: list[EgoStates], keyframes: list[Keyframe],
+               previous: list[EgoStates | None] | None = None) -> list[PdmScores]:
+    """`score` of many plans, each on its keyframe (`previous[i]`: plan i's previous plan, for EC): every
+    trajectory's map areas, collisions and comfort in one pass, so that a planning group costs little
+    more than one plan. The values are `score`'s, plan by plan."""
     n = 1 + int(round(HORIZON_S / DT_S))
-    if len(plan) < n:
-        return absent_scores(f"the plan reaches {max(0, len(plan) - 1) * DT_S:.1f} s, short of the "
-                             f"{HORIZON_S:g} s horizon", plan)
-    if logged is not None and len(logged) < n:
-        why_no_logged = f"the logged trajectory reaches {(len(logged) - 1) * DT_S:.1f} s, short of {HORIZON_S:g} s"
-        logged = None
-    if agents is not None and agents.n_steps < n:
-        why_no_agents = f"the annotations reach {(agents.n_steps - 1) * DT_S:.1f} s, short of {HORIZON_S:g} s"
-        agents = None
-    trajectories = [plan.head(n)] + ([logged.head(n)] if logged is not None else [])
-    out: list[dict[str, Term]] = [{"TLC": _absent(TLC_ABSENT)} for _ in trajectories]
-    areas = _areas_of(trajectories, lanes) if lanes is not None else [None] * len(trajectories)
-    if agents is None:
-        why = why_no_agents or "no annotated boxes over the plan's horizon"
-        for terms in out:
-            terms["NC"], terms["TTC"] = _absent(why), _absent(why)
-    else:
-        for terms, s, a, (nc_hits, ttc_hits) in zip(out, trajectories, areas, _collision_hits(trajectories, agents)):
-            terms["NC"] = no_at_fault_collisions(s, agents, a, nc_hits)
-            terms["TTC"] = time_to_collision(s, agents, a, ttc_hits)
-    if lanes is None:
-        for terms in out:
+    previous = list(previous) if previous is not None else [None] * len(plans)
+    results: list[PdmScores | None] = [None] * len(plans)
+    jobs = []  # (plan index, [plan, logged?], keyframe with short parts dropped)
+    for i, (plan, kf) in enumerate(zip(plans, keyframes)):
+        if len(plan) < n:
+            results[i] = absent_scores(f"the plan reaches {max(0, len(plan) - 1) * DT_S:.1f} s, short of the "
+                                       f"{HORIZON_S:g} s horizon", plan)
+            continue
+        if kf.logged is not None and len(kf.logged) < n:
+            reach_s = (len(kf.logged) - 1) * DT_S
+            kf = replace(kf, logged=None, why_no_logged=f"the logged trajectory reaches {reach_s:.1f} s, short of "
+                                                        f"{HORIZON_S:g} s")
+        if kf.agents is not None and kf.agents.n_steps < n:
+            kf = replace(kf, agents=None, why_no_agents=f"the annotations reach {(kf.agents.n_steps - 1) * DT_S:.1f} s,"
+                                                        f" short of {HORIZON_S:g} s")
+        jobs.append((i, [plan.head(n)] + ([kf.logged.head(n)] if kf.logged is not None else []), kf))
+    flat = [(job, s) for job in jobs for s in job[1]]  # every trajectory, with its job
+    out: list[dict[str, Term]] = [{"TLC": _absent(TLC_ABSENT)} for _ in flat]
+    areas: list[_Areas | None] = [None] * len(flat)
+    mapped = [r for r, (job, _) in enumerate(flat) if job[2].lanes is not None]
+    for r, a in zip(mapped, _areas_many([(flat[r][1], flat[r][0][2].lanes) for r in mapped])):
+        areas[r] = a
+    annotated = [r for r, (job, _) in enumerate(flat) if job[2].agents is not None]
+    agents, hits = _collision_hits([(flat[r][1], flat[r][0][2].agents) for r in annotated])
+    for r, (nc_hits, ttc_hits) in zip(annotated, hits):
+        out[r]["NC"] = no_at_fault_collisions(flat[r][1], agents, areas[r], nc_hits)
+        out[r]["TTC"] = time_to_collision(flat[r][1], agents, areas[r], ttc_hits)
+    for r, (job, s) in enumerate(flat):
+        kf = job[2]
+        if kf.agents is None:
+            why = kf.why_no_agents or "no annotated boxes over the plan's horizon"
+            out[r]["NC"], out[r]["TTC"] = _absent(why), _absent(why)
+        if kf.lanes is None:
             for name in ("DAC", "DDC", "EP", "LK"):
-                terms[name] = _absent(why_no_map or "no map")
-    else:
-        for terms, s, a in zip(out, trajectories, areas):
-            terms["DAC"] = drivable_area_compliance(a, s)
-            terms["DDC"] = driving_direction_compliance(a, s)
-        if lanes.centreline is None:
-            for terms in out:
-                terms["EP"] = terms["LK"] = _absent("the logged ego drove on no lane of the map (no route)")
+                out[r][name] = _absent(kf.why_no_map or "no map")
         else:
-            centres = np.concatenate([a.centre_world for a in areas])
-            distance_m, arc_m = along_polyline(centres, lanes.centreline, lanes.centreline_tree)
-            raw = [max(0.0, float(arc_m[(i + 1) * n - 1] - arc_m[i * n])) for i in range(len(trajectories))]
-            for i, (terms, s, a) in enumerate(zip(out, trajectories, areas)):
-                terms["LK"] = lane_keeping(a, s, lanes, distance_m[i * n:(i + 1) * n])
-            # EP: each trajectory's progress over the larger of the two, each times its own multipliers
-            if logged is None:
-                out[0]["EP"] = _absent(why_no_logged or "no logged trajectory to measure progress against")
-            else:
-                masked = [r * math.prod(t[m].value for m in ("NC", "DAC", "DDC") if t[m].value is not None)
-                          for r, t in zip(raw, out)]
-                norm = max(masked)
-                for terms, r in zip(out, raw):
-                    value = 1.0 if norm <= PROGRESS_MIN_M else min(1.0, max(0.0, r / norm))
-                    terms["EP"] = Term(value, detail=f"{r:.1f} m of {norm:.1f} m" if value < 1 else "")
-    for terms, hc in zip(out, history_comfort(trajectories, history)):
+            out[r]["DAC"] = drivable_area_compliance(areas[r], s)
+            out[r]["DDC"] = driving_direction_compliance(areas[r], s)
+    first = 0  # each job's first row in `flat`
+    for _, trajectories, kf in jobs:
+        rows = range(first, first + len(trajectories))
+        first += len(trajectories)
+        lanes = kf.lanes
+        if lanes is None:
+            continue
+        if lanes.centreline is None:
+            for r in rows:
+                out[r]["EP"] = out[r]["LK"] = _absent("the logged ego drove on no lane of the map (no route)")
+            continue
+        centres = np.concatenate([areas[r].centre_world for r in rows])
+        distance_m, arc_m = along_polyline(centres, lanes.centreline, lanes.centreline_tree)
+        raw = [max(0.0, float(arc_m[(i + 1) * n - 1] - arc_m[i * n])) for i in range(len(trajectories))]
+        for i, (r, s) in enumerate(zip(rows, trajectories)):
+            out[r]["LK"] = lane_keeping(areas[r], s, lanes, distance_m[i * n:(i + 1) * n])
+        # EP: each trajectory's progress over the larger of the two, each times its own multipliers
+        if kf.logged is None:
+            out[rows[0]]["EP"] = _absent(kf.why_no_logged or "no logged trajectory to measure progress against")
+        else:
+            masked = [p * math.prod(out[r][m].value for m in ("NC", "DAC", "DDC") if out[r][m].value is not None)
+                      for p, r in zip(raw, rows)]
+            norm = max(masked)
+            for r, p in zip(rows, raw):
+                value = 1.0 if norm <= PROGRESS_MIN_M else min(1.0, max(0.0, p / norm))
+                out[r]["EP"] = Term(value, detail=f"{p:.1f} m of {norm:.1f} m" if value < 1 else "")
+    for terms, hc in zip(out, _history_comfort_many([(s, job[2].history) for job, s in flat])):
         terms["HC"] = hc
-    mine = out[0]
-    filtered = []
-    if logged is not None:
-        for name, term in list(mine.items()):
-            human = out[1][name].value
-            if term.value is None:
-                continue
-            # the logged ego breaks this rule too: not held against the plan. Not EP: NAVSIM scores the human
-            # alone, whose progress is its own norm (never 0); here it shares the plan's norm
-            if human == 0.0 and name != "EP":
-                mine[name] = replace(term, value=1.0, human=human, filtered=True)
-                filtered.append(name)
-            else:
-                mine[name] = replace(term, human=human)
-    if previous is None:
-        mine["EC"] = _absent("no plan of the same run at the keyframe before")
-    else:
-        mine["EC"] = extended_comfort(previous, plan)
-    pdms, epdms, left_out = aggregate({k: t.value for k, t in mine.items()})
-    return PdmScores({k: mine[k] for k in TERMS}, pdms, epdms, left_out, tuple(filtered),
-                     round(float(plan.t_s[n - 1]), 3), plan)
+    with_previous = [job for job in jobs if previous[job[0]] is not None]
+    ec = dict(zip([job[0] for job in with_previous],
+                  _extended_comfort_many([(previous[job[0]], plans[job[0]]) for job in with_previous])))
+    first = 0
+    for i, trajectories, kf in jobs:
+        mine, human_terms = out[first], out[first + 1] if kf.logged is not None else None
+        first += len(trajectories)
+        filtered = []
+        if human_terms is not None:
+            for name, term in list(mine.items()):
+                human = human_terms[name].value
+                if term.value is None:
+                    continue
+                # the logged ego breaks this rule too: not held against the plan. Not EP: NAVSIM scores the
+                # human alone, whose progress is its own norm (never 0); here it shares the plan's norm
+                if human == 0.0 and name != "EP":
+                    mine[name] = replace(term, value=1.0, human=human, filtered=True)
+                    filtered.append(name)
+                else:
+                    mine[name] = replace(term, human=human)
+        mine["EC"] = ec[i] if i in ec else _absent("no plan of the same run at the keyframe before")
+        pdms, epdms, left_out = aggregate({k: t.value for k, t in mine.items()})
+        results[i] = PdmScores({k: mine[k] for k in TERMS}, pdms, epdms, left_out, tuple(filtered),
+                               round(float(plans[i].t_s[n - 1]), 3), plans[i])
+    return results

@@ -366,3 +366,104 @@ def test_a_map_whose_lanes_cannot_be_read_leaves_the_map_terms_absent_with_the_r
     s = pdm_inputs.pdm_scores(ds, token, [[5.0, 0.0]] * 10, None, maps)
     assert s["DAC"].value is None and s["DAC"].why_absent.endswith("has lanes that cannot be read")
     assert s["NC"].value is not None and s["HC"].value is not None
+
+
+# --------------------------------------------------------------------------- batched scoring against plain references
+def _demo_requests(ds):
+    """Every demo keyframe with the kinematic baseline's plan (hold the last speed and curvature)."""
+    out = []
+    for scene in ds.scenes():
+        for token in ds.sample_tokens(scene.name):
+            m = ds.ego_motion(token)
+            out.append((token, np.tile([m.speed_mps, m.curvature_per_m], (10, 1)), None))
+    return out
+
+
+def test_scores_of_groups_of_8_equal_those_of_one_plan_at_a_time_on_every_demo_keyframe(demo):
+    from openemma.data.pdm_inputs import pdm_scores, pdm_scores_many
+    ds, maps = demo
+    requests = _demo_requests(ds)
+    one, previous, scene = [], None, None
+    for token, plan, _ in requests:
+        if ds.scene_of(token) != scene:
+            previous, scene = None, ds.scene_of(token)
+        one.append(pdm_scores(ds, token, plan, None, maps, previous=previous))
+        previous = one[-1].states
+    grouped = []
+    for g in range(0, len(requests), 8):
+        group = requests[g:g + 8]
+        first = grouped[-1].states if grouped and ds.scene_of(requests[g - 1][0]) == ds.scene_of(group[0][0]) else None
+        grouped += pdm_scores_many(ds, group, maps, previous=[first] + [None] * 7)
+    assert len(one) == len(grouped) == len(requests) >= 80
+    for token, a, b in zip([r[0] for r in requests], one, grouped):
+        assert a.to_json() == b.to_json(), token
+    terms = {k: {s[k].value for s in one} for k in ("NC", "DAC", "DDC", "TTC", "LK", "HC", "EC")}
+    assert all(0.0 in v and 1.0 in v for v in terms.values()), terms  # every term passes and fails somewhere
+
+
+def test_batched_map_areas_and_box_contacts_match_plain_shapely_on_every_demo_keyframe(demo):
+    """The batch's shortcuts (disc prefilter for DAC, lanes found in the tree's boxes, one combined box set
+    for all keyframes) against the plain predicates, trajectory by trajectory."""
+    from openemma.data.pdm_inputs import _plan_and_keyframe
+    ds, maps = demo
+    pairs = []  # (trajectory, its keyframe)
+    for token, plan, gt in _demo_requests(ds):
+        scene = ds.scene_of(token)
+        states, kf = _plan_and_keyframe(ds, token, scene, ds.sample_tokens(scene).index(token), plan, gt, maps, "pairs")
+        if kf.agents is not None and kf.logged is not None and len(kf.logged) == 41:
+            pairs += [(states.head(41), kf), (kf.logged.head(41), kf)]
+    assert len(pairs) > 100
+    areas = pdm._areas_many([(s, kf.lanes) for s, kf in pairs])
+    agents, hits = pdm._collision_hits([(s, kf.agents) for s, kf in pairs])
+    offsets, total = {}, 0  # each keyframe's first row among the batch's boxes (laid end to end)
+    for _, kf in pairs:
+        if id(kf.agents) not in offsets:
+            offsets[id(kf.agents)], total = total, total + len(kf.agents.step)
+    off_road_seen = multiple_seen = 0
+    for (s, kf), a, (nc_hits, ttc_hits) in zip(pairs, areas, hits):
+        lanes, boxes = kf.lanes, kf.agents
+        corners = lanes.to_world(s.footprints().corners().reshape(-1, 2))
+        assert np.array_equal(a.off_road, ~shapely.intersects(lanes.drivable.area, shapely.points(corners))
+                              .reshape(-1, 4).all(1))
+        polygons = lanes.lane_tree.geometries
+        inside = shapely.contains(polygons[None, :], shapely.points(corners)[:, None]).reshape(41, 4, -1)
+        assert np.array_equal(a.multiple_lanes, (inside.any(1).sum(1) > 1) & ~inside.all(1).any(1))
+        centre = shapely.points(lanes.to_world(s.center_xy))
+        on = (shapely.contains(polygons[None, :], centre[:, None]) & lanes.on_route[None]).any(1)
+        assert np.array_equal(a.oncoming, ~on)
+        assert np.array_equal(a.centre_in_intersection, shapely.contains(lanes.intersections, centre))
+        off_road_seen += a.off_road.any()
+        multiple_seen += a.multiple_lanes.any()
+        # contacts: each footprint against every box of its own step, as polygons
+        ego, box_polygons = s.footprints().polygons(), boxes.rectangles.polygons()
+        mine = {(int(e), int(k) - offsets[id(boxes)]) for e, k in zip(*nc_hits)}
+        theirs = {(e, int(k)) for e in range(41)
+                  for k in np.flatnonzero(shapely.intersects(ego[e], box_polygons) & (boxes.step == e))}
+        assert mine == theirs
+        moved, t, j = pdm._projected(s)
+        mine = {(int(r), int(k) - offsets[id(boxes)]) for r, k in zip(*ttc_hits)}
+        moved_polygons = moved.polygons()
+        theirs = {(r, int(k)) for r in range(len(t)) for k in
+                  np.flatnonzero(shapely.intersects(moved_polygons[r], box_polygons)
+                                 & (boxes.step == t[r] + j[r]))}
+        assert mine == theirs
+    assert off_road_seen and multiple_seen  # the comparison covers both outcomes
+
+
+def test_lane_keeping_finds_the_first_2_s_run_off_the_centreline_skipping_intersections_as_a_loop_does():
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        off = rng.random(41) < rng.uniform(0.5, 1.0)
+        junction = rng.random(41) < rng.uniform(0.0, 0.3)
+        run, expected = 0, None  # the rule, step by step
+        for i in range(41):
+            if junction[i]:
+                continue
+            run = run + 1 if off[i] else 0
+            if run >= 20:
+                expected = i
+                break
+        z = np.zeros(41, bool)
+        areas = pdm._Areas(z, z, z, junction, z, np.zeros((41, 2)))
+        term = pdm.lane_keeping(areas, cruise(5.0), road(), np.where(off, 0.6, 0.4))
+        assert (term.value, term.step) == ((1.0, None) if expected is None else (0.0, expected))

@@ -14,7 +14,8 @@
   route's centreline chains their arc-line paths. On-route (for DDC) are those lanes, the lanes
   within 1 m of them that run the same way (start-to-end directions less than 90 degrees apart), the
   other lanes out of the last, and the road blocks the positions lie in (the demo's map has none).
-- `pdm_scores`: the entry point, one keyframe's plan scored against its logged trajectory.
+- `pdm_scores`: the entry point, one keyframe's plan scored against its logged trajectory;
+  `pdm_scores_many`: a planning group's plans in one pass (the same values, for less).
 """
 from __future__ import annotations
 
@@ -29,8 +30,8 @@ import shapely
 from openemma.data.dataset import LIDAR, Dataset
 from openemma.data.maps import MapLayer, ground_pose
 from openemma.geometry import invert
-from openemma.pdm import (DT_S, HORIZON_S, Agents, EgoStates, LaneMap, PdmScores, absent_scores, points_in_polygons,
-                          score, time_grid)
+from openemma.pdm import (DT_S, HORIZON_S, Agents, EgoStates, Keyframe, LaneMap, PdmScores, absent_scores,
+                          points_in_polygons, score_many, time_grid)
 from openemma.safety import CENTER_AHEAD_OF_LIDAR_M, Rectangles
 
 log = logging.getLogger(__name__)
@@ -281,9 +282,40 @@ def pdm_scores(ds: Dataset, frame_or_token, plan, gt_future_xy=None, maps: MapLa
     (`plan_kind="pairs"`), or points at t = 0.5, 1.0, ... s in the keyframe's ego frame (`"xy"`), against
     the logged trajectory (`gt_future_xy`, default the dataset's), the annotations and `maps`' map.
     `previous`: the `states` of the same run's PdmScores at the keyframe before, for EC."""
-    token = getattr(frame_or_token, "sample_token", frame_or_token)
-    scene = ds.scene_of(token)
-    i = ds.sample_tokens(scene).index(token)
+    return pdm_scores_many(ds, [(frame_or_token, plan, gt_future_xy)], maps, plan_kind=plan_kind,
+                           previous=[previous])[0]
+
+
+def pdm_scores_many(ds: Dataset, requests, maps: MapLayer | None = None, *,
+                    plan_kind: Literal["pairs", "xy"] = "pairs", previous=None) -> list[PdmScores]:
+    """`pdm_scores` of a group of (frame or token, plan, gt_future_xy or None) requests of one run, scored
+    in one pass (`openemma.pdm.score_many`). EC: a request whose keyframe directly follows the request
+    before it in the group (same scene) takes that plan as its previous; else `previous[i]` (None: no EC)."""
+    previous = list(previous) if previous is not None else [None] * len(requests)
+    plans, keyframes, prior, out, where = [], [], [], [None] * len(requests), []
+    before = None  # (scene, keyframe index, states) of the request before
+    for r, (frame_or_token, plan, gt_future_xy) in enumerate(requests):
+        token = getattr(frame_or_token, "sample_token", frame_or_token)
+        scene = ds.scene_of(token)
+        i = ds.sample_tokens(scene).index(token)
+        states, keyframe = _plan_and_keyframe(ds, token, scene, i, plan, gt_future_xy, maps, plan_kind)
+        if states is None:
+            out[r], before = keyframe, None
+            continue
+        follows = before is not None and before[0] == scene and before[1] + 1 == i
+        prior.append(before[2] if follows else previous[r])
+        plans.append(states)
+        keyframes.append(keyframe)
+        where.append(r)
+        before = (scene, i, states)
+    for r, s in zip(where, score_many(plans, keyframes, prior)):
+        out[r] = s
+    return out
+
+
+def _plan_and_keyframe(ds: Dataset, token: str, scene: str, i: int, plan, gt_future_xy, maps, plan_kind):
+    """(the plan's EgoStates, the `Keyframe` to score it on), or (None, absent scores) for a plan that
+    cannot be scored."""
     _, stamps = ds.scene_poses(scene)
     motion = ds.ego_motion(token)
     ahead_m = float(ds.T_ego_sensor(token, LIDAR)[0, 3]) + CENTER_AHEAD_OF_LIDAR_M
@@ -292,7 +324,7 @@ def pdm_scores(ds: Dataset, frame_or_token, plan, gt_future_xy=None, maps: MapLa
     stamp = int(stamps[i])
     plan = np.asarray(plan, dtype=float).reshape(-1, 2)
     if not np.isfinite(plan).all():
-        return absent_scores("the plan holds values that are not finite numbers")
+        return None, absent_scores("the plan holds values that are not finite numbers")
     if plan_kind == "pairs":
         states = EgoStates.from_pairs(plan, v0, k0, ahead_m, timestamp_us=stamp)
     else:
@@ -311,5 +343,5 @@ def pdm_scores(ds: Dataset, frame_or_token, plan, gt_future_xy=None, maps: MapLa
     else:
         agents = interpolated_boxes(ds, token)
     lanes, why_map = lane_map(ds, maps, token)
-    return score(states, logged, agents, lanes, history, previous, why_no_agents=why_agents, why_no_map=why_map,
-                 why_no_logged=why_logged)
+    return states, Keyframe(logged, agents, lanes, history, why_no_agents=why_agents, why_no_map=why_map,
+                            why_no_logged=why_logged)
