@@ -28,7 +28,6 @@ import ipaddress
 import secrets
 import socket
 import threading
-import types
 from http.cookies import CookieError, SimpleCookie
 from urllib.parse import parse_qs, urlsplit
 
@@ -36,6 +35,8 @@ import viser
 import websockets
 import websockets.asyncio.server
 from websockets.http11 import Request, Response
+
+from .viser_compat import route_server_serve
 
 MIN_TOKEN_CHARS = 16
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
@@ -199,24 +200,11 @@ def normal_origin(origin: str) -> str:
 
 
 # --- viser's request hook -----------------------------------------------------------------------------
-# viser builds its websockets server inside a thread with its own `process_request` (it serves the page
-# from the same socket) and offers no way to add one. Its module reads `websockets.asyncio.server.serve`
-# at call time, so it is given a view of `websockets` whose `serve` puts the pending policy's checks in
-# front of viser's hook. This is the one place that reaches into viser's internals for access.
+# viser builds its websockets server with its own `process_request` (it serves the page from the same
+# socket) and offers no way to add one: `viser_compat.route_server_serve` makes it start through
+# `_guarded_serve`, which puts the pending policy's checks in front of viser's hook.
 _pending: list[AccessPolicy] = []
 _constructing = threading.Lock()
-
-
-class _ModuleView(types.ModuleType):
-    """A module that answers as `real` does, except for the names given."""
-
-    def __init__(self, real: types.ModuleType, **overrides):
-        super().__init__(real.__name__)
-        self.__dict__.update(overrides)
-        self._real = real
-
-    def __getattr__(self, name: str):
-        return getattr(self._real, name)
 
 
 def _guarded_serve(handler, *args, process_request=None, **kwargs):
@@ -225,20 +213,9 @@ def _guarded_serve(handler, *args, process_request=None, **kwargs):
     return websockets.asyncio.server.serve(handler, *args, process_request=process_request, **kwargs)
 
 
-def _install() -> None:
-    from viser.infra import _infra
-    if isinstance(_infra.websockets, _ModuleView):
-        return
-    if _infra.websockets is not websockets or not hasattr(_infra, "WebsockServer"):
-        raise RuntimeError(f"viser {viser.__version__} builds its server in a way this inspector does not know; "
-                           "install the viser version pyproject.toml names")
-    server_view = _ModuleView(websockets.asyncio.server, serve=_guarded_serve)
-    _infra.websockets = _ModuleView(websockets, asyncio=_ModuleView(websockets.asyncio, server=server_view))
-
-
 def guarded_viser_server(policy: AccessPolicy, host: str, port: int) -> viser.ViserServer:
     """A ViserServer on host:port whose every request and handshake `policy` checks first."""
-    _install()
+    route_server_serve(_guarded_serve)
     with _constructing:
         _pending.append(policy)
         try:  # its banner would give a link without the token: openemma-inspector prints its own

@@ -27,13 +27,14 @@ from openemma.data import Dataset, DatasetError, open_dataset
 from openemma.data.maps import MapLayer
 from openemma.evaluation.records import RunRecord
 from openemma.evaluation.results_file import read_records, results_path
+from openemma.evaluation.terminal import terminal_text
 from openemma.paths import cache_root, inspector_runs_path
 
 from .access import AccessPolicy, check_token, guarded_viser_server, is_loopback, new_token
 from .backbone_manager import BackboneManager
 from .detections import DetectionService
 from .frames import FrameCache
-from .layouts import Layout, LayoutFolder
+from .layouts import Layout, LayoutError, LayoutFolder
 from .notes import NoteStore, notes_path
 from .offers import ApiServer, Offers
 from .run_store import OpenedResults, RunStore
@@ -94,8 +95,9 @@ class InspectorApp:
     """Shared by all browser sessions: dataset, frame cache, the loaded backbone and the runs."""
 
     def __init__(self, server: viser.ViserServer, dataset: Dataset, args: InspectorArgs,
-                 access: AccessPolicy | None = None):
+                 access: AccessPolicy | None = None, inputs: StartInputs | None = None):
         self.server, self.dataset, self.args = server, dataset, args
+        inputs = inputs or read_start_inputs(args)
         self.port_note = ""  # said at start when the default port was taken
         self.access = access or AccessPolicy.for_bind(args.host)
         self.scenes = dataset.scenes()
@@ -104,22 +106,21 @@ class InspectorApp:
         self.maps = MapLayer(dataset)  # one per dataset: each location's map loads once, on its first keyframe
         self.frames = FrameCache(dataset, n_sweeps=args.sweeps, maps=self.maps)
         self._all_tokens = {t for s in self.scenes for t in dataset.sample_tokens(s.name)}
-        self.cache_dir = Path(args.cache_dir) if args.cache_dir else cache_root()
-        self.offers = offers_of(args, self.cache_dir)
+        self.cache_dir = inputs.cache_dir
+        self.offers = inputs.offers
         runs_file = inspector_runs_path(dataset.dataroot, dataset.version, self.cache_dir)
         self.runs = RunStore(runs_file)
         self.notes = NoteStore(notes_path(runs_file))  # every tab's notes and bookmarks, beside the runs
         self.layouts = LayoutFolder(self.cache_dir / "layouts")
-        self.start_layout: Layout | None = self.layouts.load(args.layout) if args.layout else None  # checked now
+        self.start_layout: Layout | None = inputs.layout
         self.backbones = BackboneManager()
         self.detector = DetectionService(args.detector_weights)
         self.detector_note = self.detector.note
         self.detection_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="detect")
         self.imported = RunStore()  # the command line's runs on samples this dataset does not hold
         self.opened_results: list[OpenedResults] = []
-        if args.results is not None:  # named on the command line: read once, shown to every session
-            path = results_path(args.results)
-            records, skipped = read_records(path)
+        if inputs.results is not None:  # named on the command line: read once, shown to every session
+            path, records, skipped = inputs.results
             self.opened_results.append(self.add_results(str(path), records, self.runs, self.imported, skipped))
         if args.backbone != "kinematic" or args.model:
             self._preload(args)
@@ -168,6 +169,43 @@ class InspectorApp:
             session.close()
 
 
+@dataclasses.dataclass(frozen=True)
+class StartInputs:
+    """What the command line names, read and checked before the server starts."""
+    cache_dir: Path
+    offers: Offers
+    layout: Layout | None
+    results: tuple[Path, list[RunRecord], int] | None  # the file, its run records, lines that are not one
+
+
+def read_start_inputs(args: InspectorArgs) -> StartInputs:
+    """Every file and folder the command line names, read or checked now, so that a wrong one is a one-line
+    error before anything is served (FileNotFoundError, NotADirectoryError or ValueError naming the option)."""
+    if args.detector_weights is not None and not Path(args.detector_weights).expanduser().is_file():
+        raise FileNotFoundError(f"--detector-weights {args.detector_weights}: no such file")
+    for option, folders in (("--model-dir", args.model_dir), ("--results-dir", args.results_dir)):
+        for folder in folders:
+            if not Path(folder).expanduser().is_dir():
+                raise NotADirectoryError(f"{option} {folder}: no such folder")
+    cache_dir = Path(args.cache_dir) if args.cache_dir else cache_root()
+    offers = offers_of(args, cache_dir)  # ValueError for a malformed --api-server
+    try:
+        layout = LayoutFolder(cache_dir / "layouts").load(args.layout) if args.layout else None
+    except LayoutError as exc:
+        raise LayoutError(f"--layout {args.layout!r}: {exc}") from None
+    results = None
+    if args.results is not None:
+        try:
+            path = results_path(args.results)
+            records, skipped = read_records(path)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"--results {args.results}: no such file or folder with a results.jsonl") from None
+        if skipped and not records:
+            raise ValueError(f"--results {path}: none of its {skipped:,} lines is a run record")
+        results = (path, records, skipped)
+    return StartInputs(cache_dir, offers, layout, results)
+
+
 def offers_of(args: InspectorArgs, cache_dir: Path) -> Offers:
     """What the page may choose from, as the command line sets it."""
     servers = [ApiServer.parse(spec) for spec in args.api_server]
@@ -192,6 +230,7 @@ def serve(args: InspectorArgs) -> tuple[viser.ViserServer, InspectorApp]:
     if not is_loopback(args.host):
         warnings.warn(f"binding {args.host}: whoever has the link with its token can use the inspector "
                       "and the loaded model", stacklevel=2)
+    inputs = read_start_inputs(args)
     dataset = open_dataset(args.dataroot, args.version)
     use_one_archive()  # viser's icons: the first tab 2.5 s sooner
     server = guarded_viser_server(access, args.host, DEFAULT_PORT if args.port is None else args.port)
@@ -201,7 +240,7 @@ def serve(args: InspectorArgs) -> tuple[viser.ViserServer, InspectorApp]:
             server.stop()
         raise PortInUse(f"port {args.port} on {args.host} is in use (another program or another inspector "
                         "listens there): pick another with --port, or leave --port out to take the next free one")
-    app = InspectorApp(server, dataset, args, access)
+    app = InspectorApp(server, dataset, args, access, inputs)
     if args.port is None and taken != DEFAULT_PORT:
         app.port_note = f"port {DEFAULT_PORT} is in use, so this inspector serves on port {taken}"
     return server, app
@@ -219,8 +258,8 @@ def main() -> None:
     args = tyro.cli(InspectorArgs)
     try:
         server, app = serve(args)
-    except (DatasetError, FileNotFoundError, ValueError, PortInUse) as exc:
-        sys.exit(f"openemma-inspector: {exc}")
+    except (DatasetError, OSError, ValueError) as exc:  # PortInUse is an OSError
+        sys.exit(terminal_text(f"openemma-inspector: {exc}"))  # file and folder names escaped
     if app.port_note:
         print(f"openemma-inspector: NOTE {app.port_note}", flush=True)
     print(f"OpenEMMA inspector running at {page_url(app)}  (Ctrl+C to stop)", flush=True)

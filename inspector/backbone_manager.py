@@ -18,6 +18,8 @@ import psutil
 
 from openemma.backbones import Backbone, load_backbone
 
+from .messages import describe_load_failure
+
 SECRET_OPTIONS = ("api_key",)  # never accepted from the page; keys come from environment variables
 
 
@@ -39,7 +41,7 @@ class BackboneChanged(RuntimeError):
 @dataclass(frozen=True)
 class FailedLoad:
     key: str
-    message: str
+    message: str  # what went wrong, as sentences for the page
 
 
 def memory_text() -> str:
@@ -92,7 +94,7 @@ class BackboneManager:
             try:
                 new = LoadedBackbone(key, dict(options), load_backbone(key, **options))
             except Exception as exc:
-                self.last_failure = FailedLoad(key, f"{type(exc).__name__}: {exc}")
+                self.last_failure = FailedLoad(key, describe_load_failure(exc))
                 raise
             with self.lock:  # wait for runs on the old backbone to finish
                 old, self.current = self.current, new

@@ -7,8 +7,10 @@ every input of a tab, those added later included: a value the widget could not h
 acted on, the widget is set back to its last good value and the page says so; an exception raised by
 a callback becomes a page message (its traceback goes to the terminal), and the tab keeps answering.
 
-This hooks two places of viser 1.x: the GuiApi's registry of input handles, which every new input
-enters, and each handle's list of callbacks (`_impl.update_cb`), which viser reads when it calls them.
+It reaches viser through `viser_compat`: every input as it enters its GuiApi (`on_every_input`), each
+input's list of callbacks (`input_callbacks`), and a page's messages screened so that they can change an
+input's value and nothing else (`screen_client_updates`: otherwise a message could replace the callbacks,
+and the check with them).
 """
 from __future__ import annotations
 
@@ -19,9 +21,18 @@ from collections.abc import Callable
 from typing import Any
 
 import viser
-from viser._messages import GuiUpdateMessage
 
 from .messages import describe_failure
+from .viser_compat import (
+    input_callbacks,
+    input_uuid,
+    on_every_input,
+    replace_input_callbacks,
+    screen_client_updates,
+    set_value_silently,
+    stored_value,
+    update_time,
+)
 
 Notify = Callable[[str, str, bool], None]
 SHOWN_VALUE_CHARS = 40  # of a refused value, in the message
@@ -29,7 +40,7 @@ SHOWN_VALUE_CHARS = 40  # of a refused value, in the message
 
 def refusal(handle: Any) -> str | None:
     """Why the handle's value is not one its widget offers (None: it is)."""
-    value = handle._impl.value
+    value = stored_value(handle)
     if isinstance(handle, (viser.GuiDropdownHandle, viser.GuiButtonGroupHandle)):
         return None if value in handle.options else "is not one of its choices"
     if isinstance(handle, (viser.GuiNumberHandle, viser.GuiSliderHandle)):
@@ -52,29 +63,27 @@ class InputGuard:
 
     def install(self, handle: Any) -> None:
         """Guard `handle`'s callbacks, those it has and those added to it later."""
-        impl = handle._impl
-        if not isinstance(impl.update_cb, GuardedCallbacks):
+        callbacks = input_callbacks(handle)
+        if not isinstance(callbacks, GuardedCallbacks):
             if refusal(handle) is None:
-                self._good[impl.uuid] = impl.value
-            impl.update_cb = GuardedCallbacks(self, handle, impl.update_cb)
+                self._good[input_uuid(handle)] = stored_value(handle)
+            replace_input_callbacks(handle, GuardedCallbacks(self, handle, callbacks))
 
     def check(self, handle: Any) -> bool:
         """True when the value may be used; else it is set back (without callbacks) and the page told."""
-        impl = handle._impl
-        why = refusal(handle)
+        uuid, why = input_uuid(handle), refusal(handle)
         with self._lock:
             if why is None:
-                self._good[impl.uuid] = impl.value
+                self._good[uuid] = stored_value(handle)
                 return True
-            self._refused[impl.uuid] = impl.update_timestamp
-            good = self._good.get(impl.uuid)
+            self._refused[uuid] = update_time(handle)
+            good = self._good.get(uuid)
             options = getattr(handle, "options", None)
             if options is not None and good not in options:
                 good = options[0]
-            forged = str(impl.value)[:SHOWN_VALUE_CHARS]
+            forged = str(stored_value(handle))[:SHOWN_VALUE_CHARS]
             if good is not None:
-                impl.value = good  # as viser's setter does, without calling the callbacks again
-                impl.gui_api._websock_interface.queue_message(GuiUpdateMessage(impl.uuid, {"value": good}))
+                set_value_silently(handle, good)
         label = getattr(handle, "label", "") or "A control"
         self.notify("Value not used", f"{label}: “{forged}” {why}, so it was not used"
                     + (f"; it is back to “{str(good)[:SHOWN_VALUE_CHARS]}”." if good is not None else "."), True)
@@ -82,8 +91,7 @@ class InputGuard:
 
     def refused_now(self, handle: Any) -> bool:
         """True while the handle still holds the update its check refused (its other callbacks skip it)."""
-        impl = handle._impl
-        return self._refused.get(impl.uuid) == impl.update_timestamp or refusal(handle) is not None
+        return self._refused.get(input_uuid(handle)) == update_time(handle) or refusal(handle) is not None
 
     def wrap(self, handle: Any, callback: Callable) -> Callable:
         """`callback`, skipped for a refused value, its exceptions turned into a page message."""
@@ -118,22 +126,9 @@ class GuardedCallbacks(list):
         del self[1:]
 
 
-class _GuardingRegistry(dict):
-    """viser's uuid -> input handle registry of one GuiApi: each handle entering it is guarded."""
-
-    def __init__(self, guard: InputGuard, existing: dict):
-        self.guard = guard
-        super().__init__(existing)
-        for handle in existing.values():
-            guard.install(handle)
-
-    def __setitem__(self, uuid, handle) -> None:
-        self.guard.install(handle)
-        super().__setitem__(uuid, handle)
-
-
 def guard_inputs(gui: viser.GuiApi, notify: Notify) -> InputGuard:
     """Guard every input of `gui` (one tab's), now and later; `notify(title, body, error)` tells the page."""
     guard = InputGuard(notify)
-    gui._gui_input_handle_from_uuid = _GuardingRegistry(guard, gui._gui_input_handle_from_uuid)
+    screen_client_updates(gui)
+    on_every_input(gui, guard.install)
     return guard

@@ -42,15 +42,16 @@ from openemma.render.drawing import (
 from .frames import FrameView, GroundMesh
 
 EGO_CAR_MESH = Path(__file__).resolve().parent / "assets" / "ego_car.glb"  # package data: ships in the wheel
-TRAJECTORY_Z_M = 0.06  # just above the ground grid
+TRAJECTORY_Z_M = 0.06  # just above the ground: the grid and the map
 LABELLED_BOXES = 24  # nearest boxes that get a text label
 TIME_LABELS_S = (1.0, 2.0, 3.0, 5.0)
 LABEL_SPACING_M = 4.0  # on the ground between two shown labels: closer ones overlap at the preset views
 EGO_CLEAR_M = 4.5  # labels nearer the ego origin (rear axle; the car's nose is at 3.2 m) would sit on the car
 DETECTION_DASH_M = (0.5, 0.3)  # dash and gap of detected boxes
 LANE_DIVIDER_DASH_M = (3.0, 3.0)  # as painted on US roads, roughly
-# Ground layers stacked a few cm apart under the trajectories (TRAJECTORY_Z_M), so none flickers through another.
-MAP_DRIVABLE_Z_M, MAP_CROSSING_Z_M, MAP_DIVIDER_Z_M = -0.04, -0.03, -0.02
+# Ground layers stacked a few cm apart under the trajectories (TRAJECTORY_Z_M), so none flickers through another;
+# the grid lowest, so that the map's road covers it (off the map the grid still shows scale).
+GRID_Z_M, MAP_DRIVABLE_Z_M, MAP_CROSSING_Z_M, MAP_DIVIDER_Z_M = -0.07, -0.04, -0.03, -0.02
 # Lit from above on the light background, the map needs more opacity than on the image or the dark
 # bird's-eye panel (drawing.MAP_FILL_ALPHA) for white dividers and crossings to show on the road.
 MAP_OPACITY = {"drivable": 0.9, "crossing": 1.0}
@@ -195,9 +196,9 @@ class SceneLayers:
     def __init__(self, scene: viser.SceneApi):
         self.scene = scene
         scene.set_up_direction("+z")
-        scene.add_grid("/ground", width=200.0, height=200.0, cell_size=2.0, section_size=10.0,
-                       cell_color=(215, 215, 215), section_color=(170, 170, 170), plane_opacity=0.0,
-                       position=(0.0, 0.0, -0.01))
+        self.grid = scene.add_grid("/ground", width=200.0, height=200.0, cell_size=2.0, section_size=10.0,
+                                   cell_color=(215, 215, 215), section_color=(170, 170, 170), plane_opacity=0.0,
+                                   position=(0.0, 0.0, GRID_Z_M))
         self.lidar = scene.add_point_cloud("/lidar", np.zeros((1, 3), np.float32), (255, 255, 255), point_size=0.06)
         # Per-segment colours from the start: a node made with one colour ignores per-segment colours set
         # later (viser 1.1 keeps the material it compiled), and draws every box white.

@@ -5,8 +5,15 @@ A toast shows a few lines; the whole text of every message stays in the Messages
 """
 from __future__ import annotations
 
+from openemma.backbones import ModelNotFound
+
 TOAST_CHARS = 170
 EXPECTED_ERRORS = (OSError, ValueError, RuntimeError, TimeoutError, KeyError, LookupError)
+
+
+def counted(n: int, noun: str, plural: str | None = None) -> str:
+    """'1 keyframe', '2 keyframes', '1,204 keyframes': a count with its noun in the right number."""
+    return f"{n:,} {noun if n == 1 else plural or noun + 's'}"
 
 
 def as_sentence(text: str) -> str:
@@ -28,13 +35,32 @@ def describe_failure(exc: BaseException) -> str:
                        "openemma-inspector shows the traceback)")
 
 
+def describe_load_failure(exc: BaseException) -> str:
+    """Why a backbone did not load, in the inspector's terms: for a model missing from this machine, how
+    to get it here (not the library's Python call); otherwise as `describe_failure`."""
+    if not isinstance(exc, ModelNotFound):
+        return describe_failure(exc)
+    licence = (f" It is gated: accept its licence at {exc.licence_url} and log in to Hugging Face first."
+               if exc.licence_url else "")
+    download = f" with `{exc.download}`" if exc.download else ""
+    return (f"{exc.model} is not on this machine: it is neither in a model folder this inspector offers nor in "
+            f"the local Hugging Face cache.{licence} Download it once in a terminal{download}, then load it "
+            "again; or whoever starts openemma-inspector can offer a folder holding it with --model-dir.")
+
+
+def whole_sentences(body: str, max_chars: int) -> str:
+    """The start of `body` of at most about `max_chars`: whole sentences where they fit, else cut at a word
+    with an ellipsis; `body` itself when it fits."""
+    body = as_sentence(body)
+    if len(body) <= max_chars:
+        return body
+    cut = body[:max_chars]
+    end = max(cut.rfind(". "), cut.rfind("? "), cut.rfind("! "))
+    return cut[:end + 1] if end > max_chars // 4 else cut[:cut.rfind(" ")] + " …"
+
+
 def toast_text(body: str) -> str:
     """The start of `body` that fits a toast: whole sentences where they fit, then a pointer to
     the full text."""
-    body = as_sentence(body)
-    if len(body) <= TOAST_CHARS:
-        return body
-    cut = body[:TOAST_CHARS]
-    end = max(cut.rfind(". "), cut.rfind("? "), cut.rfind("! "))
-    head = cut[:end + 1] if end > 40 else cut[:cut.rfind(" ")] + " …"
-    return f"{head} The full message is under Messages, below Run."
+    head = whole_sentences(body, TOAST_CHARS)
+    return head if head == as_sentence(body) else f"{head} The full message is under Messages, below Run."

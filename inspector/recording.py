@@ -30,12 +30,13 @@ from openemma.render.video import VideoWriter
 from .access import AccessPolicy, guarded_viser_server, new_token
 from .frames import build_view
 from .layers import LayerSettings, SceneLayers
+from .viser_compat import client_build_html
 
 CHASE = {"position": (-18.0, -0.01, 14.0), "look_at": (18.0, 0.0, 0.0), "up": (0.0, 0.0, 1.0)}
 # Far ahead and high: seen from CHASE it sits just above the horizon, with the sky above it for its
 # text (anchored at the top), never over the road, the boxes or the trajectories.
 REASONING_LABEL_EGO_M = (120.0, 0.0, 26.0)
-_CLIENT_HTML = Path(viser.__file__).parent / "client" / "build" / "index.html"
+_CLIENT_HTML = client_build_html()
 
 
 def run_label(record: RunRecord | None, index: int) -> str:

@@ -31,7 +31,7 @@ from .layers import LayerSettings, SceneLayers, pick_box
 from .guarded_inputs import guard_inputs
 from .layout import AdaptiveCameraColumn
 from .layouts import Layout, LayoutError, LayoutExists, LayoutPanel
-from .messages import describe_failure, toast_text
+from .messages import counted, describe_failure, toast_text
 from .panels.backbone_panel import BackbonePanel
 from .panels.box_info import HINT as BOX_HINT
 from .panels.box_info import BoxInfoPanel, box_text, matched_gt
@@ -508,7 +508,7 @@ class Session:
             r.record.scene_name).index(r.record.sample_token))
         if opened.imported:
             self._list_imported()
-            self.notify("Imported runs", f"{opened.name}: {len(opened.imported):,} runs on samples that are not in "
+            self.notify("Imported runs", f"{opened.name}: {counted(len(opened.imported), 'run')} on samples that are not in "
                         "this dataset, shown from the file alone in the Imported runs tab.", False)
 
     def _list_imported(self) -> None:

@@ -3,8 +3,8 @@
 viser 1.1 reads each icon by opening its 1.9 MB `tabler-icons.zip` and parsing the archive's whole
 index of ~5,000 entries, 90 ms per icon on these machines; the page uses about 30 icons, so the first
 tab of a server spent 2.5 s on it before drawing anything. `use_one_archive()` gives viser's modules a
-reader that parses the index once and keeps it. If a viser version no longer has these names, it
-changes nothing.
+reader that parses the index once and keeps it (through `viser_compat`'s icon hooks). If a viser version
+no longer has the archive, it changes nothing.
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import threading
 import zipfile
 from functools import lru_cache
 
-_VISER_MODULES = ("viser._icons", "viser._gui_api", "viser._gui_handles")
+from .viser_compat import icon_archive, icon_reader, replace_icon_reader
 
 
 class _Archive:
@@ -27,12 +27,10 @@ class _Archive:
 
 
 def use_one_archive() -> None:
-    import importlib
-
-    icons = importlib.import_module("viser._icons")
-    if not hasattr(icons, "ICONS_DIR") or getattr(icons.svg_from_icon, "one_archive", False):
+    path = icon_archive()
+    if path is None or getattr(icon_reader(), "one_archive", False):
         return
-    archive = _Archive(icons.ICONS_DIR / "tabler-icons.zip")
+    archive = _Archive(path)
 
     @lru_cache(maxsize=None)
     def svg_from_icon(icon_name) -> str:
@@ -40,7 +38,4 @@ def use_one_archive() -> None:
         return archive.read(icon_name)
 
     svg_from_icon.one_archive = True
-    for name in _VISER_MODULES:
-        module = importlib.import_module(name)
-        if hasattr(module, "svg_from_icon"):
-            module.svg_from_icon = svg_from_icon
+    replace_icon_reader(svg_from_icon)

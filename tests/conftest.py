@@ -24,6 +24,9 @@ os.environ.setdefault("YOLO_VERBOSE", "0")
 
 import pytest  # noqa: E402
 
+# fixtures of the helper modules, registered once: a test names them as arguments, never imports them
+pytest_plugins = ["tests.browser", "tests.chat_server", "tests.plan_frames", "tests.tiny_vlms"]
+
 REAL_SAMPLE = Path(os.environ.get("OPENEMMA_REAL_SAMPLE", REPO.parent / "shared" / "nuscenes-real-sample"))
 
 
@@ -35,13 +38,16 @@ def real_sample_root() -> Path:
     return REAL_SAMPLE
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _torch_threads():
-    try:
-        import torch
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
+# Tiers, marked from the fixtures a test uses (`pytest -m "not browser and not models"` is the fast tier):
+# Chromium driving a page, the tiny random-weight models, the generated demo dataset. OMP_NUM_THREADS=1
+# above already keeps torch to one thread wherever a test imports it.
+TIER_OF_FIXTURE = {"browser": "browser", "chromium": "browser", "tiny_vlm_root": "models", "demo_root": "demo"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        for fixture in set(getattr(item, "fixturenames", ())) & TIER_OF_FIXTURE.keys():
+            item.add_marker(TIER_OF_FIXTURE[fixture])
 
 
 @pytest.fixture(scope="session")

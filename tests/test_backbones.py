@@ -21,9 +21,9 @@ from openemma.backbones import (BACKBONES, BackboneError, Cancelled, GenerationR
                                 load_backbone)
 from openemma.parsing import parse_speed_curvature
 
-from .chat_server import chat_server, error, raw, user_text  # noqa: F401  (fixture)
+from .chat_server import error, raw, user_text
 from .plan_frames import road_image
-from .tiny_vlms import build_tiny_vlm, tiny_vlm, tiny_vlm_root  # noqa: F401  (fixtures)
+from .tiny_vlms import build_tiny_vlm
 
 IMAGE = np.random.default_rng(0).integers(0, 255, (360, 640, 3), dtype=np.uint8)
 KEY_ENV = "OPENEMMA_TEST_API_KEY"

@@ -123,3 +123,16 @@ def test_the_shared_lightemma_runs_with_the_baseline_on_common_frames(tmp_path, 
     base = [float(v) for v in rows[1].split(" | ")[1:4]]
     assert base == pytest.approx([0.29, 0.95, 2.05], abs=0.015)  # LightEMMA's constant-velocity baseline
     assert "every run scored on the 3889 frames that every run parsed (of 3908)" in table
+
+
+def test_the_safety_footnote_names_the_baseline_row_only_where_it_is_shown_and_its_cells_are_dashes(tmp_path):
+    hit_at_2s = {"steps": [False] * 3 + [True] * 7, "first_step": 4, "gt_steps": [False] * 10, "gt_first_step": None}
+    one = _write(tmp_path / "one", [_record(f"t{i}", "m", 10.0, collision=hit_at_2s) for i in range(2)])
+    with_baseline = compare_all(load_runs([one]), baseline="kinematic")
+    md = with_baseline.markdown()
+    rows = {r.name: r for r in with_baseline.rows}
+    assert rows["m · openemma"].safety and not rows[KINEMATIC_NAME].safety
+    baseline_line = next(line for line in md.splitlines() if line.startswith(f"| {KINEMATIC_NAME} |"))
+    assert baseline_line.endswith("| – | – |")  # the footnote's claim: its plans were not checked
+    assert f"and in the row '{KINEMATIC_NAME}': its plans are made here" in md
+    assert "plans are made here" not in compare_all(load_runs([one])).markdown()

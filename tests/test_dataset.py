@@ -1,6 +1,8 @@
 """Ego motion on a dataroot with known poses, and the errors a researcher meets."""
 import os
+import re
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -100,6 +102,26 @@ def test_wrong_dataroot_and_version_say_what_was_found(tmp_path, motion_root):
         ds.frame("0" * 32)
     with pytest.raises(DatasetError, match="no scene 'scene-9999'"):
         ds.sample_tokens("scene-9999")
+
+
+def test_a_version_folder_or_a_subfolder_named_as_dataroot_points_at_its_parent(tmp_path, motion_root):
+    root = Path(motion_root[0])
+    with pytest.raises(DatasetError, match=r"it is a version folder: the dataroot is the folder above it, "
+                                           + re.escape(repr(str(root)))) as info:
+        open_dataset(root / "v1.0-mini", "v1.0-mini")
+    assert "with version" not in str(info.value)
+    renamed = tmp_path / "copy"
+    shutil.copytree(root, renamed)
+    os.rename(renamed / "v1.0-mini", renamed / "v1.0-trainval")
+    with pytest.raises(DatasetError, match=r"folder above it, .*\(with version 'v1.0-trainval'\)"):
+        open_dataset(renamed / "v1.0-trainval", "v1.0-mini")
+    (renamed / "samples").mkdir(exist_ok=True)
+    with pytest.raises(DatasetError, match=r"The folder above it, .* holds 'v1.0-trainval': that is probably the dataroot"):
+        open_dataset(renamed / "samples", "v1.0-trainval")
+    (tmp_path / "elsewhere").mkdir()
+    with pytest.raises(DatasetError) as info:
+        open_dataset(tmp_path / "elsewhere")
+    assert "folder above" not in str(info.value)  # no parent suggested where the parent holds no dataset
 
 
 def test_missing_and_truncated_sensor_files_name_the_file(tmp_path):

@@ -22,11 +22,15 @@ from openemma.evaluation.results_file import ERRORS, RESULTS, ResultsFile
 from openemma.evaluation.terminal import terminal_text
 
 from .browser import wait_until
-from .chat_server import chat_server  # noqa: F401  (fixture)
-from .test_evaluate import root  # noqa: F401  (fixture: a 26-keyframe dataroot with camera images)
+from .test_evaluate import write_evaluation_dataroot
 
 ESCAPES = "evil\x1b]0;pwned\x07\x1b[2J\x9b31m\u202e\r"  # retitle, clear, 8-bit CSI, bidi override, carriage return
 CAP = 4 * 2 ** 20
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return write_evaluation_dataroot(tmp_path_factory.mktemp("evalroot"))
 
 
 def _generate(server, **options):

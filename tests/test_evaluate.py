@@ -21,25 +21,28 @@ from openemma.evaluation.samples import eligible_samples, select_scenes
 from openemma.data import DatasetError, open_dataset
 
 from .browser import wait_until
-from .chat_server import chat_server  # noqa: F401  (fixture)
 from .dataroots import write_motion_dataroot
 from .plan_frames import road_image
-from .tiny_vlms import build_tiny_vlm, tiny_vlm_root  # noqa: F401  (fixture)
+from .tiny_vlms import build_tiny_vlm
 
 # 26 keyframes: braking then a left turn, so that constant-speed continuation is wrong at places
 SPEEDS = np.array([10.0] * 8 + [9.0, 8.0, 7.0, 6.0, 5.0, 5.0, 5.0, 5.5, 6.0, 6.5, 7.0, 7.0, 7.0, 7.0, 7.0, 7.0, 7.0])
 CURVS = np.array([0.0] * 12 + [0.02, 0.04, 0.05, 0.05, 0.04, 0.02] + [0.0] * 7)
 
 
-@pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    r = tmp_path_factory.mktemp("evalroot")
+def write_evaluation_dataroot(r):
+    """26 keyframes of braking and a left turn, with a camera image each (API backbones send it)."""
     write_motion_dataroot(r, SPEEDS, CURVS)
     cam = r / "samples" / "CAM_FRONT"
     cam.mkdir(parents=True)
-    for i in range(len(SPEEDS) + 1):  # API backbones send the image
+    for i in range(len(SPEEDS) + 1):
         Image.fromarray(road_image(i, (320, 180))).save(cam / f"{i:03d}.jpg")
     return r
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return write_evaluation_dataroot(tmp_path_factory.mktemp("evalroot"))
 
 
 def independent_l2(pred, gt):

@@ -6,9 +6,8 @@ import time
 import numpy as np
 import pytest
 
-from .browser import browser, serve_inspector, session, text_input, wait_until  # noqa: F401  fixture
-from .chat_server import chat  # noqa: F401  (fixture)
-from .tiny_vlms import build_tiny_vlm, tiny_vlm_root  # noqa: F401  (fixture)
+from .browser import serve_inspector, session, text_input, wait_until
+from .tiny_vlms import build_tiny_vlm
 
 pytest.importorskip("playwright")
 

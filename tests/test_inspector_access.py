@@ -27,7 +27,7 @@ from websockets.http11 import Request
 from inspector.access import AccessPolicy, check_token
 from inspector.app import InspectorArgs
 
-from .browser import browser, free_port, serve_inspector, wait_until  # noqa: F401  (fixture)
+from .browser import free_port, serve_inspector, wait_until
 
 PORT = 8123
 

@@ -17,7 +17,7 @@ from openemma.kinematics import integrate
 from openemma.metrics import CONVENTIONS, finite, format_m, l2_errors
 from openemma.render.drawing import COMPARE_PALETTE
 
-from .browser import SHOTS, browser, serve_inspector, wait_until  # noqa: F401  (fixture)
+from .browser import SHOTS, serve_inspector, wait_until
 
 pytest.importorskip("playwright")
 

@@ -18,7 +18,7 @@ from inspector.run_store import RunStore
 from openemma.evaluation.lightemma import import_lightemma
 from openemma.evaluation.records import RunRecord
 
-from .browser import browser, serve_inspector, session, wait_until  # noqa: F401  fixture
+from .browser import serve_inspector, session, wait_until
 
 pytest.importorskip("playwright")
 

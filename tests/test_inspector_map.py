@@ -13,15 +13,7 @@ from openemma import safety
 from openemma.data.future_boxes import future_boxes
 from openemma.render.drawing import COLLISION_RGB
 
-from .browser import (  # noqa: F401  fixture
-    browser,
-    client,
-    go_to_keyframe,
-    open_page,
-    serve_inspector,
-    session,
-    wait_until,
-)
+from .browser import client, go_to_keyframe, open_page, serve_inspector, session, wait_until
 
 pytest.importorskip("playwright")
 

@@ -11,15 +11,7 @@ from PIL import Image
 
 from openemma.render.drawing import DETECTION_RGB, GT_RGB, category_rgb
 
-from .browser import (  # noqa: F401  fixture
-    browser,
-    client,
-    go_to_keyframe,
-    open_page,
-    serve_inspector,
-    session,
-    wait_until,
-)
+from .browser import client, go_to_keyframe, open_page, serve_inspector, wait_until
 
 pytest.importorskip("playwright")
 

@@ -22,14 +22,7 @@ from inspector.variants import (
 from openemma.evaluation.records import Experiment, RunRecord
 from openemma.prompts import PromptSet
 
-from .browser import (  # noqa: F401  fixture
-    SHOTS,
-    browser,
-    serve_inspector,
-    session,
-    text_input,
-    wait_until,
-)
+from .browser import SHOTS, serve_inspector, session, text_input, wait_until
 
 EDITOR = ".mantine-ScrollArea-content:has(.oe-lab-editor) textarea"
 

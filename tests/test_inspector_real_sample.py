@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from .browser import browser, serve_inspector, wait_until  # noqa: F401  (fixture)
+from .browser import serve_inspector, wait_until
 
 pytest.importorskip("playwright")
 

@@ -18,8 +18,7 @@ from inspector.panels.scene_panel import (
 from openemma.evaluation.summary import summary_rows
 from openemma.metrics import finite, format_m
 
-from .browser import browser, serve_inspector, session, text_input, wait_until  # noqa: F401  fixture
-from .chat_server import chat  # noqa: F401  (fixture)
+from .browser import serve_inspector, session, text_input, wait_until
 
 pytest.importorskip("playwright")
 

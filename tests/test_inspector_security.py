@@ -15,8 +15,7 @@ from inspector.offers import NotOffered
 from inspector.panels.prompt_panel import prompt_file_name
 from openemma.evaluation.records import RunRecord
 
-from .browser import browser, serve_inspector, text_input, wait_until  # noqa: F401  (fixture)
-from .chat_server import chat  # noqa: F401  (fixture)
+from .browser import serve_inspector, text_input, wait_until
 
 pytest.importorskip("playwright")
 

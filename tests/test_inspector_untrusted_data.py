@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from .browser import browser, open_page, serve_inspector, wait_until  # noqa: F401  (fixture)
+from .browser import open_page, serve_inspector, wait_until
 
 pytest.importorskip("playwright")
 

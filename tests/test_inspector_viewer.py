@@ -13,15 +13,7 @@ from inspector.notes import NoteStore
 from inspector.panels.box_info import box_text, matched_gt
 from openemma.detection.quality import gt_in_camera
 
-from .browser import (  # noqa: F401  (fixture)
-    SHOTS,
-    browser,
-    free_port,
-    open_page,
-    serve_inspector,
-    text_input,
-    wait_until,
-)
+from .browser import SHOTS, free_port, open_page, serve_inspector, text_input, wait_until
 
 pytest.importorskip("playwright")
 

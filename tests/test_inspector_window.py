@@ -9,7 +9,7 @@ import pytest
 from inspector.layout import CAMERA_PANEL_MAX_PX, camera_panel_px
 from inspector.messages import TOAST_CHARS, as_sentence, describe_failure, toast_text
 
-from .browser import browser, open_page, serve_inspector, text_input, wait_until  # noqa: F401  (fixture)
+from .browser import open_page, serve_inspector, text_input, wait_until
 
 pytest.importorskip("playwright")
 
@@ -68,7 +68,7 @@ def test_a_long_error_shows_its_title_and_its_whole_text_under_messages(app, bro
         shown = toast.locator(".mantine-Notification-description").inner_text()
         assert len(shown) < TOAST_CHARS + 60 and shown.endswith("under Messages, below Run.")
         assert toast.locator(".mantine-Notification-description").evaluate("e => e.scrollHeight <= e.clientHeight + 1")
-        page.get_by_text("Messages (1, 1 errors)").click()
+        page.get_by_text("Messages (1, 1 error)").click()
         page.get_by_text("or pick a local folder.", exact=False).first.wait_for(timeout=10_000)  # all of it
     finally:
         page.close()

@@ -13,10 +13,10 @@ from openemma.metrics import ALL_CONVENTIONS
 from openemma.planner import METHOD_SPECS, METHODS, PlanItem, Planner
 from openemma.prompts import PromptSet
 
-from .chat_server import chat_server, user_text  # noqa: F401  (fixture)
-from .plan_frames import CURVS, SPEEDS, ds, write_planning_dataroot  # noqa: F401  (fixture)
+from .chat_server import user_text
+from .plan_frames import CURVS, SPEEDS
 from .plan_frames import at_keyframe as _at
-from .tiny_vlms import build_tiny_vlm, tiny_vlm_root  # noqa: F401  (fixture)
+from .tiny_vlms import build_tiny_vlm
 
 CHAIN = ["scene_description", "driving_intent", "trajectory"]
 KEY_ENV = "OPENEMMA_TEST_API_KEY"

@@ -16,11 +16,11 @@ from openemma.planner import PlanItem, Planner, StageOutput
 from openemma.evaluation.records import dumps, plan_record
 from openemma.prompts import STAGE1_KEYS, PromptSet
 
-from .chat_server import chat_server, user_text  # noqa: F401  (fixture)
+from .chat_server import user_text
 from .dataroots import write_motion_dataroot
-from .plan_frames import CURVS, SPEEDS, ds, write_planning_dataroot  # noqa: F401  (fixture)
+from .plan_frames import CURVS, SPEEDS, write_planning_dataroot
 from .plan_frames import at_keyframe as _at
-from .tiny_vlms import build_tiny_vlm, tiny_vlm, tiny_vlm_root  # noqa: F401  (fixtures)
+from .tiny_vlms import build_tiny_vlm
 
 KEY_ENV = "OPENEMMA_TEST_API_KEY"
 ANSWER = "Final answer: [" + ", ".join(f"[{6 + 0.2 * i:.1f}, 0.01]" for i in range(10)) + "]"
@@ -254,7 +254,8 @@ def test_several_images_reach_the_server_in_order(ds, chat_server, monkeypatch):
                                                                   history_images=history)
     assert r.n_images == 4 and not r.notes
     from PIL import Image
-    import base64, io
+    import base64
+    import io
     for q in chat_server.requests:
         parts = q["body"]["messages"][-1]["content"]
         urls = [p["image_url"]["url"] for p in parts if p["type"] == "image_url"]

@@ -5,9 +5,7 @@ from openemma.backbones import load_backbone
 from openemma.planner import Planner
 from openemma.prompts import STAGE1_KEYS
 
-from .chat_server import chat_server  # noqa: F401  (fixture)
-from .plan_frames import at_keyframe, ds  # noqa: F401  (fixture)
-from .tiny_vlms import tiny_vlm, tiny_vlm_root  # noqa: F401  (fixtures)
+from .plan_frames import at_keyframe
 
 KEY_ENV = "OPENEMMA_TEST_API_KEY"
 

@@ -27,7 +27,7 @@ def test_video_of_a_scene_decodes_with_the_expected_frames(demo_root, tmp_path):
     assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 2  # the scene moves
 
 
-def test_figure_from_a_results_file_shows_its_prediction(demo_root, tmp_path):
+def test_figure_from_a_results_file_shows_its_prediction(demo_root, tmp_path, capsys):
     run_eval(EvalArgs(out=tmp_path / "eval", dataroot=demo_root, scenes=("scene-0002",), progress=False))
     lines = [json.loads(l) for l in (tmp_path / "eval" / "results.jsonl").read_text().splitlines()]
     target = lines[5]
@@ -35,6 +35,8 @@ def test_figure_from_a_results_file_shows_its_prediction(demo_root, tmp_path):
     keyframe = open_dataset(demo_root).sample_tokens("scene-0002").index(target["sample_token"])
     with_run = run(RecordArgs(scene="scene-0002", keyframe=keyframe, out=tmp_path / "fig.png", dataroot=demo_root,
                               results=tmp_path / "eval", width=2560, height=1440))
+    assert capsys.readouterr().out.splitlines()[-1] == \
+        f"wrote {tmp_path / 'fig.png'} (scene-0002 keyframe {keyframe}, 2560x1440, a stored run)"
     img = np.asarray(Image.open(with_run))
     assert img.shape == (1440, 2560, 3)
     # the predicted corridor is drawn in the prediction colour (30, 140, 255) on the camera image
@@ -53,6 +55,7 @@ def test_bad_inputs_say_what_is_wrong(demo_root, tmp_path):
         run(RecordArgs(scene="scene-0001", out=tmp_path / "x.mp4", dataroot=demo_root, results=tmp_path / "none"))
 
 
+@pytest.mark.browser
 def test_viser_recording_plays_in_the_viser_client(demo_root, tmp_path):
     """The .viser file over HTTP (the viser client with ?playbackPath=) and the one-file HTML from file://."""
     import functools

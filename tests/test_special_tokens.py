@@ -12,9 +12,9 @@ from openemma.backbones.base import COMMON_SPECIAL_TOKENS, remove_special_tokens
 from openemma.planner import Planner
 from openemma.prompts import STAGE1_KEYS
 
-from .chat_server import chat_server, user_text  # noqa: F401  (fixture)
-from .plan_frames import at_keyframe, ds  # noqa: F401  (fixture)
-from .tiny_vlms import build_tiny_vlm, tiny_vlm_root  # noqa: F401  (fixture)
+from .chat_server import user_text
+from .plan_frames import at_keyframe
+from .tiny_vlms import build_tiny_vlm
 
 KEY_ENV = "OPENEMMA_TEST_API_KEY"
 ANSWER = "Final answer: [" + ", ".join("[5.0, 0.01]" for _ in range(10)) + "]"

@@ -400,7 +400,7 @@ def test_a_damaged_cache_is_rebuilt_once_with_the_same_bytes(cache, tmp_path):
     assert sum("damaged" in err for _, err in outputs) == 1  # one built, the other reused its build
     assert problems(copy, key) == []
     rebuilt = json.loads((copy / MANIFEST).read_text())["files"]
-    original = json.loads(open(os.path.join(cache["path"], MANIFEST)).read())["files"]
+    original = json.loads((Path(cache["path"]) / MANIFEST).read_text())["files"]
     assert rebuilt == original
     assert not list(copy_root.glob(".demo-*"))  # no temporary folders left behind
 

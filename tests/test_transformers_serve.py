@@ -24,7 +24,7 @@ import pytest
 
 from openemma.backbones import BackboneError, GenerationRequest, load_backbone
 
-from .tiny_vlms import build_tiny_vlm, tiny_vlm_root  # noqa: F401  (fixture)
+from .tiny_vlms import build_tiny_vlm
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("fastapi") is None or importlib.util.find_spec("uvicorn") is None,
                                 reason="transformers serve needs FastAPI and uvicorn: pip install -e '.[test]' "

@@ -13,7 +13,7 @@ from typing import Literal
 from openemma.backbones import Cancelled
 from openemma.evaluation.records import RunRecord
 
-from ..messages import describe_failure
+from ..messages import counted, describe_failure
 from .scene_run import plan_keyframes
 
 RecordingKind = Literal["video", "screenshot", "camera_path", "viser"]
@@ -123,6 +123,6 @@ class Recording:
                                  lambda done, total, _: s.record_panel.report(done, total, "runs"),
                                  plan_missing=s.record_panel.plan_missing.value)
         if planned.errors:
-            s.notify("Some keyframes were not planned", f"{len(planned.errors)} keyframes are drawn without a run; "
+            s.notify("Some keyframes were not planned", f"{counted(len(planned.errors), 'keyframe')} {'is' if len(planned.errors) == 1 else 'are'} drawn without a run; "
                      f"the first: {next(iter(planned.errors.values()))}", True)
         return {token: run.record for token, run in planned.runs.items()}

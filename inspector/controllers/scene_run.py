@@ -22,7 +22,7 @@ from openemma.metrics import finite
 from openemma.planner import METHOD_SPECS
 
 from ..backbone_manager import BackboneChanged
-from ..messages import describe_failure
+from ..messages import counted, describe_failure
 from ..panels.scene_panel import Cell, SceneRow
 from ..run_store import Run
 
@@ -160,11 +160,11 @@ class SceneRun:
                 rows.append(scene_row(name, len(tokens), planned, conventions))
                 s.scene_panel.show_table(rows, self._total(rows, merged, conventions), conventions, variant)
             reused = len(merged.runs) - merged.n_planned
-            s.report_run(f"Run scene: {total} keyframes in {time.perf_counter() - t0:.1f} s ({merged.n_planned} "
+            s.report_run(f"Run scene: {counted(total, 'keyframe')} in {time.perf_counter() - t0:.1f} s ({merged.n_planned} "
                          f"planned, {reused} reused, {len(merged.errors)} failed).")
             if merged.errors:
                 token, error = next(iter(merged.errors.items()))
-                s.notify("Some keyframes were not planned", f"{len(merged.errors)} of {total} keyframes failed; "
+                s.notify("Some keyframes were not planned", f"{len(merged.errors)} of {counted(total, 'keyframe')} failed; "
                          f"the first ({token}): {error}", True)
         except Cancelled:
             s.report_run("Run scene: cancelled; the runs made so far are kept.")

@@ -18,9 +18,12 @@ from openemma.backbones.registry import GENERIC
 from openemma.planner.settings import MAX_NEW_TOKENS_RANGE, TEMPERATURE_RANGE, check_whole_number
 
 from ..backbone_manager import BackboneManager, LoadedBackbone, memory_text
+from ..messages import describe_load_failure, whole_sentences
 from ..offers import Offers
+from ..untrusted import as_markdown
 
 NONE_OFFERED = "(none offered)"
+FAILURE_CHARS = 600  # of the failure line under the panel; the whole text is under Messages
 # Which option fields each backend takes; the generic backends also pick a model or a server.
 FIELDS = {
     "kinematic": (),
@@ -148,11 +151,20 @@ class BackbonePanel:
                         "browser tab of this inspector use it now.", False)
         except Exception as exc:  # noqa: BLE001 - any load failure is shown, the old backbone stays
             self.notify(f"Could not load {BACKBONES[key].display_name}",
-                        f"{exc}\nStill using {self.manager.current.label}.", True)
+                        f"{describe_load_failure(exc)}\nStill using {self.manager.current.label}.", True)
+            self.show_in_use()
         finally:
             self.progress.visible = False
             self.load.disabled = False
             self.refresh()
+
+    def show_in_use(self) -> None:
+        """Set the picker and its options back to the backbone in use (after a load that failed), so that
+        what the panel shows is what runs."""
+        cur = self.manager.current
+        self.choice.value = BACKBONES[cur.key].display_name
+        self._fill_from(cur)
+        self._show_fields()
 
     def describe(self, loaded: LoadedBackbone) -> str:
         """The backbone in use and its options, as a page user would name them (no variable names)."""
@@ -172,5 +184,5 @@ class BackbonePanel:
             lines.append(f"⏳ loading **{html.escape(BACKBONES[m.loading].display_name)}** …")
         if m.last_failure is not None:
             lines.append(f"<span style='color:#c62828'>✗ loading {html.escape(BACKBONES[m.last_failure.key].display_name)}"
-                         f" failed: {html.escape(m.last_failure.message[:300])}</span>")
+                         f" failed: {as_markdown(whole_sentences(m.last_failure.message, FAILURE_CHARS))}</span>")
         self.status.content = "  \n".join(lines)

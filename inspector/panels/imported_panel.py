@@ -27,6 +27,7 @@ from openemma.metrics import ALL_CONVENTIONS, CONVENTIONS, finite, format_m
 from openemma.planner import METHOD_SPECS
 from openemma.render.drawing import path_with_origin
 
+from ..messages import counted
 from ..run_store import Run
 from ..untrusted import as_html, as_markdown
 from .results_file_panel import MAX_LISTED
@@ -272,12 +273,9 @@ class ImportedPanel:
         by_source: dict[str, list[Run]] = {}
         for run in runs:
             by_source.setdefault(run.source, []).append(run)
-        def count(n: int, what: str) -> str:
-            return f"{n:,} {what}" + ("s" if n != 1 else "")
-
-        files = "<br>".join(f"**{as_markdown(source)}**: {count(len(rs), 'run')} of "
-                            f"{count(len({r.record.experiment for r in rs}), 'model')} on "
-                            f"{count(len({r.record.sample_token for r in rs}), 'sample')}"
+        files = "<br>".join(f"**{as_markdown(source)}**: {counted(len(rs), 'run')} of "
+                            f"{counted(len({r.record.experiment for r in rs}), 'model')} on "
+                            f"{counted(len({r.record.sample_token for r in rs}), 'sample')}"
                             for source, rs in by_source.items())
         listed = f" (the worst {MAX_LISTED} listed)" if len(runs) > MAX_LISTED else ""
         return (f"<small>{files}<br>Their samples are not in the opened dataset, so they are shown from the file "

@@ -7,7 +7,7 @@ from collections import deque
 
 import viser
 
-from ..messages import as_sentence
+from ..messages import as_sentence, counted
 from ..untrusted import as_html
 
 KEPT = 30
@@ -27,7 +27,7 @@ class MessagesPanel:
         with self._lock:
             self.entries.appendleft((time.strftime("%H:%M:%S"), title, as_sentence(body), error))
             n_errors = sum(e[3] for e in self.entries)
-            self.folder.label = f"Messages ({len(self.entries)}" + (f", {n_errors} errors)" if n_errors else ")")
+            self.folder.label = f"Messages ({len(self.entries)}" + (f", {counted(n_errors, 'error')})" if n_errors else ")")
             self.folder.visible = True
             self.log.content = "".join(
                 f"<div style='font-size:0.8em;margin:0 0 0.5em 0;{'color:#c62828' if err else ''}'>"

@@ -23,6 +23,7 @@ from ..messages import describe_failure
 from ..run_store import Run
 from ..untrusted import as_html
 from ..variants import Variant, VariantBook, VariantError, clean_name
+from ..viser_compat import MANTINE_SCROLL_CONTENT, MANTINE_TEXTAREA
 from .inputs_panel import DETECTION_LABELS
 from .prompt_panel import TITLES, confirm_replace
 
@@ -35,7 +36,7 @@ LAB_MARGIN_PX, RAIL_PX = 16, 48  # RAIL_PX: a minimized docked column
 MAIN_PANEL_PX = 24 * 16  # viser's "large" control panel
 # viser's text areas grow to 6 rows at most; the lab's editor takes the window's height instead. The rule
 # applies to the text areas of the scroll area that holds the marker, i.e. the lab's Edit tab alone.
-TALL_EDITOR = ("<style>.mantine-ScrollArea-content:has(.oe-lab-editor) textarea.mantine-Textarea-input"
+TALL_EDITOR = (f"<style>{MANTINE_SCROLL_CONTENT}:has(.oe-lab-editor) {MANTINE_TEXTAREA}"
                "{min-height:max(12em, calc(100vh - 380px)) !important;font-family:monospace}</style>"
                "<span class='oe-lab-editor'></span>")
 

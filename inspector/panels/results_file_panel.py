@@ -14,6 +14,7 @@ from openemma.evaluation.results_file import MAX_UPLOAD_BYTES, size_text
 from openemma.evaluation.records import invalid_fields_note
 from openemma.metrics import finite, format_m
 
+from ..messages import counted
 from ..offers import Offers
 from ..run_store import OpenedResults, Run
 from ..untrusted import as_markdown
@@ -46,10 +47,11 @@ def opened_summary(opened: OpenedResults) -> str:
     record, and its fields of the wrong type (left out of the runs, named; the file's text escaped)."""
     notes = []
     if opened.imported:
-        notes.append(f"{len(opened.imported):,} runs on samples not in this dataset, listed in the "
+        notes.append(f"{counted(len(opened.imported), 'run')} on samples not in this dataset, listed in the "
                      "**Imported runs** tab")
     if opened.n_not_records:
-        notes.append(f"{opened.n_not_records:,} lines that are not a run record")
+        notes.append(f"{counted(opened.n_not_records, 'line')} that {'is' if opened.n_not_records == 1 else 'are'} "
+                     "not a run record")
     more = f" (the worst {MAX_LISTED} listed)" if len(opened.runs) > MAX_LISTED else ""
     invalid = invalid_fields_note([r.record for r in opened.runs + opened.imported])
     samples = f"{len(opened.runs):,} sample" + ("s" if len(opened.runs) != 1 else "")

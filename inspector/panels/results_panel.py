@@ -18,6 +18,7 @@ from openemma.planner import METHOD_SPECS, past_steps
 from openemma.render.composition import safety_text
 from openemma.render.drawing import COMPARE_LETTERS, COMPARE_PALETTE, PRED_RGB
 
+from ..messages import counted
 from ..untrusted import as_html, as_markdown
 
 STAGE_TITLES = {"scene_description": "Scene description", "critical_objects": "Critical objects",
@@ -227,7 +228,7 @@ def scene_changes_html(scene: list[tuple[Compared, list[tuple[int, float | None,
 
         def listed(items):
             return ", ".join(f"{i} ({format_m(d, signed=True)})" for i, d in items[:SCENE_CHANGES_SHOWN]) or "none"
-        blocks.append(f"<div>{name} on {len(diffs)} keyframes: better on {len(better)}, worse on {len(worse)}."
+        blocks.append(f"<div>{name} on {counted(len(diffs), 'keyframe')}: better on {len(better)}, worse on {len(worse)}."
                       f"<br>&nbsp;&nbsp;better: {listed(better)}<br>&nbsp;&nbsp;worse: {listed(worse)}</div>")
     if not blocks:
         return ""

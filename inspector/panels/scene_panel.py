@@ -22,6 +22,7 @@ from openemma.metrics import finite, format_m
 
 from ..run_store import OpenedResults
 from ..untrusted import as_markdown
+from ..viser_compat import input_row_selector
 
 CellState = Literal["none", "scored", "failed", "unparsed", "short"]
 L2_BINS_M = ((1.0, "#2e7d32", "#ffffff"), (2.0, "#9ccc65", "#000000"), (4.0, "#ffb300", "#000000"),
@@ -95,7 +96,7 @@ class KeyframeStrip:
             self.legend.content = f"<style>{self._css(cells, current)}</style>{LEGEND}"
 
     def _css(self, cells: list[Cell], current: int) -> str:
-        group = f'div:has(> div > * > label[for="{self.buttons._impl.uuid}"])'  # the group's row, as viser lays it out
+        group = input_row_selector(self.buttons)
         rules = []
         for i, cell in enumerate(cells):
             colors = cell_colors(cell)

@@ -15,6 +15,15 @@ class BackboneError(RuntimeError):
     """A backbone that cannot load or answer; the message says what to do about it."""
 
 
+class ModelNotFound(BackboneError):
+    """A model that is neither a local directory nor in the local Hugging Face cache; `model` is the hub id
+    (so that an app can say how to get it in its own terms, the message says it in the library's)."""
+
+    def __init__(self, model: str, message: str, download: str = "", licence_url: str = ""):
+        super().__init__(message)
+        self.model, self.download, self.licence_url = model, download, licence_url  # "": none known
+
+
 class Cancelled(Exception):
     """Raised when a caller's cancel event is set during generation or planning."""
 

@@ -5,22 +5,18 @@ batches, greedy decoding unless a request asks for a temperature. Hub ids are re
 Hugging Face cache only (no surprise 16 GB downloads); a missing model says how to get it.
 
 A batch whose requests carry the same image (OpenEMMA's three stage-1 questions about one keyframe)
-runs the vision encoder once per distinct image, not once per request: the features go to `generate`
-as `mm_encoder_outputs`, transformers' own way in for precomputed image features (Qwen2-VL,
-Qwen2.5-VL, LLaVA-NeXT). Mllama (Llama-3.2-Vision) feeds images through cross-attention and takes no
-such input: there, hooks on its vision model (`_RequestImagesOnce`) encode each distinct request's
-images once and hand every request its row of the result.
+runs the vision encoder once per distinct image, not once per request (`image_dedup`): as
+`mm_encoder_outputs`, transformers' own way in for precomputed image features (Qwen2-VL, Qwen2.5-VL,
+LLaVA-NeXT), or, for Mllama (Llama-3.2-Vision), through hooks on its vision model.
 """
 from __future__ import annotations
 
 import contextlib
 import gc
-import hashlib
 import importlib.util
 import re
 import threading
 import time
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -31,7 +27,6 @@ from transformers import (
     StoppingCriteria,
     StoppingCriteriaList,
 )
-from transformers.modeling_outputs import BaseModelOutputWithPooling
 
 from openemma.backbones.base import (
     Backbone,
@@ -39,10 +34,12 @@ from openemma.backbones.base import (
     Cancelled,
     Generation,
     GenerationRequest,
+    ModelNotFound,
     check_cancel,
     special_tokens_pattern,
     to_pil,
 )
+from openemma.backbones.image_dedup import RequestImagesOnce, encode_images_once, image_key, takes_encoder_outputs
 from openemma.backbones.memory import check_fits, count_parameters
 
 _HUB_ID = re.compile(r"[\w.\-]+/[\w.\-]+")
@@ -80,20 +77,15 @@ def resolve_model_dir(model: str, cache_dir: str | None = None, revision: str | 
         raise BackboneError(f"no model directory at {model!r} (and it is not a hub id like 'Qwen/Qwen2-VL-7B-Instruct')")
     from huggingface_hub import snapshot_download
     from huggingface_hub.errors import LocalEntryNotFoundError
+    how = {"download": f"{_hub_cli()[0]} {model}" + (f" --cache-dir {cache_dir}" if cache_dir else ""),
+           "licence_url": f"https://huggingface.co/{model}" if model.startswith(GATED_PREFIXES) else ""}
     try:
         snapshot = Path(snapshot_download(model, revision=revision, cache_dir=cache_dir, local_files_only=True))
     except (LocalEntryNotFoundError, FileNotFoundError):
-        raise BackboneError(missing_model_message(model, cache_dir)) from None
+        raise ModelNotFound(model, missing_model_message(model, cache_dir), **how) from None
     if not (snapshot / "config.json").is_file():
-        raise BackboneError(missing_model_message(model, cache_dir) + f" (the cached snapshot {snapshot} is incomplete)")
+        raise ModelNotFound(model, missing_model_message(model, cache_dir) + f" (the cached snapshot {snapshot} is incomplete)", **how)
     return snapshot
-
-
-def _image_key(image) -> bytes:
-    """What tells two images apart: their size and a digest of their pixels (the planner's requests of one keyframe
-    may carry equal images in distinct arrays, e.g. each resized anew)."""
-    pil = to_pil(image)
-    return repr(pil.size).encode() + hashlib.blake2b(pil.tobytes(), digest_size=16).digest()
 
 
 class _CancelCriteria(StoppingCriteria):
@@ -108,45 +100,6 @@ class _CancelCriteria(StoppingCriteria):
 
 # Families trained on several images per turn; LLaVA-NeXT and Llama-3.2-Vision take one.
 MULTI_IMAGE_FAMILIES = {"qwen2_vl": 10, "qwen2_5_vl": 10}
-
-
-class _RequestImagesOnce:
-    """Hooks on a vision model called with one row per request (Mllama's): inside `batch(keys)`, on the calling
-    thread, it encodes only the first request of each distinct `keys` entry, and its output's rows are copied
-    back to every request (the same features the whole batch would give). Other threads pass untouched."""
-
-    def __init__(self, tower: torch.nn.Module):
-        self._local = threading.local()
-        tower.register_forward_pre_hook(self._before, with_kwargs=True)
-        tower.register_forward_hook(self._after)
-
-    @contextmanager
-    def batch(self, keys: list):
-        first: dict = {}
-        rows = [first.setdefault(k, len(first)) for k in keys]  # each request's row among the distinct ones
-        unique = [keys.index(k) for k in first]
-        self._local.plan = (unique, rows) if len(unique) < len(keys) else None
-        try:
-            yield
-        finally:
-            self._local.plan = self._local.expand = None
-
-    def _before(self, module, args, kwargs):
-        plan = getattr(self._local, "plan", None)
-        pixels = kwargs.get("pixel_values")
-        if plan is None or args or pixels is None or len(pixels) != len(plan[1]):
-            return None
-        unique, rows = plan
-        self._local.expand = rows
-        return args, {k: v[unique] if torch.is_tensor(v) and len(v) == len(rows) else v for k, v in kwargs.items()}
-
-    def _after(self, module, args, output):
-        rows = getattr(self._local, "expand", None)
-        if rows is None:
-            return None
-        self._local.expand = None
-        output.last_hidden_state = output.last_hidden_state[rows]
-        return output
 
 
 class TransformersBackbone(Backbone):
@@ -204,8 +157,8 @@ class TransformersBackbone(Backbone):
         self._eos = set(eos if isinstance(eos, (list, tuple)) else [] if eos is None else [eos])
         self._pad = gen.pad_token_id if gen.pad_token_id is not None else self.processor.tokenizer.pad_token_id
         tower = getattr(getattr(self.model, "model", None), "vision_model", None)
-        self._images_once = _RequestImagesOnce(tower) if tower is not None and \
-            not self.model._supports_mm_encoder_outputs() else None
+        self._images_once = RequestImagesOnce(tower) if tower is not None and \
+            not takes_encoder_outputs(self.model) else None
 
     def _special_token_strings(self) -> list[str]:
         """The tokenizer's special tokens and the processor's markers (image, video, ...), as text: a prompt that
@@ -221,7 +174,7 @@ class TransformersBackbone(Backbone):
                  {"role": "user", "content": [{"type": "text", "text": "hi"}]}]
         try:
             return _SYSTEM_PROBE in self.processor.apply_chat_template(probe, add_generation_prompt=True)
-        except Exception:  # a template's raise_exception() surfaces as jinja2 TemplateError
+        except Exception:  # noqa: BLE001 - a template's raise_exception() surfaces as jinja2 TemplateError
             return False
 
     def _conversation(self, request: GenerationRequest) -> list[dict]:
@@ -236,28 +189,6 @@ class TransformersBackbone(Backbone):
         messages.append({"role": "user", "content": content})
         return messages
 
-    def _encode_images_once(self, inputs, keys: list[bytes]) -> dict | None:
-        """`mm_encoder_outputs` for a batch that repeats an image (`keys`: one per image, in prompt order): each
-        distinct image through the vision encoder once, its features given to every request that shows it. None
-        where nothing repeats or the model or its pixel layout takes no precomputed features."""
-        if len(set(keys)) == len(keys) or "pixel_values" not in inputs or not self.model._supports_mm_encoder_outputs():
-            return None
-        first: dict[bytes, int] = {}  # each distinct image's first place in the batch
-        for i, key in enumerate(keys):
-            first.setdefault(key, i)
-        unique = list(first.values())
-        pixels = inputs["pixel_values"]
-        if "image_grid_thw" in inputs and len(inputs["image_grid_thw"]) == len(keys):  # Qwen: all patches as rows
-            grid = inputs["image_grid_thw"]
-            rows = torch.split(pixels, grid.prod(-1).tolist())
-            encoder_inputs = {"pixel_values": torch.cat([rows[i] for i in unique]), "image_grid_thw": grid[unique]}
-        elif "image_sizes" in inputs and len(pixels) == len(keys):  # LLaVA-NeXT: one entry per image
-            encoder_inputs = {"pixel_values": pixels[unique], "image_sizes": inputs["image_sizes"][unique]}
-        else:
-            return None
-        features = dict(zip(first, self.model.get_image_features(**encoder_inputs, return_dict=True).pooler_output))
-        return {"image": BaseModelOutputWithPooling(pooler_output=tuple(features[k] for k in keys))}
-
     def _run(self, requests: Sequence[GenerationRequest], temperature: float, max_new: int,
              cancel: threading.Event | None) -> list[Generation]:
         t0 = time.perf_counter()
@@ -266,7 +197,7 @@ class TransformersBackbone(Backbone):
             return_dict=True, return_tensors="pt", processor_kwargs={"padding": True, "padding_side": "left"})
         inputs = dict(inputs.to(self.model.device, dtype=self.dtype))
         with torch.inference_mode():
-            encoded = self._encode_images_once(inputs, [_image_key(im) for r in requests for im in r.images])
+            encoded = encode_images_once(self.model, inputs, [image_key(im) for r in requests for im in r.images])
         if encoded is not None:
             del inputs["pixel_values"]
             inputs["mm_encoder_outputs"] = encoded
@@ -276,7 +207,7 @@ class TransformersBackbone(Backbone):
             kwargs["temperature"] = temperature
         if cancel is not None:
             kwargs["stopping_criteria"] = StoppingCriteriaList([_CancelCriteria(cancel)])
-        once = self._images_once.batch([tuple(_image_key(im) for im in r.images) for r in requests]) \
+        once = self._images_once.batch([tuple(image_key(im) for im in r.images) for r in requests]) \
             if self._images_once is not None and encoded is None else contextlib.nullcontext()
         with torch.inference_mode(), once:
             ids = self.model.generate(**inputs, **kwargs)

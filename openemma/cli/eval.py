@@ -228,7 +228,8 @@ def evaluate(args: EvalArgs) -> int:
         detect = make_detector(args.detector_weights) if args.detections == "detector" else None
         results, errors = ResultsFile(args.out / RESULTS), ErrorsFile(args.out / ERRORS)
         experiment = Experiment.of(backbone.name, args.method, prompts.hash, settings)
-        say(f"{len(scenes)} scenes, {elig.n_keyframes} keyframes, {len(elig.samples)} eligible "
+        say(f"{len(scenes)} scene{'s' * (len(scenes) != 1)}, {elig.n_keyframes} keyframe{'s' * (elig.n_keyframes != 1)}, "
+            f"{len(elig.samples)} eligible "
             f"(>= {min_past} past and >= {min_future} future keyframes), planning {len(samples)} "
             f"with {backbone.name} / {args.method} / prompts {prompts.hash}"
             + (f" on {len(urls)} servers" if len(urls) > 1 else ""))

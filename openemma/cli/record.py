@@ -116,6 +116,8 @@ def run(args: RecordArgs) -> Path:
             from PIL import Image
             args.out.parent.mkdir(parents=True, exist_ok=True)
             Image.fromarray(compose(frame, motion, record, layout=layout, frame_map=frame_map)).save(args.out)
+            print(terminal_text(f"wrote {args.out} ({args.scene} keyframe {args.keyframe}, {args.width}x{args.height}, "
+                                f"{'a stored run' if tokens[args.keyframe] in runs else 'planned now' if record else 'no run'})"))
             return args.out
         last = len(tokens) - 1 if args.to_keyframe is None else min(args.to_keyframe, len(tokens) - 1)
         chosen = tokens[args.from_keyframe:last + 1]

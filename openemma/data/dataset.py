@@ -67,6 +67,20 @@ def _versions_in(dataroot: str) -> list[str]:
                   if os.path.isfile(os.path.join(dataroot, d, "sample.json")))
 
 
+def _parent_hint(dataroot: str, version: str) -> str:
+    """A pointer to the parent folder when `dataroot` is a version folder itself (it holds the tables) or
+    its parent holds `version`: the usual slip of naming .../v1.0-mini as the dataroot."""
+    parent = os.path.dirname(dataroot)
+    is_tables = any(os.path.isfile(os.path.join(dataroot, t)) for t in ("scene.json", "sample.json"))
+    name = os.path.basename(dataroot)
+    if parent != dataroot and is_tables:
+        return (f". It holds nuScenes tables, so it is a version folder: the dataroot is the folder above it, "
+                f"{parent!r}{'' if name == version else f' (with version {name!r})'}")
+    if parent != dataroot and os.path.isdir(os.path.join(parent, version)):
+        return f". The folder above it, {parent!r}, holds {version!r}: that is probably the dataroot"
+    return ""
+
+
 def _check_dataroot(dataroot: str, version: str) -> None:
     if not os.path.isdir(dataroot):
         raise DatasetError(f"nuScenes dataroot not found: {dataroot!r} is not a directory")
@@ -76,7 +90,8 @@ def _check_dataroot(dataroot: str, version: str) -> None:
         listing = sorted(os.listdir(dataroot))[:20]
         raise DatasetError(
             f"no nuScenes version {version!r} in {dataroot!r}: "
-            + (f"versions found there: {found}" if found else f"no version folder found; it holds {listing}"))
+            + (f"versions found there: {found}" if found else f"no version folder found; it holds {listing}")
+            + _parent_hint(dataroot, version))
     missing = [t for t in TABLES if not os.path.isfile(os.path.join(table_root, t + ".json"))]
     if missing:
         raise DatasetError(f"{table_root!r} is missing nuScenes tables: {', '.join(t + '.json' for t in missing)}")

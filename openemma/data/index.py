@@ -457,7 +457,7 @@ def _open_array(path: Path, spec: dict, record: list | None, recorded_at_ns: int
     and of its bytes (hashed unless its stat is `record`, written at `recorded_at_ns` after a match).
     Returns the map, the record to keep and whether the bytes were hashed."""
     try:
-        fh = open(path, "rb")
+        fh = open(path, "rb")  # noqa: SIM115 - closed by the `with` below; a missing file is told apart first
     except FileNotFoundError:
         raise _DamagedFile(path, "is missing") from None
     with fh:

@@ -41,7 +41,7 @@ def _experiments(path, select: str | None) -> tuple[Path, list[tuple[Experiment,
         groups.setdefault(r.experiment, []).append(r)
     chosen = [(e, recs) for e, recs in groups.items() if select is None or select in e.label]
     if not chosen:
-        listing = "\n  ".join(f"{terminal_text(e.label, keep_newlines=False)} ({len(recs)} samples)"
+        listing = "\n  ".join(f"{terminal_text(e.label, keep_newlines=False)} ({len(recs)} sample{'s' * (len(recs) != 1)})"
                                for e, recs in groups.items())
         raise ValueError(f"{path}: no experiment matches {select!r}; pick one with a substring of:\n  {listing}")
     return path, chosen
@@ -51,7 +51,7 @@ def load_results(path, select: str | None = None) -> tuple[list[RunRecord], str]
     """Records of one experiment from a results file or folder; `select` picks among several by substring."""
     path, chosen = _experiments(path, select)
     if len(chosen) != 1:
-        listing = "\n  ".join(f"{terminal_text(e.label, keep_newlines=False)} ({len(recs)} samples)"
+        listing = "\n  ".join(f"{terminal_text(e.label, keep_newlines=False)} ({len(recs)} sample{'s' * (len(recs) != 1)})"
                                for e, recs in chosen)
         raise ValueError(f"{path}: several experiments match {select!r}; pick one with a substring of:\n  {listing}")
     experiment, records = chosen[0]
@@ -254,7 +254,10 @@ class Table:
             lines += ["", "Collision and off-road: the share of frames whose plan hits a true future box (leaves the "
                       "drivable area) where the ground truth does not, "
                       + ("at t" if self.convention == "uniad" else "averaged over the steps up to t")
-                      + "; – where the frames were not checked (the kinematic baseline's plans are not)."]
+                      + "; – where none of a run's frames was checked (no future boxes, no map)"
+                      + (f", and in the row '{KINEMATIC_NAME}': its plans are made here, from the records' "
+                         "histories, and no dataset is at hand to check them"
+                         if any(r.name == KINEMATIC_NAME for r in self.rows) else "") + "."]
         return terminal_text("\n".join(lines + [""] + [c.markdown(top) for c in self.comparisons]))
 
 

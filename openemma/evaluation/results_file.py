@@ -189,7 +189,7 @@ class ResultsFile:
                         self.n_bad_lines += 1
         self._done = {self.key(r) for r in self.records}
         self._lock = threading.Lock()
-        self._fh = open(self.path, "a", encoding="utf-8")
+        self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - held for appends, closed by close()
 
     def _drop_partial_tail(self) -> None:
         """A kill during a write leaves a line without its newline: cut it so appends stay whole lines."""

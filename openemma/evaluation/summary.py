@@ -109,9 +109,10 @@ def _safety_table(rows: list[dict], conv: ConventionName) -> list[str]:
         if r["convention"] != conv:
             continue
         names = _experiment(r["backbone"], r["method"], r["prompt_hash"], r["settings"])
-        gt_off = r["n_gt_off_road"] if r["n_off_road_scored"] else "–"
+        gt_off = r["n_gt_off_road"] if r["n_off_road_scored"] else "–"  # nothing checked: no count of 0
+        gt_col = r["n_gt_collides"] if r["n_collision_scored"] else "–"
         out.append(f"| {' | '.join(names)} | " + " | ".join(_cell(r[k], True) for k in SAFETY_KEYS)
-                   + f" | {r['n_collision_scored']} | {r['n_gt_collides']} | {gt_off} |")
+                   + f" | {r['n_collision_scored']} | {gt_col} | {gt_off} |")
     return out + [""]
 
 

@@ -28,6 +28,8 @@ from openemma.render.drawing import (
     put_label,
 )
 
+AXIS_LABEL_RGB = (230, 230, 230)  # the distance marks: light text on put_label's black outline, readable on any ground
+
 
 @dataclass(frozen=True)
 class BevWindow:
@@ -94,10 +96,9 @@ def render_bev(points_ego: np.ndarray | None, boxes=(), past_xy=None, gt_future_
         draw_map(img, frame_map, w)
     grid = (45, 45, 45) if dark else (215, 215, 215)
     m = w.mark_scale
-    for x in np.arange(np.ceil(w.x_min_m / 10) * 10, w.x_max_m, 10.0):
+    ticks_m = np.arange(np.ceil(w.x_min_m / 10) * 10, w.x_max_m, 10.0)
+    for x in ticks_m:
         _poly(img, [[x, -w.half_width_m], [x, w.half_width_m]], grid, w, 1)
-        org = np.round(w.to_px([[x, w.half_width_m - 0.5]])[0] + np.array([2, -4]) * m).astype(int)
-        put_label(img, f"{x:.0f} m", tuple(org), (150, 150, 150), 0.55 * m)
     if points_ego is not None and len(points_ego):
         _draw_points(img, points_ego, w, dark)
     for box, rgb in [(b, category_rgb(b.category)) for b in boxes] + [(b, DETECTION_RGB) for b in detections]:
@@ -114,6 +115,9 @@ def render_bev(points_ego: np.ndarray | None, boxes=(), past_xy=None, gt_future_
             cv2.circle(img, tuple(uv), max(1, round(4 * m)), rgb, -1, cv2.LINE_AA)
     ego = np.array([[3.23, 0.87], [3.23, -0.87], [-0.85, -0.87], [-0.85, 0.87]])  # the ego car's footprint
     cv2.fillPoly(img, [np.round(w.to_px(ego)).astype(np.int32)], (235, 238, 242), cv2.LINE_AA)
+    for x in ticks_m:  # last, so that no box or sweep covers them; light on the dark outline put_label draws
+        org = np.round(w.to_px([[x, w.half_width_m - 0.5]])[0] + np.array([2, -4]) * m).astype(int)
+        put_label(img, f"{x:.0f} m", tuple(org), AXIS_LABEL_RGB, 0.55 * m)
     return img
 
 

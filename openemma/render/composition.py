@@ -104,10 +104,12 @@ def l2_text(record: RunRecord | None) -> str:
 
 
 def _when(fields: dict, prefix: str) -> str:
-    """'at 1.5 s (step 3)' of a safety field's first unsafe step, or 'none within 5.0 s'."""
+    """'at 1.5 s (step 3)' of a safety field's first unsafe step, 'none within 5.0 s', or '– (no future to
+    check)' where it has no step (a keyframe at a scene's end)."""
     step = fields.get(f"{prefix}first_step")
+    n_steps = len(fields.get(f"{prefix}steps") or ())
     if step is None:
-        return f"none within {len(fields.get(f'{prefix}steps') or ()) * 0.5:.1f} s"
+        return f"none within {n_steps * 0.5:.1f} s" if n_steps else "– (no future to check)"
     t_s = fields.get(f"{prefix}first_t_s")
     return f"at {t_s if t_s is not None else step * 0.5:.1f} s (step {step})"
 
@@ -128,7 +130,16 @@ def safety_text(record: RunRecord | None, object_distance_m: float | None = None
     else:
         collision = "Collision: – (not checked)."
     off_road = f"Off-road: {_when(off, '')}; ground truth {_when(off, 'gt_')}." if off else "Off-road: – (no map)."
+    if col and not _has_steps(col):
+        collision = "Collision: – (this keyframe has no future keyframe to check against)."
+    if off and not _has_steps(off):
+        off_road = "Off-road: – (no future keyframe to check)."
     return f"{collision} {off_road}"
+
+
+def _has_steps(fields: dict) -> bool:
+    """Whether a safety field checked any step, of the plan or of the ground truth."""
+    return bool(fields.get("steps") or fields.get("gt_steps"))
 
 
 def compose(frame, motion, record: RunRecord | None = None, compare: RunRecord | None = None, detections=(),
