@@ -218,7 +218,7 @@ def test_failed_and_unparsed_keyframes_are_colour_coded_and_counted(page, app, c
     assert page.evaluate("window.__pwned") is None
 
 
-def test_cancel_stops_a_scene_run(page, app, chat):  # noqa: F811 - the fixture
+def test_cancel_stops_a_scene_run_and_r_meanwhile_starts_nothing(page, app, chat):
     s = session(app)
     chat.delay_s = 30.0
     try:
@@ -229,6 +229,9 @@ def test_cancel_stops_a_scene_run(page, app, chat):  # noqa: F811 - the fixture
         page.get_by_role("button", name="Run scene", exact=True).click()
         wait_until(lambda: len(chat.requests) > before, timeout_s=30, what="a request at the server")
         assert s.scene_run.busy and s.run_button.disabled
+        page.keyboard.press("r")  # the Run shortcut during Run scene: refused, nothing starts beside it
+        assert s.planning.start(stage2_only=False) is None and s.job is None
+        page.get_by_text("A run is in progress").first.wait_for(timeout=30_000)
         page.get_by_role("button", name="Cancel").click()
         wait_until(lambda: not s.scene_run.busy, timeout_s=30, what="the scene run to stop")
         page.get_by_text("Scene run cancelled").first.wait_for(timeout=30_000)

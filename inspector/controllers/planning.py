@@ -35,13 +35,19 @@ class Planning:
         self.s = session
         self.job: RunJob | None = None
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"run-{session.client.client_id}")
+        self._starting = threading.Lock()
 
     def start(self, *, stage2_only: bool, prev_intent: str | None = None) -> RunJob | None:
         """Start planning the shown keyframe; None (with a message) when it cannot start."""
         s = self.s
-        if self.job is not None:
-            s.notify("A run is in progress", "Wait for it or press Cancel.", True)
-            return None
+        with self._starting:  # two presses of Run (or R) at once start one job
+            if self.job is not None or s.scene_run.busy:
+                s.notify("A run is in progress", "Wait for it or press Cancel.", True)
+                return None
+            return self._start(stage2_only, prev_intent)
+
+    def _start(self, stage2_only: bool, prev_intent: str | None) -> RunJob | None:
+        s = self.s
         view = s.view
         if view is None:
             return None
