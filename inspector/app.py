@@ -134,7 +134,8 @@ class InspectorApp:
         """A results file's records as stored runs (never written to the inspector's own file): those on
         samples of this dataset into `store`, the others into `imported`, for the Imported runs tab."""
         if n_not_records and not records:
-            raise ValueError(f"{name}: none of its {n_not_records} lines is a run record")
+            raise ValueError(f"{name}: " + ("its one line is not" if n_not_records == 1 else
+                                            f"none of its {n_not_records:,} lines is") + " a run record")
         known = [r for r in records if r.sample_token in self._all_tokens]
         others = [r for r in records if r.sample_token not in self._all_tokens]
         return OpenedResults(name, [store.add(r, source=name, persist=False) for r in known],
@@ -201,7 +202,8 @@ def read_start_inputs(args: InspectorArgs) -> StartInputs:
         except FileNotFoundError:
             raise FileNotFoundError(f"--results {args.results}: no such file or folder with a results.jsonl") from None
         if skipped and not records:
-            raise ValueError(f"--results {path}: none of its {skipped:,} lines is a run record")
+            raise ValueError(f"--results {path}: " + ("its one line is not" if skipped == 1 else
+                                                     f"none of its {skipped:,} lines is") + " a run record")
         results = (path, records, skipped)
     return StartInputs(cache_dir, offers, layout, results)
 

@@ -41,7 +41,7 @@ def test_registry_lists_every_named_backbone_with_what_it_needs():
     assert BACKBONES["llava-1.6-mistral-7b"].defaults["model"] == "llava-hf/llava-v1.6-mistral-7b-hf"
     assert BACKBONES["llama-3.2-11b-vision"].defaults["model"] == "meta-llama/Llama-3.2-11B-Vision-Instruct"
     assert 15 <= BACKBONES["qwen2-vl-7b"].gpu_memory_gb <= 24 and BACKBONES["kinematic"].gpu_memory_gb is None
-    assert "gated" in BACKBONES["llama-3.2-11b-vision"].needs and "4bit" in BACKBONES["qwen2-vl-7b"].needs
+    assert "gated" in BACKBONES["llama-3.2-11b-vision"].needs and "4 bits" in BACKBONES["qwen2-vl-7b"].needs
 
 
 def test_load_backbone_errors_name_the_choices():

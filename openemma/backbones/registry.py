@@ -24,9 +24,9 @@ class BackboneInfo:
 
 def _hf(key: str, display: str, hub_id: str, params_b: float, gated: bool = False) -> BackboneInfo:
     bf16, q4 = (needed_bytes(int(params_b * 1e9), p) / GB for p in ("bfloat16", "4bit"))
-    needs = (f"weights {hub_id} in the Hugging Face cache (or model=/local/dir)"
+    needs = (f"weights {hub_id} in the Hugging Face cache or a local folder"
              + ("; gated: accept the license on the hub first" if gated else "")
-             + f"; a GPU with about {bf16:.0f} GB (about {q4:.0f} GB with quantization='4bit')")
+             + f"; a GPU with about {bf16:.0f} GB (about {q4:.0f} GB quantized to 4 bits)")
     return BackboneInfo(key, display, "transformers", needs, round(bf16), {"model": hub_id})
 
 

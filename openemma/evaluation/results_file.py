@@ -110,7 +110,8 @@ def parse_records(content: bytes | str, name: str = "the file") -> tuple[list[Ru
     data = content.encode("utf-8") if isinstance(content, str) else content
     records, bad = _run_records(json_lines(io.BytesIO(data), len(data)))
     if bad and not records:
-        raise ValueError(f"{name} is not a results.jsonl file: none of its {bad:,} lines is a run record")
+        lines = "its one line is not" if bad == 1 else f"none of its {bad:,} lines is"
+        raise ValueError(f"{name} is not a results.jsonl file: {lines} a run record")
     return records, bad
 
 
