@@ -169,11 +169,17 @@ def crowded_keyframe(app) -> int:
 
 def test_box_labels_of_neighbours_never_run_together(page, app):
     s = go_to_keyframe(page, app, crowded_keyframe(app))
-    wait_until(lambda: any(label.visible for label in s.layers.box_labels), what="box labels")
-    shown = [label for label in s.layers.box_labels if label.visible]
+    if app.detector.available and s.settings.detections:  # the detector's boxes are labelled too: read the labels once they are drawn
+        wait_until(lambda: s.detected is not None and not s.detection.busy, timeout_s=120, what="the detected boxes")
+
+    def shared_labels():
+        shown = [label for label in s.layers.box_labels if label.visible]
+        return shown if any("×" in label.text for label in shown) else None
+
+    # neighbours of one category share one label ("barrier ×3") rather than none
+    shown = wait_until(shared_labels, what="a label shared by neighbours of one category")
     assert pairwise_min_m([label.position[:2] for label in shown]) >= LABELS_APART_M
     crowded = [label.text for label in shown if "×" in label.text]
-    assert crowded  # neighbours of one category share one label ("barrier ×3") rather than none
     counted = sum(int(t.split("×")[1]) for t in crowded) + len(shown) - len(crowded)
     assert counted <= len(s.layers.shown_gt_boxes)
 
