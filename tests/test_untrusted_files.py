@@ -83,16 +83,22 @@ def test_a_results_folder_lists_only_regular_files_inside_it(tmp_path):
     assert [r.sample_token for r in records] == ["a", "b"] and bad == 0
 
 
+def folder_linking_out(tmp_path, name: str):
+    """A folder whose results.jsonl is a link to a results file outside it: (folder, that file)."""
+    outside = tmp_path / "elsewhere.jsonl"
+    outside.write_text(results_text("x"))
+    folder = tmp_path / name
+    folder.mkdir()
+    (folder / RESULTS).symlink_to(outside)
+    return folder, outside
+
+
 def test_a_fifo_a_device_or_a_link_out_is_refused_without_blocking(tmp_path, fifo):
     with pytest.raises(FileRefused, match="is not a regular file"):
         in_thread(read_records, fifo)  # would block forever in open() without O_NONBLOCK
     with pytest.raises(FileRefused, match="is not a regular file"):
         in_thread(read_records, "/dev/zero")  # used to raise MemoryError
-    outside = tmp_path / "elsewhere.jsonl"
-    outside.write_text(results_text("x"))
-    folder = tmp_path / "folder"
-    folder.mkdir()
-    (folder / RESULTS).symlink_to(outside)
+    folder, _ = folder_linking_out(tmp_path, "folder")
     with pytest.raises(FileRefused, match="leads outside"):
         read_records(folder / RESULTS, inside=folder)
     loop = tmp_path / "loop.jsonl"
@@ -104,11 +110,7 @@ def test_a_fifo_a_device_or_a_link_out_is_refused_without_blocking(tmp_path, fif
 def test_the_command_lines_results_folder_may_not_link_out_but_a_named_file_may(tmp_path, fifo):
     """`--results FOLDER` (inspector) and `compare FOLDER`: a results.jsonl linking out of FOLDER is refused;
     a file named itself is the user's choice and its link is followed."""
-    outside = tmp_path / "elsewhere.jsonl"
-    outside.write_text(results_text("x"))
-    folder = tmp_path / "run"
-    folder.mkdir()
-    (folder / RESULTS).symlink_to(outside)
+    folder, outside = folder_linking_out(tmp_path, "run")
     with pytest.raises(FileRefused, match="links outside"):
         results_path(folder)
     assert results_path(folder / RESULTS) == outside.resolve()
