@@ -1,6 +1,6 @@
 """L2 displacement error at 1/2/3 s, the failure rate and Table 1 rows, in each paper's convention.
 
-A convention (README, "Definitions"; `CONVENTIONS_BY_NAME`) fixes how predicted (speed, curvature)
+A convention (docs/evaluation.md, "Definitions"; `CONVENTIONS_BY_NAME`) fixes how predicted (speed, curvature)
 pairs become points, since sources integrate them differently, and which per-step errors
 e_i = ||pred_i - gt_i|| (m, step i at t = (i + 1) * 0.5 s) make L2@t:
 - "stp3" (the paper's, from ST-P3): the mean of e_i over all steps with time <= t.
@@ -154,7 +154,7 @@ def format_m(value, signed: bool = False) -> str:
 
 @dataclass
 class SummaryRow:
-    """One row of Table 1 (see README, 'Metrics')."""
+    """One row of Table 1 (docs/evaluation.md, 'Definitions')."""
     convention: Convention
     l2_1s: float
     l2_2s: float

@@ -2,7 +2,7 @@
 
 The ego footprint is nuScenes' ego car, 4.084 m x 1.85 m (ST-P3's and UniAD's numbers), placed at
 each trajectory point with the heading of the motion there and its centre `center_ahead_m` ahead
-of the point along that heading (README, "Definitions": which offset, and how this differs from
+of the point along that heading (docs/evaluation.md, "Definitions": which offset, and how this differs from
 ST-P3's and UniAD's occupancy grid). A step collides when the footprint overlaps (or touches) an
 obstacle's rectangle, and is off-road when the footprint is not wholly inside the drivable area.
 Steps are numbered from 1 (t = 0.5 s); rates follow a window of `metrics` ("up-to": ST-P3's mean of

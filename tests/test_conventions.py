@@ -48,7 +48,7 @@ def test_perfect_constant_speed_prediction_scores_zero(convention, speed):
 def test_original_code_scores_a_perfect_10_mps_prediction_at_its_floor():
     got = score([(10.0, 0.0)] * 10, straight(10.0), "openemma-reference")
     assert (got["1s"], got["2s"], got["3s"]) == pytest.approx((0.83, 4.17, 3.61), abs=0.01)
-    # README: on a straight road a perfect 10-pair prediction at v m/s scores v/12, 5v/12, 13v/36.
+    # docs/evaluation.md: on a straight road a perfect 10-pair prediction at v m/s scores v/12, 5v/12, 13v/36.
     v = 6.0
     got = score([(v, 0.0)] * 10, straight(v), "openemma-reference")
     assert (got["1s"], got["2s"], got["3s"]) == pytest.approx((v / 12, 5 * v / 12, 13 * v / 36), abs=1e-9)

@@ -1,5 +1,5 @@
 """Collision and off-road of a planned sample (the record's `collision` and `off_road` fields) and
-their Table 1 columns, in ST-P3's and UniAD's conventions (README, "Definitions")."""
+their Table 1 columns, in ST-P3's and UniAD's conventions (docs/evaluation.md, "Definitions")."""
 from __future__ import annotations
 
 import math
