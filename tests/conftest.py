@@ -4,6 +4,7 @@ import hashlib
 import os
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 REPO = Path(__file__).resolve().parents[1]
 # Set at import, before anything reads it, so that every test, every subprocess a test starts (they
@@ -28,6 +29,7 @@ import pytest  # noqa: E402
 pytest_plugins = ["tests.browser", "tests.chat_server", "tests.plan_frames", "tests.tiny_vlms"]
 
 REAL_SAMPLE = Path(os.environ.get("OPENEMMA_REAL_SAMPLE", REPO.parent / "shared" / "nuscenes-real-sample"))
+LIGHTEMMA_RUNS = Path(os.environ.get("OPENEMMA_LIGHTEMMA_RUNS", REPO.parent / "shared" / "lightemma-runs"))
 
 
 @pytest.fixture(scope="session")
@@ -38,8 +40,36 @@ def real_sample_root() -> Path:
     return REAL_SAMPLE
 
 
+@pytest.fixture(scope="session")
+def lightemma_runs() -> Path:
+    """The published LightEMMA runs of ../shared, one folder per model (set OPENEMMA_LIGHTEMMA_RUNS to move them)."""
+    if not (LIGHTEMMA_RUNS / "gpt-4o" / "output").is_dir():
+        pytest.skip(f"the shared LightEMMA runs are not at {LIGHTEMMA_RUNS} (set OPENEMMA_LIGHTEMMA_RUNS)")
+    return LIGHTEMMA_RUNS
+
+
+class LightEMMAImported(NamedTuple):
+    counts: dict[str, tuple[str, int, int]]  # model folder -> (model, frames imported, frames written)
+    folder: Path  # where results.jsonl is
+    records: list  # read_records of it: every model's RunRecords in file order
+    n_bad: int  # its unreadable lines
+
+
+@pytest.fixture(scope="session")
+def lightemma_imported(lightemma_runs, tmp_path_factory) -> LightEMMAImported:
+    """Every model of the shared runs imported once per test run (3 x 3908 frames: the slowest step of the
+    fast tier when each test imported its own) and read back once; tests read it and never write it."""
+    from openemma.evaluation.lightemma import import_lightemma, run_folders
+    from openemma.evaluation.results_file import RESULTS, read_records
+    out = tmp_path_factory.mktemp("lightemma-imported")
+    imported = import_lightemma(lightemma_runs, out)
+    records, n_bad = read_records(out / RESULTS)
+    return LightEMMAImported(dict(zip((f.name for f in run_folders(lightemma_runs)), imported)), out, records, n_bad)
+
+
 # Tiers, marked from the fixtures a test uses (`pytest -m "not browser and not models"` is the fast tier):
-# Chromium driving a page, the tiny random-weight models, the generated demo dataset. OMP_NUM_THREADS=1
+# Chromium driving a page, the tiny random-weight models, the generated demo dataset. Tests that run or
+# train the detector carry `@pytest.mark.models` themselves (no fixture names them). OMP_NUM_THREADS=1
 # above already keeps torch to one thread wherever a test imports it.
 TIER_OF_FIXTURE = {"browser": "browser", "chromium": "browser", "tiny_vlm_root": "models", "demo_root": "demo"}
 

@@ -1,7 +1,6 @@
 """`openemma-eval compare`: one row per run best first, common frames, the kinematic baseline, frame names."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
@@ -12,8 +11,6 @@ from openemma.evaluation.records import RunRecord, dumps
 from openemma.evaluation.results_file import RESULTS
 from openemma.metrics import score
 
-RUNS = Path(os.environ.get("OPENEMMA_LIGHTEMMA_RUNS",
-                          Path(__file__).resolve().parents[2] / "shared" / "lightemma-runs"))
 GT = [[5.0 * (i + 1), 0.0] for i in range(10)]  # 10 m/s straight ahead
 
 
@@ -106,15 +103,12 @@ def test_identical_inputs_print_no_improved_or_worsened_rows(folders, capsys):
     assert "most improved" not in out and "most worsened" not in out
 
 
-def test_the_shared_lightemma_runs_with_the_baseline_on_common_frames(tmp_path, capsys):
-    if not (RUNS / "gpt-4o" / "output").is_dir():
-        pytest.skip(f"the shared LightEMMA runs are not at {RUNS} (set OPENEMMA_LIGHTEMMA_RUNS)")
-    out = tmp_path / "le"
-    for argv in (["import", "lightemma", str(RUNS), "--out", str(out)],
-                 ["compare", str(out), "--common", "--convention", "lightemma", "--baseline", "kinematic"]):
-        with pytest.raises(SystemExit) as exited:
-            main(argv)
-        assert exited.value.code == 0
+def test_the_shared_lightemma_runs_with_the_baseline_on_common_frames(lightemma_imported, capsys):
+    """On the three published runs, imported once per test run (conftest; `import` itself: test_lightemma_import)."""
+    with pytest.raises(SystemExit) as exited:
+        main(["compare", str(lightemma_imported.folder), "--common", "--convention", "lightemma",
+              "--baseline", "kinematic"])
+    assert exited.value.code == 0
     shown = capsys.readouterr().out
     table = shown[shown.index("Convention: lightemma"):]
     rows = [line for line in table.splitlines() if line.startswith("| ") and line.count("|") == 9][1:]

@@ -17,6 +17,7 @@ def no_network(monkeypatch):
     monkeypatch.setattr(socket, "getaddrinfo", refuse)
 
 
+@pytest.mark.models  # runs or trains a network: the whole suite's tier, not the fast one
 def test_random_weights_offline(no_network):
     image = np.random.default_rng(0).integers(0, 255, (360, 640, 3), dtype=np.uint8)
     # yolo11n.yaml: the architecture with random weights; its classes are named "0".."79"
@@ -56,6 +57,7 @@ def demo_frames(step: int = 4):
 
 
 @pytest.mark.skipif(not DEMO_WEIGHTS.is_file(), reason=f"demo weights not found at {DEMO_WEIGHTS}")
+@pytest.mark.models  # runs or trains a network: the whole suite's tier, not the fast one
 def test_demo_weights_find_unoccluded_cars_within_40m():
     from openemma.detection import box_iou, frame_quality, gt_in_image, lift_boxes
 
@@ -90,6 +92,7 @@ REGRESSOR_MIN_TP_RATE = 0.45
 REGRESSOR_MAX_AOE_RAD = 0.8
 
 
+@pytest.mark.models  # runs or trains a network: the whole suite's tier, not the fast one
 def test_demo_regressor_lifts_demo_frames():
     from openemma.detection import Detection2D, frame_quality, gt_in_image, lift_boxes
     from openemma.detection.multibin import DEMO_REGRESSOR, MultiBin

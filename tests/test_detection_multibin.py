@@ -29,6 +29,7 @@ def test_loss_is_minimal_at_the_targets():
     assert float(perfect) < -0.39 and float(wrong) > float(perfect) + 2
 
 
+@pytest.mark.models  # runs or trains a network: the whole suite's tier, not the fast one
 def test_a_few_steps_fit_a_tiny_batch():
     torch.manual_seed(0)
     model = MultiBinRegressor().train()
@@ -72,6 +73,7 @@ def test_yolo3d_architecture_from_tensor_shapes():
     assert config_from_yolo3d_state(full).trunk == "resnet"
 
 
+@pytest.mark.models  # runs or trains a network: the whole suite's tier, not the fast one
 def test_checkpoints_round_trip(tmp_path):
     torch.manual_seed(0)
     image = np.random.default_rng(0).integers(0, 255, (90, 160, 3), dtype=np.uint8)

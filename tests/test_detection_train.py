@@ -3,6 +3,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from PIL import Image
 
@@ -83,6 +84,7 @@ def test_nuscenes_dataroot_to_yolo(real_sample_root, tmp_path):
     assert (labels[:, 1:] >= 0).all() and (labels[:, 1:] <= 1).all()
 
 
+@pytest.mark.models  # runs or trains a network: the whole suite's tier, not the fast one
 def test_a_tiny_training_run(real_sample_root, tmp_path):
     """The whole command path: export, ultralytics training from a .yaml, validation, weights copied out."""
     args = DetectorTrainArgs(source="nuscenes", dataroot=str(real_sample_root), version="v1.0-mini",
@@ -93,6 +95,7 @@ def test_a_tiny_training_run(real_sample_root, tmp_path):
     assert 0.0 <= summary["mAP50"] <= 1.0 and summary["start"] == "yolo11n.yaml"
 
 
+@pytest.mark.models  # runs or trains a network: the whole suite's tier, not the fast one
 def test_a_tiny_regressor_run_and_lifting_with_it(real_sample_root, tmp_path):
     from openemma.data import open_dataset
     from openemma.detection import Detection2D, MultiBin, lift_boxes

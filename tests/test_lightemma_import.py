@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from pathlib import Path
 
@@ -12,25 +11,29 @@ from openemma.cli.eval import main
 from openemma.evaluation.lightemma import NotALightEMMARun, import_lightemma
 from openemma.evaluation.results_file import RESULTS, read_records
 
-RUNS = Path(os.environ.get("OPENEMMA_LIGHTEMMA_RUNS", Path(__file__).resolve().parents[2] / "shared" / "lightemma-runs"))
 MODELS = ("gpt-4o", "qwen-2.5-7b", "llama-3.2-11b")
 
 
 @pytest.fixture(scope="module")
-def runs() -> Path:
-    if not (RUNS / "gpt-4o" / "output").is_dir():
-        pytest.skip(f"the shared LightEMMA runs are not at {RUNS} (set OPENEMMA_LIGHTEMMA_RUNS)")
-    return RUNS
+def runs(lightemma_runs) -> Path:
+    return lightemma_runs
+
+
+def _imported(lightemma_imported, folder: str) -> tuple[tuple[str, int, int], list, int]:
+    """What importing the shared runs once (conftest) gave for one model folder: its (model, frames, written),
+    its records in file order, and the unreadable lines of the whole file."""
+    model = lightemma_imported.counts[folder][0]
+    return (lightemma_imported.counts[folder], [r for r in lightemma_imported.records if r.backbone == model],
+            lightemma_imported.n_bad)
 
 
 def _frames(folder: Path) -> list[dict]:
     return [f for p in sorted((folder / "output").glob("scene-*.json")) for f in json.loads(p.read_text())["frames"]]
 
 
-def test_every_frame_of_a_model_becomes_one_record(runs, tmp_path):
-    (model, n_frames, n_written), = import_lightemma(runs / "gpt-4o", tmp_path)
+def test_every_frame_of_a_model_becomes_one_record(runs, lightemma_imported):
+    (model, n_frames, n_written), records, bad = _imported(lightemma_imported, "gpt-4o")
     frames = _frames(runs / "gpt-4o")
-    records, bad = read_records(tmp_path / RESULTS)
     assert (model, n_frames, n_written, bad) == ("gpt-4o", len(frames), len(frames), 0) and len(frames) == 3908
     assert [r.sample_token for r in records] == [f["sample_token"] for f in frames]
     assert not any(r.invalid_fields for r in records)  # every field of published answers has its type
@@ -113,11 +116,10 @@ def test_each_record_is_scored_in_every_convention_as_lightemma_scores_it(runs, 
         assert got["ade"] == pytest.approx(err.mean(), abs=1e-6) and got["fde"] == pytest.approx(err[-1], abs=1e-6)
 
 
-def test_implausible_answers_are_scored_as_written_counted_and_can_be_excluded(runs, tmp_path):
+def test_implausible_answers_are_scored_as_written_counted_and_can_be_excluded(lightemma_imported):
     """Qwen2.5-VL 'reverses' to a stop in 30 answers (negative speeds): peers score them as written."""
     from openemma.evaluation.summary import summary_rows
-    import_lightemma(runs / "qwen-2.5-7b", tmp_path)
-    records, _ = read_records(tmp_path / RESULTS)
+    _, records, _ = _imported(lightemma_imported, "qwen-2.5-7b")
     flagged = [r for r in records if r.implausible]
     assert len(flagged) == 30 and all(r.status == "complete" for r in flagged)
     assert all("below 0 m/s" in r.implausible[0] for r in flagged)

@@ -168,8 +168,11 @@ def build_tiny_vlm(kind: str, out_dir, hidden: int = 64, layers: int = 2, seed: 
 
 @pytest.fixture(scope="session")
 def tiny_vlm_root(tmp_path_factory) -> Path:
-    """Session folder holding the four tiny models (built on first use by `tiny_vlm`)."""
-    return tmp_path_factory.getbasetemp() / "tiny_vlms"
+    """Session folder holding the four tiny models (built on first use by `tiny_vlm`); it exists from the
+    start, as an app given it as --model-dir checks."""
+    root = tmp_path_factory.getbasetemp() / "tiny_vlms"
+    root.mkdir(exist_ok=True)
+    return root
 
 
 @pytest.fixture(params=KINDS)

@@ -207,7 +207,8 @@ def import_run(folder: Path, results: ResultsFile, report: Report = _to_stderr,
         for index, frame in enumerate(frames):
             try:
                 record = frame_record(frame, scene_name, model, prompt_hash)
-                line_bytes = len(dumps(record).encode("utf-8"))
+                line = dumps(record)
+                line_bytes = len(line.encode("utf-8"))
                 if line_bytes > MAX_LINE_BYTES:
                     raise FrameError(f"its record would be {line_bytes:,} bytes, over the {MAX_LINE_BYTES:,} "
                                      "a results line may hold")
@@ -218,7 +219,7 @@ def import_run(folder: Path, results: ResultsFile, report: Report = _to_stderr,
                 continue
             n_frames += 1
             if not results.done(record.key):
-                results.write(record)
+                results.write(record, line, sync=False)  # synced once when the import closes the file
                 n_written += 1
     return model, n_frames, n_written
 

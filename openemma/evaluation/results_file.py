@@ -214,17 +214,26 @@ class ResultsFile:
     def done(self, key: RunKey) -> bool:
         return key in self._done
 
-    def write(self, record) -> None:
-        line = dumps(record) + "\n"
+    def write(self, record, line: str | None = None, sync: bool = True) -> None:
+        """Append `record` (`line`: its `dumps`, when the caller made it already). With `sync`, the line is on
+        disk when this returns, so a killed evaluation resumes after it; an import, which is simply run again,
+        passes sync=False and is synced once at `close`."""
+        line = (line if line is not None else dumps(record)) + "\n"
         with self._lock:
             self._fh.write(line)
-            self._fh.flush()
-            os.fsync(self._fh.fileno())
+            if sync:
+                self._fh.flush()
+                os.fsync(self._fh.fileno())
             self.records.append(record)
             self._done.add(self.key(record))
 
     def close(self) -> None:
-        self._fh.close()
+        with self._lock:
+            if self._fh.closed:
+                return
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._fh.close()
 
 
 class ErrorsFile(ResultsFile):
