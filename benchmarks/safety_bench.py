@@ -28,6 +28,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from common import interleaved_medians, print_result  # noqa: E402
 
 import openemma.cli.eval as eval_cli  # noqa: E402
+import openemma.evaluation.plan_records as plan_records  # noqa: E402
 from openemma.data import demo_dataroot, open_dataset  # noqa: E402
 from openemma.data.future_boxes import future_boxes  # noqa: E402
 from openemma.data.maps import MapLayer  # noqa: E402
@@ -37,7 +38,7 @@ class CheckTimer:
     """Seconds spent in the evaluation's safety checks, summed (wraps `group_safety` where eval calls it)."""
 
     def __init__(self):
-        self.seconds, self._checks = 0.0, eval_cli.group_safety
+        self.seconds, self._checks = 0.0, plan_records.group_safety
 
     def __enter__(self):
         def timed(*args, **kwargs):
@@ -46,11 +47,11 @@ class CheckTimer:
                 return self._checks(*args, **kwargs)
             finally:
                 self.seconds += time.perf_counter() - t0
-        eval_cli.group_safety = timed
+        plan_records.group_safety = timed
         return self
 
     def __exit__(self, *exc):
-        eval_cli.group_safety = self._checks
+        plan_records.group_safety = self._checks
 
 
 def evaluation_s(root: Path, out: Path, collision: str, limit: int) -> tuple[float, float]:

@@ -1,7 +1,7 @@
 """Render a few keyframes of a scene into an mp4, as `openemma-record` does.
 
-Demonstrates: planning each keyframe (kinematic backbone), the plan as a record (`plan_record`, what
-results files and the inspector store), `compose` (the front camera with the ground-truth and
+Demonstrates: planning each keyframe (kinematic backbone) as a record (`plan_records`, what results
+files and the inspector store), `compose` (the front camera with the ground-truth and
 predicted corridors, a bird's-eye panel and a text strip with the intent and the L2s) and
 `VideoWriter` (H.264 through imageio's ffmpeg, OpenCV's mp4v where that is missing).
 
@@ -15,7 +15,7 @@ import tyro
 from openemma.backbones import load_backbone
 from openemma.data import demo_dataroot, open_dataset
 from openemma.data.maps import MapLayer
-from openemma.evaluation.records import plan_record
+from openemma.evaluation.plan_records import plan_records
 from openemma.planner import Planner
 from openemma.render.composition import Layout, compose
 from openemma.render.video import VideoWriter
@@ -37,7 +37,9 @@ def main(out: Path | None = None, scene: str = "scene-0003", first: int = 12, fr
     with VideoWriter(path, fps=2.0, size_wh=(width, height)) as video:  # 2 fps: keyframes in real time
         for token in ds.sample_tokens(scene)[first:first + frames]:
             frame, motion = ds.frame(token), ds.ego_motion(token)
-            record = plan_record(token, frame.scene_name, motion, planner.plan(frame, motion))
+            # with maps=maps the record would also hold the collision and off-road checks
+            (planned,) = plan_records(ds, planner, [token], views=[(frame, motion)])
+            record = planned.record
             video.write(compose(frame, motion, record, layout=layout, frame_map=maps.frame_map(frame)))
     print(f"wrote {path}: {video.n_frames} frames, {video.codec}, {width}x{height}")
 

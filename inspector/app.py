@@ -9,6 +9,7 @@ command line; bound beyond loopback, the page needs the token printed at start (
 """
 from __future__ import annotations
 
+import logging
 import contextlib
 import dataclasses
 import io
@@ -28,18 +29,21 @@ from openemma.data.maps import MapLayer
 from openemma.evaluation.records import RunRecord
 from openemma.evaluation.results_file import read_records, results_path
 from openemma.evaluation.terminal import terminal_text
+from openemma.logs import configure_logging
 from openemma.paths import cache_root, inspector_runs_path
 
 from .access import AccessPolicy, check_token, guarded_viser_server, is_loopback, new_token
 from .backbone_manager import BackboneManager
-from .detections import DetectionService
+from .detector_service import DetectionService
 from .frames import FrameCache
-from .layouts import Layout, LayoutError, LayoutFolder
+from .saved_layouts import Layout, LayoutError, LayoutFolder
 from .notes import NoteStore, notes_path
 from .offers import ApiServer, Offers
 from .run_store import OpenedResults, RunStore
 from .session import Session
 from .viser_icons import use_one_archive
+
+log = logging.getLogger(__name__)
 
 DEFAULT_PORT = 8080
 
@@ -89,6 +93,8 @@ class InspectorArgs:
     layout: str | None = None
     """A layout saved in the page (Scene › Layouts) that every new tab opens on: its scene, keyframe, camera,
     layers and shown and compared variants."""
+    verbose: bool = False
+    """Print the inspector's info and debug lines (with their logger names) as well as its warnings and errors."""
 
 
 class InspectorApp:
@@ -155,8 +161,8 @@ class InspectorApp:
             loaded = self.backbones.load(args.backbone, **options)
             print(f"loaded backbone {loaded.label}", flush=True)
         except Exception as exc:  # noqa: BLE001 - the app runs on with the kinematic baseline
-            print(f"openemma-inspector: could not load backbone {args.backbone!r}: {exc}\n"
-                  f"  continuing with the kinematic baseline; load another one in the Model tab.", file=sys.stderr)
+            log.error("could not load backbone %r: %s\n  continuing with the kinematic baseline; load another one "
+                      "in the Model tab.", args.backbone, exc)
 
     def _connect(self, client: viser.ClientHandle) -> None:
         session = Session(self, client)
@@ -258,6 +264,7 @@ def page_url(app: InspectorApp) -> str:
 
 def main() -> None:
     args = tyro.cli(InspectorArgs)
+    configure_logging("openemma-inspector", args.verbose)
     try:
         server, app = serve(args)
     except (DatasetError, OSError, ValueError) as exc:  # PortInUse is an OSError

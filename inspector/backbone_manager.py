@@ -8,6 +8,7 @@ generates, that the backbone in use is still the one its user saw.
 """
 from __future__ import annotations
 
+import logging
 import gc
 import sys
 import threading
@@ -19,6 +20,8 @@ import psutil
 from openemma.backbones import Backbone, load_backbone
 
 from .messages import describe_load_failure
+
+log = logging.getLogger(__name__)
 
 SECRET_OPTIONS = ("api_key",)  # never accepted from the page; keys come from environment variables
 
@@ -77,7 +80,7 @@ class BackboneManager:
             try:
                 cb()
             except Exception:  # noqa: BLE001 - a closed session must not stop the others
-                pass
+                log.warning("a tab's backbone listener failed", exc_info=True)
 
     def load(self, key: str, by: int | None = None, **options) -> LoadedBackbone:
         """Load and swap in a backbone (blocking; call from a worker thread). Raises on failure.

@@ -14,9 +14,9 @@ and the check with them).
 """
 from __future__ import annotations
 
+import logging
 import math
 import threading
-import traceback
 from collections.abc import Callable
 from typing import Any
 
@@ -33,6 +33,8 @@ from .viser_compat import (
     stored_value,
     update_time,
 )
+
+log = logging.getLogger(__name__)
 
 Notify = Callable[[str, str, bool], None]
 SHOWN_VALUE_CHARS = 40  # of a refused value, in the message
@@ -101,7 +103,7 @@ class InputGuard:
             try:
                 return callback(event)
             except Exception as exc:  # noqa: BLE001 - one bad event must not stop the tab
-                traceback.print_exc()
+                log.exception("a page input's handler failed")
                 label = getattr(handle, "label", "") or "A control"
                 self.notify("Could not do that", f"{label}: {describe_failure(exc)}", True)
                 return None

@@ -11,7 +11,6 @@ sits on the ego car.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +39,7 @@ from openemma.render.drawing import (
 )
 
 from .frames import FrameView, GroundMesh
+from .tab_types import LayerSettings
 
 EGO_CAR_MESH = Path(__file__).resolve().parent / "assets" / "ego_car.glb"  # package data: ships in the wheel
 TRAJECTORY_Z_M = 0.06  # just above the ground: the grid and the map
@@ -56,29 +56,6 @@ GRID_Z_M, MAP_DRIVABLE_Z_M, MAP_CROSSING_Z_M, MAP_DIVIDER_Z_M = -0.07, -0.04, -0
 # bird's-eye panel (drawing.MAP_FILL_ALPHA) for white dividers and crossings to show on the road.
 MAP_OPACITY = {"drivable": 0.9, "crossing": 1.0}
 SELECTED_RGB = (15, 15, 15)  # a clicked box: near black, unlike the category and run colours
-
-
-@dataclass
-class LayerSettings:
-    """What the Layers panel toggles; every field maps to one control."""
-    lidar: bool = True
-    color_mode: str = "height"
-    point_size_m: float = 0.03
-    box_min_visibility_pct: int = 40  # nuScenes visibility bins start at 0, 40, 60, 80 %
-    box_range_m: float = 60.0
-    gt_boxes: bool = True
-    box_labels: bool = True
-    detections: bool = True
-    map_drivable: bool = True
-    map_crossings: bool = True
-    map_dividers: bool = True
-    ego_car: bool = True
-    frustum: bool = True
-    past: bool = True
-    gt_future: bool = True
-    prediction: bool = True
-    corridor: bool = True
-    time_labels: bool = True
 
 
 def box_segments(boxes: list[Box3D], rgb=None) -> tuple[np.ndarray, np.ndarray]:

@@ -9,17 +9,13 @@ each shows the run of that experiment on the keyframe where this server has one.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-
-import viser
 
 from openemma.evaluation.records import Experiment, RecordError
 from openemma.paths import plain_file_name, write_text_new, write_text_whole
 
-from .layers import LayerSettings
-from .panels.prompt_panel import confirm_replace
+from .tab_types import LayerSettings
 
 
 class LayoutError(ValueError):
@@ -51,10 +47,8 @@ class Layout:
         """The saved layer settings over the defaults (a field this version lacks is ignored)."""
         known = {f.name for f in fields(LayerSettings)}
         base = LayerSettings()
-        for name, value in self.layers.items():
-            if name in known and isinstance(value, type(getattr(base, name))):
-                setattr(base, name, value)
-        return base
+        return replace(base, **{name: value for name, value in self.layers.items()
+                                if name in known and isinstance(value, type(getattr(base, name)))})
 
 
 class LayoutFolder:
@@ -87,36 +81,3 @@ class LayoutFolder:
         except (OSError, json.JSONDecodeError, TypeError, RecordError) as exc:
             raise LayoutError(f"Layout {path.stem} cannot be read ({exc}).") from None
         return layout
-
-
-NO_LAYOUTS = "(none saved)"
-
-
-class LayoutPanel:
-    """Save the tab's layout under a name; open a saved one."""
-
-    def __init__(self, gui: viser.GuiApi, folder: LayoutFolder, save: Callable[[str, bool], None],
-                 open_: Callable[[str], None]):
-        """`save(name, replace)` saves the tab's layout; without `replace` it calls `ask_replace` when one
-        of that name exists."""
-        self.gui, self.folder, self._save = gui, folder, save
-        self.name = gui.add_text("Layout name", "", hint="a plain name: letters, digits, spaces, '.', '_' or '-'")
-        self.save_button = gui.add_button("Save layout", icon=viser.Icon.DEVICE_FLOPPY,
-                                          hint="scene, keyframe, camera, layers, shown and compared variants")
-        self.saved = gui.add_dropdown("Saved layouts", (NO_LAYOUTS,))
-        self.open_button = gui.add_button("Open layout", icon=viser.Icon.FOLDER_OPEN)
-        self.note = gui.add_markdown("<small>A page link cannot carry a layout: start the inspector with "
-                                     "--layout NAME to open every new tab on one.</small>")
-        self.save_button.on_click(lambda _: save(self.name.value, False))
-        self.open_button.on_click(lambda _: self.saved.value != NO_LAYOUTS and open_(self.saved.value))
-        self.list()
-
-    def ask_replace(self, name: str) -> None:
-        """Ask before saving over the layout `name` (as Save asks before replacing a prompt set)."""
-        confirm_replace(self.gui, layout_file_name(name), "A layout", lambda: self._save(name, True))
-
-    def list(self, select: str | None = None) -> None:
-        names = self.folder.names()
-        self.saved.options = tuple(names) or (NO_LAYOUTS,)
-        if select in names:
-            self.saved.value = select

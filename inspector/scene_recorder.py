@@ -29,7 +29,8 @@ from openemma.render.video import VideoWriter
 
 from .access import AccessPolicy, guarded_viser_server, new_token
 from .frames import build_view
-from .layers import LayerSettings, SceneLayers
+from .layers import SceneLayers
+from .tab_types import LayerSettings
 from .viser_compat import client_build_html
 
 CHASE = {"position": (-18.0, -0.01, 14.0), "look_at": (18.0, 0.0, 0.0), "up": (0.0, 0.0, 1.0)}

@@ -1,17 +1,17 @@
-"""One browser tab's inspector: its own panels, 3D scene, keyframe and runs.
+"""One browser tab's inspector, the view of its model: its own panels, 3D scene and drawing thread.
 
 Each client gets a Session, so a run or a keyframe switch in one browser never changes what
-another shows. The Session is the wiring: it builds the panels, keeps what is on screen (the
-keyframe, the shown and compared runs, the detected boxes) and draws it; the controllers
-(`inspector.controllers`) do the work that takes time: planning, the play chain, recordings,
-detections. Keyframe requests are coalesced: dragging the slider queues only the latest target,
-and one drawing thread per session renders it.
+another shows. What the tab shows and why (its keyframe, shown and compared runs, inputs, busy) is a
+`TabModel` (`tab_model.py`, no viser); the Session builds the panels, writes what the user changes into
+the model, and draws the model's state whenever it changes. The controllers (`inspector.controllers`)
+do the work that takes time: planning, the play chain, recordings, detections. Keyframe requests are
+coalesced: dragging the slider asks only for the latest target, and one drawing thread per session
+renders it.
 """
 from __future__ import annotations
 
-import dataclasses
+import logging
 import threading
-import traceback
 
 import numpy as np
 import viser
@@ -24,13 +24,15 @@ from openemma.render.drawing import COMPARE_LETTERS, COMPARE_PALETTE
 from .controllers.detection import LatestDetection
 from .controllers.planning import Planning, RunJob
 from .controllers.play import PlayChain
-from .controllers.recording import Recording
+from .controllers.recording import Recording, RecordingOutlets
 from .controllers.scene_run import SceneRun
+from .controllers.services import TabServices
 from .frames import FrameView
-from .layers import LayerSettings, SceneLayers, pick_box
+from .layers import SceneLayers, pick_box
 from .guarded_inputs import guard_inputs
-from .layout import AdaptiveCameraColumn
-from .layouts import Layout, LayoutError, LayoutExists, LayoutPanel
+from .camera_column import AdaptiveCameraColumn
+from .saved_layouts import Layout, LayoutError, LayoutExists
+from .panels.layouts_panel import LayoutPanel
 from .messages import counted, describe_failure, toast_text
 from .panels.backbone_panel import BackbonePanel
 from .panels.box_info import HINT as BOX_HINT
@@ -39,20 +41,24 @@ from .panels.cameras_panel import CamerasPanel
 from .panels.image_panel import ImagePanel
 from .panels.imported_panel import ImportedPanel
 from .panels.inputs_panel import InputsPanel
-from .panels.layers_panel import VISIBILITY_CHOICES, LayersPanel
+from .panels.layers_panel import LayersPanel
 from .panels.messages_panel import MessagesPanel
 from .panels.notes_panel import NotesPanel
 from .panels.prompt_editor import PromptLab
 from .panels.prompt_panel import PromptPanel, Stage1Editor
 from .panels.record_panel import RecordPanel
 from .panels.results_file_panel import ResultsFilePanel
-from .panels.results_panel import Compared, ResultsPanel
+from .panels.results_panel import ResultsPanel
 from .panels.runs_panel import RunsPanel
 from .panels.scene_panel import KeyframeStrip, ScenePanel
 from .panels.timeline import TimelinePanel
-from .run_store import OpenedResults, Run, RunStore
+from .run_store import OpenedResults, Run
 from .shortcuts import Shortcuts
+from .tab_model import PlanInputs, TabModel, TabState
+from .tab_types import Compared, LayerSettings, RecordingKind, RecordRequest
 from .untrusted import as_html, as_markdown
+
+log = logging.getLogger(__name__)
 
 VIEWS = {
     "Chase": dict(position=(-18.0, -0.01, 14.0), look_at=(18.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
@@ -67,28 +73,22 @@ VIEWS = {
 class Session:
     def __init__(self, app, client: viser.ClientHandle):
         self.app, self.client = app, client
-        self.settings = LayerSettings()
-        self.view: FrameView | None = None
-        self.shown: Run | None = None  # the run drawn in blue
-        # The compared variants, in slot order (each slot has its colour of COMPARE_PALETTE): each one's
-        # experiment, followed from keyframe to keyframe, and the run picked for it. Replaced, never
-        # changed in place, as the drawing thread reads it.
-        self._compared: list[tuple[Experiment, Run]] = []
-        self.compared: list[Run | None] = []  # each slot's run on the shown keyframe (None: none there)
-        self.detected = None  # FrameDetections of the shown keyframe, once the detector is done
-        self._pending_run: Run | None = None  # a stored run to show once its keyframe is drawn
-        self.own_runs = RunStore()  # results files this tab opened or uploaded: seen by this tab alone
-        self.own_imported = RunStore()  # their runs on samples this dataset does not hold
+        self.closed = False
+        self.model = TabModel(app.runs, app.dataset.sample_tokens, app.add_results,
+                              PlanInputs(backbone=app.backbones.current.label))
         self.imported: ImportedPanel | None = None  # the Imported runs tab, added once there are some
         self._imported_lock = threading.Lock()
         self._redraw_lock = threading.RLock()
-        self._target: tuple[str, int] | None = None
         self._wake = threading.Event()
         self._drawn = threading.Condition()  # notified whenever a keyframe is on screen
-        self.closed = False
-        self.planning, self.play, self.recording = Planning(self), PlayChain(self), Recording(self)
-        self.detection = LatestDetection(self)
-        self.scene_run = SceneRun(self)
+        self._busy_drawn = None  # the busy state the buttons show
+        services = TabServices(app, client.client_id, self.notify, self.report_run, self.redraw, lambda: self.closed)
+        self.planning = Planning(self.model, services)
+        self.play = PlayChain(self.model, self.planning, self.wait_for_target, lambda: self.closed)
+        self.recording = Recording(self.model, services, self.planning, RecordingOutlets(
+            client.send_file_download, lambda h, w: client.get_render(h, w), self._film_camera_path))
+        self.detection = LatestDetection(self.model, services)
+        self.scene_run = SceneRun(self.model, services, self.planning, lambda *table: self.scene_panel.show_table(*table))
         gui = client.gui
         guard_inputs(gui, lambda title, body, error: self.notify(title, body, error))  # before any input
         gui.configure_theme(control_width="large", show_share_button=False, brand_color=(30, 140, 255))
@@ -121,9 +121,10 @@ class Session:
         self.run_status = gui.add_markdown("")
         self.messages = MessagesPanel(gui)
         self.run_button.on_click(lambda _: self.planning.start(stage2_only=False))
-        self.stage2_button.on_click(lambda _: self.planning.start(stage2_only=True))
+        self.stage2_button.on_click(lambda _: self.planning.start(stage2_only=True,
+                                                                  stage1_texts=self.stage1_editor.values()))
         self.cancel_button.on_click(lambda _: self.planning.cancel())
-        self.scene_run_button.on_click(lambda _: self.scene_run.start())
+        self.scene_run_button.on_click(lambda _: self.start_scene_run())
         self.cancel_button.on_click(lambda _: self.scene_run.cancel())
 
         tabs = self._tabs = gui.add_tab_group()
@@ -138,7 +139,7 @@ class Session:
             with gui.add_folder("Scene runs", expand_by_default=False):
                 self.scene_panel = ScenePanel(gui, app.scenes, self.scene_run_button)
             with gui.add_folder("Layers"):
-                self.layers_panel = LayersPanel(gui, self.settings, self.redraw, self.set_view)
+                self.layers_panel = LayersPanel(gui, self.settings, self.model.set_layers, self.set_view)
             with gui.add_folder("Selected box"):
                 self.box_info = BoxInfoPanel(gui)
             with gui.add_folder("Notes and bookmarks", expand_by_default=False):
@@ -163,9 +164,13 @@ class Session:
                                                      self.open_results_upload, self.jump_to_run, self.notify)
                 self.results_file.list_files()
         with tabs.add_tab("Record", icon=viser.Icon.MOVIE):
-            self.record_panel = RecordPanel(gui, self.recording.start, app.cache_dir / "recordings")
+            self.record_panel = RecordPanel(gui, self.start_recording, app.cache_dir / "recordings")
             self.record_panel.cancel.on_click(lambda _: self.recording.cancel())
         client.scene.on_click()(lambda event: self.select_box(event.ray_origin, event.ray_direction))
+        self.inputs.plan_while_playing.on_update(lambda e: self.model.set_inputs(plan_while_playing=bool(e.target.value)))
+        self.inputs.carry_intent.on_update(lambda e: self.model.set_inputs(carry_intent=bool(e.target.value)))
+        self.settings_changed()  # the panels' first values into the model
+        self.model.on_change(lambda _: self.redraw())
         self._backbone_seen = app.backbones.current
         app.backbones.on_change(self._backbone_changed)
 
@@ -196,19 +201,69 @@ class Session:
         self.layers.show_selected(None)
         self.cameras_panel.show(view)
 
+    # --- state, as the model holds it -------------------------------------------------------------------
+    @property
+    def state(self) -> TabState:
+        return self.model.state
+
+    @property
+    def view(self) -> FrameView | None:
+        return self.model.state.view
+
+    @property
+    def shown(self) -> Run | None:
+        return self.model.state.shown
+
+    @property
+    def compared(self) -> tuple[Run | None, ...]:
+        return self.model.state.compared
+
+    @property
+    def compare(self) -> Run | None:
+        """The first compared run on the shown keyframe (None: nothing compared, or no run of it here)."""
+        compared = self.model.state.compared
+        return compared[0] if compared else None
+
+    @property
+    def detected(self):
+        return self.model.state.detected
+
+    @property
+    def settings(self) -> LayerSettings:
+        return self.model.state.layers
+
+    @property
+    def job(self) -> RunJob | None:
+        return self.planning.job
+
+    @property
+    def own_runs(self):
+        return self.model.own_runs
+
+    def experiment(self, carried: bool = False) -> Experiment:
+        return self.model.experiment(carried)
+
+    def run_key(self, sample_token: str, carried: bool = False) -> RunKey:
+        return self.model.run_key(sample_token, carried)
+
+    def lookup(self, key: RunKey) -> Run | None:
+        return self.model.lookup(key)
+
+    def history(self, sample_token: str) -> list[Run]:
+        return self.model.history(sample_token)
+
+    def run_settings(self, carried: bool = False) -> RunSettings:
+        return self.model.state.inputs.run_settings(carried)
+
     # --- layouts -------------------------------------------------------------------------------------
+    def _camera(self) -> dict:
+        cam = self.client.camera
+        return {"position": [float(v) for v in cam.position], "look_at": [float(v) for v in cam.look_at],
+                "up": [float(v) for v in cam.up_direction]}
+
     def current_layout(self) -> Layout:
         """What this tab shows, as a layout: keyframe, camera, layers, the shown and compared variants."""
-        cam = self.client.camera
-        view = self.view
-        scene, index = (view.frame.scene_name, view.frame.index_in_scene) if view is not None \
-            else (self.timeline.scene_name, self.timeline.index)
-        return Layout(scene, index, {"position": [float(v) for v in cam.position],
-                                     "look_at": [float(v) for v in cam.look_at],
-                                     "up": [float(v) for v in cam.up_direction]},
-                      dataclasses.asdict(self.settings),
-                      self.shown.record.experiment.fields() if self.shown is not None else None,
-                      [exp.fields() for exp, _ in self._compared])
+        return self.model.layout(self._camera())
 
     def save_layout(self, name: str, replace: bool = False) -> None:
         try:
@@ -237,35 +292,14 @@ class Session:
         if layout.scene_name not in self.timeline.scenes:
             self.notify("Could not open layout", f"This dataset has no scene {layout.scene_name}.", True)
             return
-        tokens = self.app.dataset.sample_tokens(layout.scene_name)
-        token = tokens[min(max(layout.index_in_scene, 0), len(tokens) - 1)]
-        restored = layout.layer_settings()
-        panel = self.layers_panel
-        for name, box in panel.toggles.items():
-            box.value = getattr(restored, name)
-        panel.color_mode.value = restored.color_mode
-        panel.point_size.value = restored.point_size_m
-        panel.min_visibility.value = next((k for k, v in VISIBILITY_CHOICES.items()
-                                           if v == restored.box_min_visibility_pct), panel.min_visibility.value)
-        panel.box_range.value = restored.box_range_m
-        missing = []
-        self.pick_compare(None)
-        for fields_ in layout.compared:
-            run = self.lookup(RunKey(token, Experiment.of_json(fields_)))
-            if run is None:
-                missing.append(fields_)
-            else:
-                self.add_compare(run)
-        shown = self.lookup(RunKey(token, Experiment.of_json(layout.shown))) if layout.shown else None
-        if layout.shown and shown is None:
-            missing.append(layout.shown)
-        self._pending_run = shown
+        missing = self.model.restore(layout)
+        self.layers_panel.show(self.model.state.layers)
         cam = layout.camera
         with self.client.atomic():
             self.client.camera.up_direction = cam["up"]
             self.client.camera.position = cam["position"]
             self.client.camera.look_at = cam["look_at"]
-        self.timeline.set_position(layout.scene_name, layout.index_in_scene)
+        self.timeline.set_position(*self.model.state.target)
         if missing:
             names = "; ".join(f"{f['backbone']} · {f['method']} · {f['prompt_hash'][:6]}" for f in missing)
             self.notify("Layout opened without some runs", f"This server has no run of {names} on that keyframe: "
@@ -274,10 +308,11 @@ class Session:
     # --- box picking ---------------------------------------------------------------------------------
     def select_box(self, ray_origin, ray_direction) -> None:
         """Show what the box under a click is: the nearest shown box (ground truth or detection) the ray enters."""
-        view, det = self.view, self.detected
+        state = self.model.state
+        view, det = state.view, state.detected
         if view is None:
             return
-        gt = self.layers.shown_gt_boxes if self.settings.gt_boxes else []
+        gt = self.layers.shown_gt_boxes if state.layers.gt_boxes else []
         found = self.layers.shown_detections if det is not None else []
         boxes = gt + found
         i = pick_box(boxes, ray_origin, ray_direction)
@@ -294,34 +329,28 @@ class Session:
 
     # --- keyframes -----------------------------------------------------------------------------------
     def request_keyframe(self, scene_name: str, index: int) -> None:
-        self._target = (scene_name, index)
+        self.model.request_keyframe(scene_name, index)
         self._wake.set()
 
     def _draw_loop(self) -> None:
         while not self.closed:
             self._wake.wait()
             self._wake.clear()
-            target = self._target
+            target = self.model.state.target
             if target is None or self.closed:
                 continue
             try:
                 self.show_keyframe(*target)
             except Exception as exc:  # noqa: BLE001 - one bad frame must not end the session
-                traceback.print_exc()
+                log.exception("showing keyframe %s failed", target)
                 self.notify("Could not show keyframe", describe_failure(exc), True)
 
     def show_keyframe(self, scene_name: str, index: int) -> None:
         tokens = self.app.dataset.sample_tokens(scene_name)
         index = int(np.clip(index, 0, len(tokens) - 1))
         view = self.app.frames.get(tokens[index])
-        self.view = view
-        self.detected = None
         self.keyframe_changed(view)
-        pending, self._pending_run = self._pending_run, None
-        self.shown = pending if pending is not None and pending.record.sample_token == view.frame.sample_token \
-            else self._current_run()
-        self.compared = self._compared_for(view.frame.sample_token)
-        self.redraw()
+        self.model.arrive(view)  # draws it
         with self._drawn:
             self._drawn.notify_all()
         self.app.frames.prefetch(tokens[index + 1:index + 3])  # after the drawing, which it would slow down
@@ -329,65 +358,18 @@ class Session:
 
     def wait_for_target(self, timeout_s: float) -> FrameView | None:
         """The view once the drawing thread has reached the requested keyframe (None: not within timeout_s)."""
-        def reached() -> bool:
-            v, t = self.view, self._target
-            return self.closed or (v is not None and t is not None and (v.frame.scene_name, v.frame.index_in_scene)
-                                   == (t[0], min(t[1], len(self.app.dataset.sample_tokens(t[0])) - 1)))
         with self._drawn:
-            ok = self._drawn.wait_for(reached, timeout_s)
+            ok = self._drawn.wait_for(lambda: self.closed or self.model.reached_target(), timeout_s)
         return self.view if ok and not self.closed else None
 
-    # --- identity of a run ----------------------------------------------------------------------------
-    def _current_run(self) -> Run | None:
-        """The cached run of the shown keyframe with the current inputs (one planned in play mode
-        with a carried intent counts too)."""
-        if self.view is None:
-            return None
-        for carried in (False, True):
-            run = self.lookup(self.run_key(self.view.frame.sample_token, carried))
-            if run is not None:
-                return run
-        return None
-
-    def run_key(self, sample_token: str, carried: bool = False) -> RunKey:
-        """The key of a run of `sample_token` started now, with the loaded backbone and this tab's inputs."""
-        return RunKey(sample_token, self.experiment(carried))
-
-    def experiment(self, carried: bool = False) -> Experiment:
-        """What a run started now would be: the loaded backbone and this tab's inputs."""
-        return Experiment.of(self.app.backbones.current.label, self.prompt_panel.method_name,
-                             self.prompt_panel.prompts.hash, self.run_settings(carried).identity())
-
-    def lookup(self, key: RunKey) -> Run | None:
-        """A run of the shared store (this server's runs) or, failing that, of the files this tab opened."""
-        return self.app.runs.lookup(key) or self.own_runs.lookup(key)
-
-    def history(self, sample_token: str) -> list[Run]:
-        return sorted(self.app.runs.history(sample_token) + self.own_runs.history(sample_token),
-                      key=lambda r: r.run_id)
-
-    def run_settings(self, carried: bool = False) -> RunSettings:
-        """The RunSettings of a run started now: the Inputs panel plus the Model tab's temperature."""
-        return self.inputs.run_settings(carried, self.backbone_panel.temperature_value)
-
-    @property
-    def compare(self) -> Run | None:
-        """The first compared run on the shown keyframe (None: nothing compared, or no run of it here)."""
-        compared = self.compared
-        return compared[0] if compared else None
-
-    def _compared_for(self, token: str) -> list[Run | None]:
-        """Each compared variant's run on keyframe `token`: the run picked for it on the keyframe it was
-        picked on, elsewhere the latest run of its experiment."""
-        return [picked if picked.record.sample_token == token else self.lookup(RunKey(token, exp))
-                for exp, picked in self._compared]
-
+    # --- inputs and runs --------------------------------------------------------------------------------
     def settings_changed(self) -> None:
-        """Prompts or method changed: show the cached run of the new identity, if any."""
-        self.update_run_buttons()
-        if self.view is not None:
-            self.shown = self._current_run()
-            self.redraw()
+        """Prompts, method or a planner input changed: into the model, which shows the cached run of the
+        new identity, if any."""
+        panel = self.prompt_panel
+        self.model.set_inputs(method=panel.method_name, prompts=panel.prompts, prompt_problem=panel.problem,
+                              settings=self.inputs.run_settings(False, self.backbone_panel.temperature_value),
+                              backbone=self.app.backbones.current.label)
 
     def _backbone_changed(self) -> None:
         """Every tab hears of a load. One made in another tab is announced; the run shown here stays."""
@@ -401,87 +383,69 @@ class Session:
         if self.app.backbones.loaded_by == self.client.client_id:
             self.settings_changed()
         else:
+            shown = self.model.state.shown
+            self.settings_changed()
+            self.model.show_run(shown)  # the run shown here stays
             self.notify("Backbone changed", f"Another browser tab loaded {current.label}. The backbone is shared "
                         "by every tab of this inspector: your next run uses it.", False)
-            self.redraw()
 
     def pick_run(self, run: Run | None) -> None:
-        self.shown = run if run is not None else self._current_run()
-        self.redraw()
+        self.model.show_run(run)
 
     def pick_compare(self, run: Run | None) -> None:
         """Compare with `run` in the first slot, the other slots kept; None: stop comparing."""
-        if run is None:
-            self._set_compared([])
-        else:
-            exp = run.record.experiment
-            self._set_compared([(exp, run)] + [s for s in self._compared[1:] if s[0] != exp])
+        self.model.compare_only(run)
 
     def add_compare(self, run: Run | None) -> None:
         """Add `run` to the comparison (a variant already compared takes the new run in its slot)."""
         if run is None:
             return
-        exp = run.record.experiment
-        slots = self._compared
-        if any(e == exp for e, _ in slots):
-            self._set_compared([(e, run if e == exp else picked) for e, picked in slots])
-        elif len(slots) >= len(COMPARE_PALETTE):
+        if not self.model.add_compare(run):
             self.notify("Comparison full", f"At most {len(COMPARE_PALETTE)} runs are compared with the shown one. "
                         "Remove one in the Runs tab first.", False)
             self.redraw()  # the dropdown back to (none)
-        else:
-            self._set_compared(slots + [(exp, run)])
 
     def remove_compare(self, slot: int) -> None:
-        self._set_compared([s for i, s in enumerate(self._compared) if i != slot])
+        self.model.remove_compare(slot)
 
-    def _set_compared(self, slots: list[tuple[Experiment, Run]]) -> None:
-        self._compared = slots
-        view = self.view
-        self.compared = self._compared_for(view.frame.sample_token) if view is not None else []
-        self.redraw()
+    def compare_previous(self) -> None:
+        """C: compare with the newest run of this keyframe before the shown one; stop comparing if comparing."""
+        if self.model.compare_previous() is False:
+            self.notify("Nothing to compare", "This keyframe has no other run yet: press Run with other prompts "
+                        "or another backbone first.", False)
 
-    def _compared_shown(self) -> list[Compared]:
+    def _compared_shown(self, state: TabState) -> list[Compared]:
         """The comparison slots as the panels draw them, with the names the Runs tab lists."""
         out = []
-        for letter, rgb, (_, picked), run in zip(COMPARE_LETTERS, COMPARE_PALETTE, self._compared, self.compared):
+        for letter, rgb, (_, picked), run in zip(COMPARE_LETTERS, COMPARE_PALETTE, state.slots, state.compared):
             name = self.runs_panel.label_of(run) if run is not None else \
                 f"no run on this keyframe (the variant of {self.runs_panel.label_of(picked).split(' · ')[0]})"
             out.append(Compared(letter, rgb, name, run.record if run is not None else None))
         return out
 
-    def _scene_changes(self, view: FrameView, compared: list[Compared]) -> list[tuple[Compared, list]]:
-        """Per compared slot, the keyframes of the scene with runs of both the shown run's variant and the
-        compared one: (keyframe index, shown L2 3 s, compared L2 3 s)."""
-        if self.shown is None or not compared:
-            return []
-        here, base_exp = view.frame.sample_token, self.shown.record.experiment
-        tokens = self.app.dataset.sample_tokens(view.frame.scene_name)
-        base = [self.shown if t == here else self.lookup(RunKey(t, base_exp)) for t in tokens]
-        out = []
-        for c, (exp, _) in zip(compared, self._compared):
-            rows = []
-            for i, (t, b) in enumerate(zip(tokens, base)):
-                run = None if t == here else self.lookup(RunKey(t, exp))
-                r = c.record if t == here else run.record if run is not None else None
-                if b is not None and r is not None:
-                    rows.append((i, b.record.l2.get("3s"), r.l2.get("3s")))
-            out.append((c, rows))
-        return out
+    def start_scene_run(self) -> None:
+        """Run scene: the keyframes the Scene runs folder names, planned by the scene-run controller."""
+        try:
+            groups = self.scene_panel.keyframes(self.timeline.scene_name, self.app.dataset.sample_tokens)
+        except ValueError as exc:
+            self.notify("Nothing to run", str(exc), True)
+            return
+        self.scene_run.start(groups)
 
-    def compare_previous(self) -> None:
-        """Compare with the newest run of this keyframe before the shown one; stop comparing if comparing."""
-        if self._compared or self.view is None:
-            self.pick_compare(None)
-            return
-        earlier = [r for r in self.history(self.view.frame.sample_token) if r is not self.shown]
-        if self.shown is not None:
-            earlier = [r for r in earlier if r.run_id < self.shown.run_id] or earlier
-        if not earlier:
-            self.notify("Nothing to compare", "This keyframe has no other run yet: press Run with other prompts "
-                        "or another backbone first.", False)
-            return
-        self.pick_compare(earlier[-1])
+    def start_recording(self, kind: RecordingKind) -> None:
+        panel = self.record_panel
+        self.recording.start(RecordRequest(kind, panel.size_wh, panel.fps_value, bool(panel.plan_missing.value),
+                                           panel.path, panel.report, panel.show_files))
+
+    def _film_camera_path(self, scene_name: str, out, size_wh, fps, report, stop) -> None:
+        """The 3D view filmed along a scene's keyframes, then back where the user was."""
+        from .scene_recorder import camera_path_video
+        here = self.timeline.scene_name, self.timeline.index
+        try:
+            camera_path_video(self.client, lambda i: self.show_keyframe(scene_name, i),
+                              len(self.app.dataset.sample_tokens(scene_name)), out, size_wh, fps, report, stop)
+        finally:
+            self.request_keyframe(*here)
 
     # --- results files ------------------------------------------------------------------------------
     def open_results_path(self, label: str) -> None:
@@ -489,7 +453,7 @@ class Session:
         try:
             path = self.app.offers.results_file(label)
             records, skipped = read_records(path)
-            self._list_results(self.app.add_results(label, records, self.own_runs, self.own_imported, skipped))
+            self._list_results(self.model.open_results(label, records, skipped))
         except OSError as exc:
             self.notify("Could not open results", f"{label}: {describe_failure(exc)}", True)
         except ValueError as exc:
@@ -498,7 +462,7 @@ class Session:
     def open_results_upload(self, name: str, content: bytes) -> None:
         try:
             records, skipped = parse_records(content, name)  # line by line; lines not UTF-8 JSON are counted
-            self._list_results(self.app.add_results(name, records, self.own_runs, self.own_imported, skipped))
+            self._list_results(self.model.open_results(name, records, skipped))
         except ValueError as exc:
             self.notify("Could not open results", str(exc), True)
 
@@ -520,29 +484,32 @@ class Session:
             self.imported.list(self.imported_runs())
 
     def imported_runs(self) -> list[Run]:
-        """The command line's imported runs and this tab's own, one per RunKey (this tab's last)."""
-        return list({r.record.key: r for r in self.app.imported.runs() + self.own_imported.runs()}.values())
+        return self.model.imported_runs(self.app.imported)
 
     def imported_of(self, sample_token: str) -> list[Run]:
-        """The imported runs of one sample, one per experiment (this tab's last)."""
-        runs = self.app.imported.history(sample_token) + self.own_imported.history(sample_token)
-        return list({r.record.experiment: r for r in runs}.values())
+        return self.model.imported_of(self.app.imported, sample_token)
 
     def jump_to_run(self, run: Run) -> None:
         """Show a stored run at its keyframe (no model runs)."""
-        rec = run.record
-        self._pending_run = run
-        self.timeline.set_position(rec.scene_name, self.app.dataset.sample_tokens(rec.scene_name).index(rec.sample_token))
+        self.timeline.set_position(*self.model.jump_to(run))
 
     # --- drawing -----------------------------------------------------------------------------------------
     def redraw(self) -> None:
-        """Draw the shown keyframe, its runs and the panels that depend on them.
+        """Draw the model's state: the shown keyframe, its runs and the panels that depend on them.
 
-        The drawing, run and detection threads all call this; the lock makes each call read the
-        state and draw it whole, so the last call always leaves the latest state on screen.
+        The drawing, run and detection threads all call this (the model calls it after each change); the
+        lock makes each call read the state once and draw it whole, so the last call always leaves the
+        latest state on screen.
         """
+        if self.closed:
+            return
         with self._redraw_lock:
-            self._redraw()
+            self._redraw(self.model.state)
+
+    def wait_for_redraw(self) -> None:
+        """Return once the redraw in progress, if any, has drawn every panel."""
+        with self._redraw_lock:
+            pass
 
     def show_strip(self) -> None:
         """The keyframe strip of the scene on screen, from its runs with the current inputs."""
@@ -551,57 +518,52 @@ class Session:
             scene = view.frame.scene_name
             self.strip.show(scene, self.scene_run.cells(scene), view.frame.index_in_scene)
 
-    def _redraw(self) -> None:
-        view = self.view
+    def _redraw(self, state: TabState) -> None:
+        self._show_busy(state)
+        view, layers = state.view, state.layers
         if view is None:
             return
-        rec = self.shown.record if self.shown else None
-        compared = self._compared_shown()
+        rec = state.shown.record if state.shown else None
+        compared = self._compared_shown(state)
         pred_xy = np.asarray(rec.trajectory_xy, float).reshape(-1, 2) if rec else None
         cmp_xy = [np.asarray(c.record.trajectory_xy, float).reshape(-1, 2) if c.record else None for c in compared]
-        job = self.job
-        running = job.label if job is not None and job.sample_token == view.frame.sample_token else None
-        det = self.detected
-        boxes = det.boxes if det is not None and self.settings.detections else []
+        running = state.busy_label if state.busy == "run" and state.busy_token == view.frame.sample_token else None
+        det = state.detected
+        boxes = det.boxes if det is not None and layers.detections else []
         samples = [np.asarray(xy, float) for xy in rec.samples_xy] if rec else []
         xyxy = np.array([lb.box_xyxy for lb in det.lifted]) * view.K_image[0, 0] / view.frame.K[0, 0] \
             if det is not None and det.lifted else None
         hit = view.collision_box(rec.collision) if rec else None  # what the shown run first collides with
+        changes = list(zip(compared, self.model.scene_changes(state)))
         with self.client.atomic():
-            self.layers.show_frame(view, self.settings, boxes)
-            self.layers.show_runs(pred_xy, cmp_xy, self.settings, samples)
-            self.layers.show_collision(hit if self.settings.prediction else None)
+            self.layers.show_frame(view, layers, boxes)
+            self.layers.show_runs(pred_xy, cmp_xy, layers, samples)
+            self.layers.show_collision(hit if layers.prediction else None)
             self.layers_panel.show_map_available(view.map is not None)
             self.image_panel.render(view, pred_xy, [(xy, c.rgb, c.letter, c.name) for xy, c in zip(cmp_xy, compared)],
                                     samples, boxes, xyxy if boxes else None,
                                     [lb.box.category.split(".")[-1] for lb in det.lifted] if boxes else None,
-                                    self.settings.box_min_visibility_pct, self.settings.box_range_m, hit)
+                                    layers.box_min_visibility_pct, layers.box_range_m, hit)
             self.results.show(view, rec, compared, running, det.quality if det is not None else None,
-                              self.app.detector.is_demo, self._scene_changes(view, compared))
-            self.runs_panel.set_history(self.history(view.frame.sample_token), self.shown,
+                              self.app.detector.is_demo, changes)
+            self.runs_panel.set_history(self.history(view.frame.sample_token), state.shown,
                                         [(c.rgb, c.letter, c.name) for c in compared])
             self.stage1_editor.fill(rec)
             self.show_strip()
 
-    # --- runs (the controllers report here) ------------------------------------------------------------
-    @property
-    def job(self) -> RunJob | None:
-        return self.planning.job
-
-    def set_running(self, running: bool) -> None:
-        """Buttons and progress bar while a run is (or is no longer) in progress."""
+    def _show_busy(self, state: TabState) -> None:
+        """Run, Run scene, the recordings, Cancel and the progress bar follow the one `busy` of the tab."""
+        drawn = (state.busy, state.inputs.prompt_problem)
+        if drawn == self._busy_drawn:
+            return
+        self._busy_drawn = drawn
+        running = state.busy in ("run", "scene run")
         self.cancel_button.disabled = not running
         self.progress.visible = running
-        if running:
-            self.progress.value = 0.0
-        self.update_run_buttons(running)
-
-    def update_run_buttons(self, running: bool | None = None) -> None:
-        """Run is off while a run is in progress, or while a prompt on screen is invalid (with the reason)."""
-        running = bool(running) or self.job is not None or self.scene_run.busy
-        problem = self.prompt_panel.problem
-        off = running or problem is not None
-        self.run_button.disabled = self.stage2_button.disabled = self.scene_run_button.disabled = off
+        self.record_panel.set_busy(state.busy == "recording", any_busy=state.busy != "none")
+        problem = state.inputs.prompt_problem
+        self.run_button.disabled = self.stage2_button.disabled = self.scene_run_button.disabled = \
+            state.busy != "none" or problem is not None
         self.run_blocked.content = "" if problem is None else (
             f"<div style='font-size:0.8em;color:#c62828'>Run is off until the prompt is fixed: {as_html(problem)}"
             "</div>")
@@ -620,7 +582,7 @@ class Session:
             self.client.add_notification(title, toast_text(body), color="red" if error else "blue",
                                          with_close_button=True, auto_close_seconds=None if error else 6.0)
         except Exception:  # noqa: BLE001 - the client may have disconnected
-            pass
+            log.debug("toast %r not sent: the page is gone", title, exc_info=True)
 
     def close(self) -> None:
         self.closed = True

@@ -119,7 +119,7 @@ class Variant:
         try:
             prompts = PromptSet({k: data["prompts"][k] for k in PROMPT_KEYS}, name=clean_name(data["name"]))
             settings = dict(data.get("settings") or {})
-            RunSettings(**settings)  # unknown switches or values fail here
+            RunSettings.from_identity(settings)  # unknown switches or values fail here
             method, backbone = data["method"], data["backbone"]
             options = data.get("backbone_options") or {}
             if method not in METHODS or not isinstance(backbone, str) or not isinstance(options, dict) \

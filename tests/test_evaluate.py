@@ -225,7 +225,7 @@ def test_carried_intent_reaches_the_next_keyframes_prompt_and_resumes(root, tmp_
 
 def test_one_summary_row_per_setting_and_compare_pairs_them(root, tmp_path):
     out = tmp_path / "settings"
-    for kw in ({}, {"detections": "gt"}, {"n_samples": 3, "temperature": 0.5}, {"n_images": 3}):
+    for kw in ({}, {"detections": "gt"}, {"n_samples": 3, "sample_temperature": 0.5}, {"n_images": 3}):
         assert run(EvalArgs(out=out, dataroot=root, progress=False, **kw)) == 0
     rows = [r for r in json.loads((out / "summary.json").read_text()) if r["convention"] == "stp3"]
     assert sorted(json.dumps(r["settings"], sort_keys=True) for r in rows) == sorted(

@@ -13,10 +13,11 @@ import pytest
 import viser
 
 from inspector.guarded_inputs import guard_inputs
-from inspector.layouts import Layout, LayoutExists, LayoutFolder
+from inspector.saved_layouts import Layout, LayoutExists, LayoutFolder
 from inspector.notes import NoteConflict, NoteStore
 from inspector.panels.record_panel import RecordPanel
 from inspector.variants import Variant, VariantBook, VariantError
+from openemma.evaluation.records import Experiment
 from openemma.paths import plain_file_name, write_text_new
 from openemma.planner.settings import RunSettings
 from openemma.prompts import PromptSet
@@ -25,8 +26,8 @@ from openemma.prompts import PromptSet
 # --- 9. every number of a run is checked on the server ---------------------------------------------
 @pytest.mark.parametrize("field, value", [
     ("n_samples", 3000), ("n_samples", 0), ("n_samples", 2.5), ("n_samples", True), ("n_samples", "3"),
-    ("n_images", 11), ("n_images", -1), ("temperature", math.nan), ("temperature", math.inf),
-    ("temperature", -0.1), ("temperature", 2.5), ("temperature", "0.7"), ("decoding_temperature", math.nan),
+    ("n_images", 11), ("n_images", -1), ("sample_temperature", math.nan), ("sample_temperature", math.inf),
+    ("sample_temperature", -0.1), ("sample_temperature", 2.5), ("sample_temperature", "0.7"), ("decoding_temperature", math.nan),
     ("sample_stage1", "yes"), ("carry_intent", 1), ("detections", "forged")])
 def test_run_settings_refuse_what_no_widget_offers(field, value):
     with pytest.raises(ValueError, match=field):
@@ -34,9 +35,22 @@ def test_run_settings_refuse_what_no_widget_offers(field, value):
 
 
 def test_run_settings_take_their_bounds():
-    assert RunSettings(n_images=10, n_samples=16, temperature=2.0, decoding_temperature=0.0).identity() == {
+    assert RunSettings(n_images=10, n_samples=16, sample_temperature=2.0, decoding_temperature=0.0).identity() == {
         "n_images": 10, "n_samples": 16, "temperature": 2.0}
     assert RunSettings().identity() == {}
+
+
+def test_results_written_before_the_sample_temperature_rename_name_the_same_settings():
+    """Lines stored `temperature` for self-consistency before the field became `sample_temperature`: read
+    back, they name the same settings and the same experiment as a run made today."""
+    old_line = {"settings": {"n_samples": 3, "temperature": 0.5}}
+    today = RunSettings(n_samples=3, sample_temperature=0.5)
+    assert RunSettings.from_identity(old_line["settings"]) == today
+    assert today.identity() == old_line["settings"]
+    assert Experiment.of("kinematic", "openemma", "abc", old_line["settings"]) == \
+        Experiment.of("kinematic", "openemma", "abc", today.identity())
+    with pytest.raises(ValueError, match="unknown run setting"):
+        RunSettings.from_identity({"warp_speed": 9})
 
 
 def variant_text(**changes) -> str:

@@ -182,7 +182,7 @@ def test_play_with_planning_carries_the_intent_from_keyframe_to_keyframe(page, a
     page.get_by_role("button", name="Play").click()
     wait_until(lambda: s.view.frame.index_in_scene >= start + 3, timeout_s=90, what="three keyframes played")
     page.get_by_role("button", name="Pause").click()
-    wait_until(lambda: not s.timeline._playing.is_set() and s.job is None, what="the pause")
+    wait_until(lambda: not s.timeline.playing and s.job is None, what="the pause")
     tokens = app.dataset.sample_tokens(s.view.frame.scene_name)
     chain = [max(app.runs.history(t), key=lambda r: r.run_id).record for t in tokens[start:start + 3]]
     assert chain[0].previous_intent is None
@@ -222,9 +222,9 @@ def test_open_a_results_file_and_jump_to_the_worst_sample(page, app, demo_root, 
     wait_until(lambda: s.results_file.file.value == label, what="the pick")
     page.get_by_role("button", name="Open results").click()
     page.get_by_text("20 samples").first.wait_for(timeout=30_000)
-    labels = list(s.results_file._runs)
-    worst = s.results_file._runs[labels[0]]
-    averages = [r.record.l2["avg"] for r in s.results_file._runs.values()]
+    labels = list(s.results_file.listed)
+    worst = s.results_file.listed[labels[0]]
+    averages = [r.record.l2["avg"] for r in s.results_file.listed.values()]
     assert averages == sorted(averages, reverse=True)  # worst first (kinematic: all parsed, none failed)
     page.get_by_label("Samples, worst first").click()
     page.get_by_role("option", name=labels[0]).click()

@@ -27,13 +27,13 @@ def test_a_failed_load_sets_the_picker_back_to_the_backbone_in_use_with_its_opti
     panel = BackbonePanel(gui, manager, offers, client_id=1, notify=lambda *note: notes.append(note))
     panel.choice.value, panel.served_model.value = OPENAI, "served-m"
     panel.fields["max_new_tokens"].value = 64
-    panel._load("openai-compatible", panel.options())
+    panel.load_now("openai-compatible", panel.options())
     assert manager.current.key == "openai-compatible" and not notes[-1][2]
 
     panel.choice.value = QWEN  # a named model whose weights this machine lacks
     panel.fields["max_new_tokens"].value = 512
     panel.served_model.value = "something else"
-    panel._load("qwen2-vl-7b", {"cache_dir": str(tmp_path)})
+    panel.load_now("qwen2-vl-7b", {"cache_dir": str(tmp_path)})
     title, body, error = notes[-1]
     assert error and title == f"Could not load {QWEN}"
     assert panel.choice.value == OPENAI and panel.served_model.value == "served-m"

@@ -114,8 +114,7 @@ def test_four_runs_compared_with_the_shown_one_follow_from_keyframe_to_keyframe(
             assert layer.rgb == rgb
         wait_until(lambda: all(layer.line.visible for layer in s.layers.comparisons[:4])
                    and not s.layers.comparisons[4].line.visible, what="four compared trajectories in 3D")
-        with s._redraw_lock:  # the redraw that drew them has drawn every panel
-            pass
+        s.wait_for_redraw()  # the redraw that drew them has drawn every panel
         caption = s.image_panel.caption.content
         for letter, run in zip("BCDE", s.compared):
             assert f"{letter} {s.runs_panel.label_of(run)[:20]}" in caption  # its name, cut to fit
@@ -158,8 +157,7 @@ def test_four_runs_compared_with_the_shown_one_follow_from_keyframe_to_keyframe(
         assert [c.record.backbone if c else None for c in s.compared] == \
             ["model-slow", "model-cautious", "model-eager", None]
         wait_until(lambda: not s.layers.comparisons[3].line.visible, what="no trajectory for the missing run")
-        with s._redraw_lock:
-            pass
+        s.wait_for_redraw()
         assert "no run on this keyframe" in s.results.differences.content
         assert "(no run here)" in s.image_panel.caption.content
 

@@ -75,11 +75,11 @@ def test_the_worst_frame_shows_every_model_with_prompts_answers_pairs_and_plots(
     assert len(app.imported.runs()) > 0 and not app.runs.history(app.imported.runs()[0].record.sample_token)
     page.get_by_role("tab", name="Imported runs").click()
     page.get_by_text("runs of 2 models").first.wait_for(timeout=30_000)
-    listed = list(s.imported._listed.values())
+    listed = list(s.imported.listed.values())
     assert [badness(r) for r in listed] == sorted((badness(r) for r in listed), reverse=True)
     worst = listed[0]
     page.get_by_label("Frames, worst first").click()
-    page.get_by_role("option", name=next(iter(s.imported._listed))).click()
+    page.get_by_role("option", name=next(iter(s.imported.listed))).click()
     wait_until(lambda: s.imported.token == worst.record.sample_token, what="the worst frame")
     runs = s.imported_of(worst.record.sample_token)
     assert sorted(r.record.backbone for r in runs) == sorted(MODELS.values())

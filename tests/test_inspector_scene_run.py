@@ -153,7 +153,7 @@ def test_the_keyframes_of_an_opened_results_file(page, app, demo_root, results_r
     wait_until(lambda: s.results_file.file.value == label, what="the pick")
     page.get_by_role("button", name="Open results").click()
     wait_until(lambda: RESULTS_FILE in s.scene_panel.scope.options, what="the results file's keyframes offered")
-    n = len(s.scene_panel._results.runs)
+    n = len(s.scene_panel.results.runs)
     page.get_by_role("tab", name="Scene").click()
     page.get_by_label("Keyframes", exact=True).click()
     page.get_by_role("option", name=RESULTS_FILE).click()

@@ -353,19 +353,19 @@ def test_a_layout_asks_before_replacing_and_a_rename_moves_only_this_tabs_file(p
         their_text = theirs.read_text()
         lab = s.prompt_lab
         lab.name.value = "my variant"
-        lab._save()
+        lab.save_variant()
         mine = cache / "variants" / "my variant.json"
         wait_until(mine.is_file, what="A's variant")
         notes = recorded_notifications(s)
         lab.name.value = "their variant"
-        lab._rename()
+        lab.rename_variant()
         wait_until(lambda: any(t == "The saved variant did not move" for t, _, _ in notes), what="the refusal")
         assert theirs.read_text() == their_text and mine.is_file()
         lab.name.value = "my variant"  # named back: B's file is not A's to move
-        lab._rename()
+        lab.rename_variant()
         assert theirs.read_text() == their_text
         lab.name.value = "my variant renamed"
-        lab._rename()
+        lab.rename_variant()
         wait_until(lambda: (cache / "variants" / "my variant renamed.json").is_file() and not mine.exists(),
                    what="A's own file to move")
         assert theirs.read_text() == their_text

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from inspector.app import InspectorArgs, serve
-from inspector.layouts import LayoutError, layout_file_name
+from inspector.saved_layouts import LayoutError, layout_file_name
 from inspector.notes import NoteStore
 from inspector.panels.box_info import box_text, matched_gt
 from openemma.detection.quality import gt_in_camera

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from inspector.layout import CAMERA_PANEL_MAX_PX, camera_panel_px
+from inspector.camera_column import CAMERA_PANEL_MAX_PX, camera_panel_px
 from inspector.messages import TOAST_CHARS, as_sentence, describe_failure, toast_text
 
 from .browser import open_page, serve_inspector, text_input, wait_until
@@ -81,12 +81,12 @@ def test_a_keyframe_typed_while_a_scene_loads_is_applied(app, browser):
     page, s = open_page(app, browser, 1700, 1000)
     try:
         timeline = s.timeline
-        configure = timeline._configure_slider
+        configure = timeline.configure_slider
 
         def slow_configure(scene):
             configure(scene)
             time.sleep(2.0)  # a scene switch on a loaded machine
-        timeline._configure_slider = slow_configure
+        timeline.configure_slider = slow_configure
         target = app.scenes[1]
         page.get_by_label("Scene").click()
         page.get_by_role("option", name=target.name).click()
@@ -98,7 +98,7 @@ def test_a_keyframe_typed_while_a_scene_loads_is_applied(app, browser):
                    timeout_s=45, what="keyframe 25 of the new scene")
         time.sleep(3.0)
         assert (s.view.frame.scene_name, s.view.frame.index_in_scene, timeline.index) == (target.name, 25, 25)
-        timeline._configure_slider = configure
+        timeline.configure_slider = configure
         # a plain switch still starts the new scene at keyframe 0
         page.get_by_label("Scene").click()
         page.get_by_role("option", name=app.scenes[2].name).click()
@@ -149,7 +149,7 @@ def test_keyboard_shortcuts_step_play_run_and_compare(app, browser):
         page.keyboard.press("Space")
         wait_until(lambda: s.view.frame.index_in_scene > start, timeout_s=30, what="play to move on")
         page.keyboard.press("Space")
-        wait_until(lambda: not s.timeline._playing.is_set(), what="play to stop")
+        wait_until(lambda: not s.timeline.playing, what="play to stop")
         # keys typed into a text field are text, not shortcuts
         page.get_by_role("tab", name="Prompts").click()
         page.get_by_text("Prompt-set file").first.click()  # the folder holding the field

@@ -13,6 +13,7 @@ REPO = Path(__file__).resolve().parents[1]
 ALLOWED = {
     "paths": set(), "categories": set(), "geometry": set(), "kinematics": set(), "metrics": {"kinematics"},
     "parsing": set(), "prompts": {"paths"}, "backbones": set(), "safety": set(), "pdm": {"kinematics", "safety"},
+    "logs": {"evaluation"},
     "data": {"geometry", "paths", "pdm", "safety"},
     "demo": {"categories", "data", "geometry", "paths"},
     "detection": {"categories", "data", "geometry", "paths"},
@@ -20,7 +21,8 @@ ALLOWED = {
     "evaluation": {"backbones", "data", "kinematics", "metrics", "parsing", "planner", "detection", "paths",
                    "safety"},
     "render": {"data", "geometry", "metrics", "evaluation"},
-    "cli": {"backbones", "data", "detection", "evaluation", "metrics", "paths", "planner", "prompts", "render"},
+    "cli": {"backbones", "data", "detection", "evaluation", "logs", "metrics", "paths", "planner", "prompts",
+            "render"},
 }
 LAZY_ONLY = {("data", "demo")}  # allowed inside a function only: `import openemma.data` never loads the generator
 UI = ("viser", "inspector")  # openemma is a library: no UI code
@@ -76,5 +78,42 @@ def test_importing_the_data_api_loads_no_ui_library_and_no_generator():
     code = ("import sys, openemma.data; "
             "print(sorted({m.split('.')[0] if m.startswith('viser') else m for m in sys.modules "
             "if m.startswith(('viser', 'openemma.demo', 'torch', 'transformers'))}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
+    assert out.stdout.strip() == "[]"
+
+
+def _inspector_imports(path: Path) -> set[str]:
+    """The inspector modules a file of the inspector imports, as absolute names (relative imports resolved)."""
+    package = ".".join(path.relative_to(REPO).with_suffix("").parts[:-1])
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            base = package.rsplit(".", node.level - 1)[0] if node.level else ""
+            module = ".".join(p for p in (base, node.module or "") if p) if node.level else node.module or ""
+            out.update(f"{module}.{a.name}" for a in node.names)  # `from . import x` names a module too
+            out.add(module)
+        elif isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+    return {m for m in out if m.startswith("inspector")}
+
+
+def test_panels_import_no_controller_or_session_and_controllers_no_panel():
+    problems = []
+    for path in sorted((REPO / "inspector").rglob("*.py")):
+        rel = path.relative_to(REPO / "inspector").parts
+        names = _inspector_imports(path)
+        if rel[0] == "panels":
+            problems += [f"{path.relative_to(REPO)} imports {n}" for n in names
+                         if n.startswith(("inspector.controllers", "inspector.session"))]
+        if rel[0] == "controllers":
+            problems += [f"{path.relative_to(REPO)} imports {n}" for n in names
+                         if n.startswith(("inspector.panels", "inspector.session"))]
+    assert not problems, "\n".join(problems)
+
+
+def test_the_tab_model_and_the_controllers_load_no_viser():
+    code = ("import sys, inspector.tab_model, inspector.tab_types, inspector.controllers.planning, "
+            "inspector.controllers.scene_run, inspector.controllers.recording, inspector.controllers.play, "
+            "inspector.controllers.detection; print(sorted(m for m in sys.modules if m.split('.')[0] == 'viser'))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
     assert out.stdout.strip() == "[]"

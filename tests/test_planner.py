@@ -331,7 +331,7 @@ def test_a_tiny_qwen2_vl_takes_several_images(ds, tiny_vlm_root):
 
 def test_decoding_temperature_reaches_every_ordinary_request(ds, chat_server, monkeypatch):
     frame, motion = _at(ds, 12)
-    Planner(_api(chat_server, monkeypatch), temperature=0.3).plan(frame, motion)
+    Planner(_api(chat_server, monkeypatch), decoding_temperature=0.3).plan(frame, motion)
     assert [q["body"]["temperature"] for q in chat_server.requests] == [0.3] * 4
 
 

@@ -66,7 +66,7 @@ def test_viser_recording_plays_in_the_viser_client(demo_root, tmp_path):
 
     from playwright.sync_api import sync_playwright
 
-    from inspector.recording import _CLIENT_HTML, export_html, record_viser
+    from inspector.scene_recorder import _CLIENT_HTML, export_html, record_viser
     from openemma.data import open_dataset
 
     from .browser import launch_chromium, wait_until

@@ -7,35 +7,39 @@ a job starts only once the keyframe has stayed on screen SETTLE_S, so that a use
 """
 from __future__ import annotations
 
+import logging
 import threading
 import time
 
 from ..messages import describe_failure
+from ..tab_model import TabModel
+from .services import TabServices
+
+log = logging.getLogger(__name__)
 
 SETTLE_S = 0.15
 
 
 class LatestDetection:
-    def __init__(self, session):
-        self.s = session
+    def __init__(self, model: TabModel, services: TabServices):
+        self.model, self.services = model, services
         self._lock = threading.Lock()
         self.wanted = None  # the FrameView whose boxes are wanted next
         self.wanted_at = 0.0  # when it was asked for (time.monotonic)
         self.busy = False  # this tab has a job in the pool
 
     def request(self, view) -> None:
-        s = self.s
-        if not (s.settings.detections and s.app.detector.available):
+        if not (self.model.state.layers.detections and self.services.app.detector.available):
             return
         with self._lock:
             self.wanted, self.wanted_at = view, time.monotonic()
             if self.busy:
                 return
             self.busy = True
-        s.app.detection_pool.submit(self._work)
+        self.services.app.detection_pool.submit(self._work)
 
     def _work(self) -> None:
-        s = self.s
+        services = self.services
         while True:
             while (wait := self.wanted_at + SETTLE_S - time.monotonic()) > 0:
                 time.sleep(wait)
@@ -43,14 +47,14 @@ class LatestDetection:
                 if time.monotonic() < self.wanted_at + SETTLE_S:  # asked again meanwhile: settle again
                     continue
                 view, self.wanted = self.wanted, None
-                if view is None or s.closed:
+                if view is None or services.is_closed():
                     self.busy = False
                     return
             try:
-                found = s.app.detector.get(view.frame)
+                found = services.app.detector.get(view.frame)
             except Exception as exc:  # noqa: BLE001 - no boxes for this frame; the rest stays
-                s.notify("Detector failed", describe_failure(exc), True)
+                log.exception("detection failed")
+                services.notify("Detector failed", describe_failure(exc), True)
                 continue
-            if s.view is view and not s.closed:
-                s.detected = found
-                s.redraw()
+            if not services.is_closed():
+                self.model.set_detected(view, found)  # kept only if the keyframe is still on screen

@@ -5,20 +5,23 @@ cancelled or failed), so that the play chain waits on it instead of polling.
 """
 from __future__ import annotations
 
+import logging
 import threading
-import traceback
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 from openemma.backbones import Cancelled
-from openemma.evaluation.records import plan_record
-from openemma.evaluation.safety_scores import sample_safety
+from openemma.evaluation.plan_records import plan_records
 from openemma.planner import METHOD_SPECS, Planner
 from openemma.planner.settings import RunSettings
 
 from ..backbone_manager import BackboneChanged, LoadedBackbone
 from ..messages import describe_failure
 from ..run_store import Run
+from ..tab_model import BUSY_MESSAGE, TabModel
+from .services import TabServices
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -31,49 +34,49 @@ class RunJob:
 
 
 class Planning:
-    def __init__(self, session):
-        self.s = session
+    """Run and "Run stage 2 only": one job at a time per tab, the tab's `busy` is "run" meanwhile."""
+
+    def __init__(self, model: TabModel, services: TabServices):
+        self.model, self.services = model, services
         self.job: RunJob | None = None
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"run-{session.client.client_id}")
-        self._starting = threading.Lock()
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"run-{services.client_id}")
 
-    def start(self, *, stage2_only: bool, prev_intent: str | None = None) -> RunJob | None:
-        """Start planning the shown keyframe; None (with a message) when it cannot start."""
-        s = self.s
-        with self._starting:  # two presses of Run (or R) at once start one job
-            if self.job is not None or s.scene_run.busy:
-                s.notify("A run is in progress", "Wait for it or press Cancel.", True)
-                return None
-            return self._start(stage2_only, prev_intent)
-
-    def _start(self, stage2_only: bool, prev_intent: str | None) -> RunJob | None:
-        s = self.s
-        view = s.view
+    def start(self, *, stage2_only: bool, prev_intent: str | None = None,
+              stage1_texts: dict[str, str] | None = None) -> RunJob | None:
+        """Start planning the shown keyframe; None (with a message) when it cannot start: the tab is busy
+        (a run, a scene run or a recording), the prompt is invalid, or stage 2 has nothing to reuse.
+        `stage1_texts`: the texts "Run stage 2 only" reuses."""
+        state, notify = self.model.state, self.services.notify
+        view, inputs = state.view, state.inputs
         if view is None:
             return None
-        if s.prompt_panel.problem is not None:  # the button is off then; a hand-made message gets the reason
-            s.notify("Fix the prompt first", s.prompt_panel.problem, True)
+        if state.busy != "none":
+            notify(*BUSY_MESSAGE, True)
             return None
-        method = s.prompt_panel.method_name
+        if inputs.prompt_problem is not None:  # the button is off then; a hand-made message gets the reason
+            notify("Fix the prompt first", inputs.prompt_problem, True)
+            return None
+        method = inputs.method
         reasoning = {st.name for st in METHOD_SPECS[method].reasoning}
         if stage2_only and not reasoning:
-            s.notify("Nothing to reuse", f"The {method} method has no stage 1 to reuse. Pick openemma or lightemma as "
-                     "Method in the Prompts tab, or press Run.", True)
+            notify("Nothing to reuse", f"The {method} method has no stage 1 to reuse. Pick openemma or lightemma as "
+                   "Method in the Prompts tab, or press Run.", True)
             return None
-        stage1 = {k: v for k, v in s.stage1_editor.values().items() if k in reasoning} if stage2_only else None
+        stage1 = {k: v for k, v in (stage1_texts or {}).items() if k in reasoning} if stage2_only else None
         if stage2_only and not any(t.strip() for t in stage1.values()):
-            s.notify("No stage-1 text", "Press Run once for this keyframe, or type the stage-1 texts under "
-                     "Prompts › Stage-1 text for 'Run stage 2 only'.", True)
+            notify("No stage-1 text", "Press Run once for this keyframe, or type the stage-1 texts under "
+                   "Prompts › Stage-1 text for 'Run stage 2 only'.", True)
             return None
-        settings = s.run_settings(carried=prev_intent is not None)
-        seen = s.app.backbones.current
+        seen = self.services.app.backbones.current
         job = RunJob(view.frame.sample_token, threading.Event(),
                      f"running {seen.label} on keyframe {view.frame.index_in_scene}", seen)
+        if not self.model.begin("run", job.label, job.sample_token):  # another start won the race
+            notify(*BUSY_MESSAGE, True)
+            return None
         self.job = job
-        s.set_running(True)
-        prompts = s.prompt_panel.prompts
-        self._pool.submit(self._run, job, view, prompts, method, stage1, settings, prev_intent)
-        s.redraw()
+        self.services.report_run("starting…", 0.0)
+        self._pool.submit(self._run, job, view, inputs.prompts, method, stage1,
+                          inputs.run_settings(carried=prev_intent is not None), prev_intent)
         return job
 
     def cancel(self) -> None:
@@ -82,42 +85,39 @@ class Planning:
 
     def _run(self, job: RunJob, view, prompts, method: str, stage1, settings: RunSettings,
              prev_intent: str | None) -> None:
-        s = self.s
+        services = self.services
+        report, notify = services.report_run, services.notify
         total = len(METHOD_SPECS[method].stages) if stage1 is None else 1
         done = []
 
         def on_stage(name, out) -> None:
             done.append(name)
-            s.report_run(f"{name}: {out.seconds:.2f} s", 100.0 * min(len(done), total) / total)
+            report(f"{name}: {out.seconds:.2f} s", 100.0 * min(len(done), total) / total)
 
         intent = None
         try:
-            s.report_run("waiting for the backbone…")
+            report("waiting for the backbone…")
             run, result = self.plan(view, prompts, method, settings, prev_intent=prev_intent, cancel=job.cancel,
                                     stage1=stage1, on_stage=on_stage, expected=job.backbone)
             intent = result.intent
-            s.report_run(f"done: {result.status} in {result.seconds:.1f} s")
-            if s.view is not None and s.view.frame.sample_token == job.sample_token:
-                s.shown = run
-            else:
-                s.notify("Run finished", f"Keyframe {view.frame.index_in_scene} of {view.frame.scene_name}: "
-                         f"{result.status}. It shows when you go back there.", False)
+            report(f"done: {result.status} in {result.seconds:.1f} s")
+            if not self.model.run_stored(run):
+                notify("Run finished", f"Keyframe {view.frame.index_in_scene} of {view.frame.scene_name}: "
+                       f"{result.status}. It shows when you go back there.", False)
         except Cancelled:
-            s.report_run("cancelled")
-            s.notify("Run cancelled", "Nothing was stored.", False)
+            report("cancelled")
+            notify("Run cancelled", "Nothing was stored.", False)
         except BackboneChanged as exc:
-            s.report_run("not run: the backbone changed")
-            s.notify("Run not started", str(exc), True)
+            report("not run: the backbone changed")
+            notify("Run not started", str(exc), True)
         except Exception as exc:  # noqa: BLE001 - a failed run is reported, the session goes on
-            traceback.print_exc()
-            s.report_run(f"failed: {describe_failure(exc)}", error=True)
-            s.notify("Run failed", describe_failure(exc), True)
+            log.exception("a run failed")
+            report(f"failed: {describe_failure(exc)}", error=True)
+            notify("Run failed", describe_failure(exc), True)
         finally:
             self.job = None
+            self.model.end("run")
             job.future.set_result(intent)
-            if not s.closed:
-                s.set_running(False)
-                s.redraw()
 
     def plan(self, view, prompts, method: str, settings: RunSettings, *, prev_intent: str | None = None,
              cancel: threading.Event | None = None, stage1=None, on_stage=None,
@@ -125,8 +125,8 @@ class Planning:
         """Plan one keyframe with the loaded backbone; store and return the run and the PlanResult.
 
         With `expected`, raise BackboneChanged instead of running on any other backbone."""
-        s, cancel = self.s, cancel or threading.Event()
-        manager = s.app.backbones
+        app, cancel = self.services.app, cancel or threading.Event()
+        manager = app.backbones
         while not manager.lock.acquire(timeout=0.2):
             if cancel.is_set():
                 raise Cancelled("cancelled before the backbone was free")
@@ -136,21 +136,17 @@ class Planning:
                 raise BackboneChanged(f"While this run waited, another browser tab loaded {current.label} in place "
                                       f"of {expected.label}. Press Run again to plan with {current.label}.")
             backbone = current.backbone
-            s.report_run(f"running {backbone.name}…")
+            self.services.report_run(f"running {backbone.name}…")
             planner = Planner(backbone, prompts, method, **settings.planner_options())
-            item, extra = settings.plan_item(s.app.dataset, view.frame.sample_token, backbone.uses_images,
-                                             s.app.detect, view.frame, view.motion)
-            item.prev_intent, item.stage1 = prev_intent, stage1
-            (result,) = planner.plan_batch([item], cancel, on_stage)
+            # scored as openemma-eval scores (collision, and off-road where the keyframe has a map)
+            (planned,) = plan_records(app.dataset, planner, [view.frame.sample_token], settings, maps=app.maps,
+                                      detect=app.detect, views=[(view.frame, view.motion)], stage1=stage1,
+                                      previous_intent=prev_intent, cancel=cancel, on_stage=on_stage)
         finally:
             manager.lock.release()
-        for note in result.notes:
-            s.notify("Note", note, False)
-        # collision and off-road as openemma-eval computes them (off-road where the keyframe has a map)
-        safety = sample_safety(s.app.dataset, view.frame, result.trajectory_xy, view.motion.future_xy, s.app.maps)
-        record = plan_record(view.frame.sample_token, view.frame.scene_name, view.motion, result,
-                             settings.identity(), previous_intent=prev_intent, safety=safety, **extra)
-        return s.app.runs.add(record), result
+        for note in planned.result.notes:
+            self.services.notify("Note", note, False)
+        return app.runs.add(planned.record), planned.result
 
     def close(self) -> None:
         self.cancel()

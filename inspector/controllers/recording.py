@@ -1,128 +1,142 @@
 """The Record tab's four outputs for the scene on screen, one method each, in a worker thread.
-
 Files go to the recordings folder and download to the browser. Keyframes without a run with the
-current backbone, prompts and inputs are planned first when the panel asks for it.
+current backbone, prompts and inputs are planned first when the request asks for it. The tab's `busy`
+is "recording" meanwhile, so Run and Run scene wait for it.
 """
 from __future__ import annotations
 
+import logging
 import threading
-import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+
+import numpy as np
 
 from openemma.backbones import Cancelled
 from openemma.evaluation.records import RunRecord
 
 from ..messages import counted, describe_failure
+from ..tab_model import BUSY_MESSAGE, TabModel
+from ..tab_types import RecordRequest
+from .planning import Planning
 from .scene_run import plan_keyframes
+from .services import TabServices
 
-RecordingKind = Literal["video", "screenshot", "camera_path", "viser"]
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RecordingOutlets:
+    """What a recording needs of the browser tab (the view provides them)."""
+    send_file: Callable[[str, bytes], None]  # (name, content): a download in the browser
+    render_3d: Callable[[int, int], np.ndarray]  # (height, width) -> the 3D view as an RGB(A) image
+    # (scene, out, size_wh, fps, report(done, total), stop()) -> films the 3D view along the scene's keyframes
+    camera_path: Callable[[str, Path, tuple[int, int], float, Callable[[int, int], None], Callable[[], bool]], None]
 
 
 class Recording:
-    def __init__(self, session):
-        self.s = session
+    def __init__(self, model: TabModel, services: TabServices, planning: Planning, outlets: RecordingOutlets):
+        self.model, self.services, self.planning, self.outlets = model, services, planning, outlets
         self._cancel = threading.Event()
 
     def cancel(self) -> None:
         self._cancel.set()
 
     def _check(self) -> None:
-        if self._cancel.is_set() or self.s.closed:
+        if self._cancel.is_set() or self.services.is_closed():
             raise Cancelled("recording cancelled")
 
-    def start(self, kind: RecordingKind) -> None:
-        s = self.s
-        if s.view is None:
-            return
+    def start(self, request: RecordRequest) -> bool:
+        """Record the scene on screen; False (with a message) when the tab is busy or shows nothing yet."""
+        view = self.model.state.view
+        if view is None:
+            return False
+        if not self.model.begin("recording", f"recording: {request.kind}"):
+            self.services.notify(*BUSY_MESSAGE, True)
+            return False
         make = {"video": self.scene_video, "screenshot": self.screenshot, "camera_path": self.camera_path_video,
-                "viser": self.viser_file}[kind]
+                "viser": self.viser_file}[request.kind]
         self._cancel.clear()
-        s.record_panel.set_busy(True)
-        threading.Thread(target=self._run, args=(make, s.view.frame.scene_name), daemon=True,
-                         name=f"record-{s.client.client_id}").start()
+        threading.Thread(target=self._run, args=(make, request, view.frame.scene_name), daemon=True,
+                         name=f"record-{self.services.client_id}").start()
+        return True
 
-    def _run(self, make, scene_name: str) -> None:
-        s, panel = self.s, self.s.record_panel
+    def _run(self, make, request: RecordRequest, scene_name: str) -> None:
+        notify = self.services.notify
         try:
-            files = make(scene_name)
+            files = make(request, scene_name)
             for f in files:
-                s.client.send_file_download(f.name, f.read_bytes())
-            s.notify("Recorded", "Downloaded and saved as " + " and ".join(str(f) for f in files) + ".", False)
-            panel.status.content = "<small>" + "<br>".join(f"<code>{f}</code>" for f in files) + "</small>"
+                self.outlets.send_file(f.name, f.read_bytes())
+            notify("Recorded", "Downloaded and saved as " + " and ".join(str(f) for f in files) + ".", False)
+            request.finished(files)
         except Cancelled:
-            panel.status.content = "<small>cancelled; nothing was written</small>"
-            s.notify("Recording cancelled", "No file was written; the runs planned so far are kept.", False)
+            request.finished([])
+            notify("Recording cancelled", "No file was written; the runs planned so far are kept.", False)
         except Exception as exc:  # noqa: BLE001 - a failed recording is reported, nothing else changes
-            traceback.print_exc()
-            s.notify("Recording failed", describe_failure(exc), True)
+            log.exception("a recording failed")
+            notify("Recording failed", describe_failure(exc), True)
         finally:
-            panel.set_busy(False)
-            s.report_run("")
-            s.settings_changed()  # the keyframe on screen shows the run the recording planned for it
+            self.services.report_run("")
+            self.model.end("recording")
+            self.model.show_run(None)  # the keyframe on screen shows the run the recording planned for it
 
-    def screenshot(self, scene_name: str) -> list[Path]:
+    def screenshot(self, request: RecordRequest, scene_name: str) -> list[Path]:
         from PIL import Image
-        w, h = self.s.record_panel.size_wh
-        out = self.s.record_panel.path(scene_name, ".png")
+        w, h = request.size_wh
+        out = request.path(scene_name, ".png")
         out.parent.mkdir(parents=True, exist_ok=True)
-        Image.fromarray(self.s.client.get_render(h, w)[..., :3]).save(out)
+        Image.fromarray(self.outlets.render_3d(h, w)[..., :3]).save(out)
         return [out]
 
-    def scene_video(self, scene_name: str) -> list[Path]:
+    def scene_video(self, request: RecordRequest, scene_name: str) -> list[Path]:
         from openemma.render.composition import Layout, compose
         from openemma.render.video import VideoWriter
-        s, panel = self.s, self.s.record_panel
-        w, h = panel.size_wh
-        records = self.scene_records(scene_name)
-        out = panel.path(scene_name, ".mp4")
-        tokens = s.app.dataset.sample_tokens(scene_name)
+        app = self.services.app
+        w, h = request.size_wh
+        records = self.scene_records(request, scene_name)
+        out = request.path(scene_name, ".mp4")
+        tokens = app.dataset.sample_tokens(scene_name)
         try:
-            with VideoWriter(out, panel.fps_value, (w, h)) as video:
+            with VideoWriter(out, request.fps, (w, h)) as video:
                 for i, token in enumerate(tokens):
                     self._check()
-                    view = s.app.frames.get(token)
+                    view = app.frames.get(token)
                     video.write(compose(view.frame, view.motion, records.get(token), layout=Layout(w, h),
                                         frame_map=view.map))
-                    panel.report(i + 1, len(tokens), "frames")
+                    request.report(i + 1, len(tokens), "frames")
         except Cancelled:
             out.unlink(missing_ok=True)
             raise
         return [out]
 
-    def camera_path_video(self, scene_name: str) -> list[Path]:
-        from ..recording import camera_path_video
-        s, panel = self.s, self.s.record_panel
-        out = panel.path(scene_name, "-3d.mp4")
-        n = len(s.app.dataset.sample_tokens(scene_name))
-        here = s.timeline.scene_name, s.timeline.index
-        try:
-            camera_path_video(s.client, lambda i: s.show_keyframe(scene_name, i), n, out, panel.size_wh,
-                              panel.fps_value, lambda d, t: panel.report(d, t, "frames"),
-                              lambda: s.closed or self._cancel.is_set())
-        finally:
-            s.request_keyframe(*here)  # back where the user was
+    def camera_path_video(self, request: RecordRequest, scene_name: str) -> list[Path]:
+        out = request.path(scene_name, "-3d.mp4")
+        self.outlets.camera_path(scene_name, out, request.size_wh, request.fps,
+                                 lambda d, t: request.report(d, t, "frames"),
+                                 lambda: self.services.is_closed() or self._cancel.is_set())
         if self._cancel.is_set():
             out.unlink(missing_ok=True)
         self._check()
         return [out]
 
-    def viser_file(self, scene_name: str) -> list[Path]:
-        from ..recording import export_html, record_viser
-        s, panel = self.s, self.s.record_panel
-        records = self.scene_records(scene_name)
-        out = record_viser(s.app.dataset, scene_name, records, panel.path(scene_name, ".viser"), panel.fps_value,
-                           on_progress=lambda d, t: panel.report(d, t, "keyframes"))
+    def viser_file(self, request: RecordRequest, scene_name: str) -> list[Path]:
+        from ..scene_recorder import export_html, record_viser
+        records = self.scene_records(request, scene_name)
+        out = record_viser(self.services.app.dataset, scene_name, records, request.path(scene_name, ".viser"),
+                           request.fps, on_progress=lambda d, t: request.report(d, t, "keyframes"))
         return [out, export_html(out, out.with_suffix(".html"))]
 
-    def scene_records(self, scene_name: str) -> dict[str, RunRecord]:
+    def scene_records(self, request: RecordRequest, scene_name: str) -> dict[str, RunRecord]:
         """The run of every keyframe of a scene with the current inputs, planning the missing ones if asked
         (a keyframe that fails to plan is drawn without a run, and said)."""
-        s = self.s
-        planned = plan_keyframes(s, s.app.dataset.sample_tokens(scene_name), self._cancel,
-                                 lambda done, total, _: s.record_panel.report(done, total, "runs"),
-                                 plan_missing=s.record_panel.plan_missing.value)
+        planned = plan_keyframes(self.model, self.services, self.planning,
+                                 self.services.app.dataset.sample_tokens(scene_name), self._cancel,
+                                 lambda done, total, _: request.report(done, total, "runs"),
+                                 plan_missing=request.plan_missing)
         if planned.errors:
-            s.notify("Some keyframes were not planned", f"{counted(len(planned.errors), 'keyframe')} {'is' if len(planned.errors) == 1 else 'are'} drawn without a run; "
-                     f"the first: {next(iter(planned.errors.values()))}", True)
+            n = len(planned.errors)
+            self.services.notify("Some keyframes were not planned", f"{counted(n, 'keyframe')} "
+                                 f"{'is' if n == 1 else 'are'} drawn without a run; the first: "
+                                 f"{next(iter(planned.errors.values()))}", True)
         return {token: run.record for token, run in planned.runs.items()}

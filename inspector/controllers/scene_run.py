@@ -7,9 +7,9 @@ inputs (`cells`); the table scores the runs with the project's Table 1 code (`su
 """
 from __future__ import annotations
 
+import logging
 import threading
 import time
-import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -23,8 +23,13 @@ from openemma.planner import METHOD_SPECS
 
 from ..backbone_manager import BackboneChanged
 from ..messages import counted, describe_failure
-from ..panels.scene_panel import Cell, SceneRow
 from ..run_store import Run
+from ..tab_model import BUSY_MESSAGE, TabModel
+from ..tab_types import Cell, SceneRow
+from .planning import Planning
+from .services import TabServices
+
+log = logging.getLogger(__name__)
 
 PREFETCH_KEYFRAMES = 2  # frames loaded ahead while one is planned
 
@@ -37,32 +42,33 @@ class PlannedKeyframes:
     n_planned: int = 0  # runs made now (the others came from the cache)
 
 
-def plan_keyframes(s, tokens: list[str], cancel: threading.Event,
-                   on_progress: Callable[[int, int, PlannedKeyframes], None], plan_missing: bool = True
-                   ) -> PlannedKeyframes:
-    """The run of each keyframe with the inputs on screen when called: the cached one or, with `plan_missing`,
+def plan_keyframes(model: TabModel, services: TabServices, planning: Planning, tokens: list[str],
+                   cancel: threading.Event, on_progress: Callable[[int, int, PlannedKeyframes], None],
+                   plan_missing: bool = True) -> PlannedKeyframes:
+    """The run of each keyframe with the tab's inputs when called: the cached one or, with `plan_missing`,
     one planned now (`Planning.plan`) on the backbone loaded when called.
 
     Raises Cancelled once `cancel` is set or the tab closes, and BackboneChanged when another tab swaps the
     backbone; a keyframe whose planning fails otherwise is noted in `errors` and the loop goes on."""
-    prompts, method, settings = s.prompt_panel.prompts, s.prompt_panel.method_name, s.run_settings()
-    seen = s.app.backbones.current
-    keys = [s.run_key(t) for t in tokens]  # fixed now: edits made while it runs do not change what it plans
+    inputs, app = model.state.inputs, services.app
+    settings = inputs.run_settings()
+    seen = app.backbones.current
+    keys = [RunKey(t, inputs.experiment()) for t in tokens]  # fixed now: edits made meanwhile change nothing here
     out = PlannedKeyframes()
     for i, (token, key) in enumerate(zip(tokens, keys)):
-        if cancel.is_set() or s.closed:
+        if cancel.is_set() or services.is_closed():
             raise Cancelled("cancelled between keyframes")
-        run = s.lookup(key)
+        run = model.lookup(key)
         if run is None and plan_missing:
-            s.app.frames.prefetch(tokens[i + 1:i + 1 + PREFETCH_KEYFRAMES])
+            app.frames.prefetch(tokens[i + 1:i + 1 + PREFETCH_KEYFRAMES])
             try:
-                run, _ = s.planning.plan(s.app.frames.get(token), prompts, method, settings, cancel=cancel,
-                                         expected=seen)
+                run, _ = planning.plan(app.frames.get(token), inputs.prompts, inputs.method, settings, cancel=cancel,
+                                       expected=seen)
                 out.n_planned += 1
             except (Cancelled, BackboneChanged):
                 raise
             except Exception as exc:  # noqa: BLE001 - one keyframe's failure is reported; the others go on
-                traceback.print_exc()
+                log.exception("planning keyframe %s failed", token)
                 out.errors[token] = describe_failure(exc)
         if run is not None:
             out.runs[token] = run
@@ -100,47 +106,50 @@ def scene_row(name: str, n_keyframes: int, planned: PlannedKeyframes, convention
 
 
 class SceneRun:
-    """The Run scene button: one scene run at a time per tab, in its own thread."""
+    """The Run scene button: one scene run at a time per tab, in its own thread; `busy` is "scene run"."""
 
-    def __init__(self, session):
-        self.s = session
-        self.busy = False
+    def __init__(self, model: TabModel, services: TabServices, planning: Planning,
+                 show_table: Callable[[list[SceneRow], SceneRow | None, tuple[str, ...], str], None]):
+        """`show_table(rows, total, conventions, variant)`: the scene table so far (ScenePanel.show_table)."""
+        self.model, self.services, self.planning, self.show_table = model, services, planning, show_table
         self._cancel = threading.Event()
+
+    @property
+    def busy(self) -> bool:
+        return self.model.state.busy == "scene run"
 
     def cancel(self) -> None:
         self._cancel.set()
 
     def cells(self, scene_name: str) -> list[Cell]:
         """The strip of a scene: each keyframe's run with the current inputs (none where there is none)."""
-        s = self.s
-        experiment = s.experiment()
-        runs = [s.lookup(RunKey(t, experiment)) for t in s.app.dataset.sample_tokens(scene_name)]
-        return [cell_of(r.record if r is not None else None) for r in runs]
+        return [cell_of(r.record if r is not None else None) for r in self.model.runs_with_inputs(scene_name)]
 
-    def start(self) -> None:
-        s = self.s
-        if self.busy or s.job is not None:
-            s.notify("A run is in progress", "Wait for it or press Cancel.", True)
-            return
-        if s.prompt_panel.problem is not None:
-            s.notify("Fix the prompt first", s.prompt_panel.problem, True)
-            return
-        try:
-            groups = s.scene_panel.keyframes(s.timeline.scene_name, s.app.dataset.sample_tokens)
-        except ValueError as exc:
-            s.notify("Nothing to run", str(exc), True)
-            return
-        self.busy = True
+    def start(self, groups: list[tuple[str, list[str]]]) -> bool:
+        """Plan `groups` (scene name, its keyframes to plan); False (with a message) when it cannot start."""
+        notify, state = self.services.notify, self.model.state
+        inputs = state.inputs
+        if state.busy != "none":
+            notify(*BUSY_MESSAGE, True)
+            return False
+        if inputs.prompt_problem is not None:
+            notify("Fix the prompt first", inputs.prompt_problem, True)
+            return False
+        if not self.model.begin("scene run", "Run scene"):
+            notify(*BUSY_MESSAGE, True)
+            return False
         self._cancel.clear()
-        s.set_running(True)
-        method, settings = s.prompt_panel.method_name, s.run_settings().identity()
-        variant = " · ".join([s.app.backbones.current.label, method, f"prompts {s.prompt_panel.prompts.hash[:8]}"]
+        self.services.report_run("Run scene: starting…", 0.0)
+        settings = inputs.run_settings().identity()
+        variant = " · ".join([inputs.backbone, inputs.method, f"prompts {inputs.prompts.hash[:8]}"]
                              + [f"{k}={v}" for k, v in settings.items()])
-        threading.Thread(target=self._run, args=(groups, method, variant), daemon=True,
-                         name=f"scene-run-{s.client.client_id}").start()
+        threading.Thread(target=self._run, args=(groups, inputs.method, variant), daemon=True,
+                         name=f"scene-run-{self.services.client_id}").start()
+        return True
 
     def _run(self, groups: list[tuple[str, list[str]]], method: str, variant: str) -> None:
-        s, t0 = self.s, time.perf_counter()
+        services, t0 = self.services, time.perf_counter()
+        report, notify = services.report_run, services.notify
         conventions = table_conventions(method)
         total, done = sum(len(tokens) for _, tokens in groups), 0
         rows: list[SceneRow] = []
@@ -148,40 +157,39 @@ class SceneRun:
         try:
             for name, tokens in groups:
                 def progress(i: int, n: int, so_far: PlannedKeyframes, name=name, done=done) -> None:
-                    s.report_run(f"Run scene: {name}, keyframe {i} of {n} ({so_far.n_planned} planned, "
-                                 f"{len(so_far.runs) - so_far.n_planned} reused).", 100.0 * (done + i) / total)
-                    if s.view is not None and s.view.frame.scene_name == name:
-                        s.show_strip()
-                planned = plan_keyframes(s, tokens, self._cancel, progress)
+                    report(f"Run scene: {name}, keyframe {i} of {n} ({so_far.n_planned} planned, "
+                           f"{len(so_far.runs) - so_far.n_planned} reused).", 100.0 * (done + i) / total)
+                    view = self.model.state.view
+                    if view is not None and view.frame.scene_name == name:
+                        services.redraw()  # the strip shows the runs made so far
+                planned = plan_keyframes(self.model, services, self.planning, tokens, self._cancel, progress)
                 done += len(tokens)
                 merged.runs.update(planned.runs)
                 merged.errors.update(planned.errors)
                 merged.n_planned += planned.n_planned
                 rows.append(scene_row(name, len(tokens), planned, conventions))
-                s.scene_panel.show_table(rows, self._total(rows, merged, conventions), conventions, variant)
+                self.show_table(rows, self._total(rows, merged, conventions), conventions, variant)
             reused = len(merged.runs) - merged.n_planned
-            s.report_run(f"Run scene: {counted(total, 'keyframe')} in {time.perf_counter() - t0:.1f} s ({merged.n_planned} "
-                         f"planned, {reused} reused, {len(merged.errors)} failed).")
+            report(f"Run scene: {counted(total, 'keyframe')} in {time.perf_counter() - t0:.1f} s ({merged.n_planned} "
+                   f"planned, {reused} reused, {len(merged.errors)} failed).")
             if merged.errors:
                 token, error = next(iter(merged.errors.items()))
-                s.notify("Some keyframes were not planned", f"{len(merged.errors)} of {counted(total, 'keyframe')} failed; "
-                         f"the first ({token}): {error}", True)
+                notify("Some keyframes were not planned", f"{len(merged.errors)} of {counted(total, 'keyframe')} "
+                       f"failed; the first ({token}): {error}", True)
         except Cancelled:
-            s.report_run("Run scene: cancelled; the runs made so far are kept.")
-            s.notify("Scene run cancelled", "The runs planned so far are kept; the other keyframes were not planned.",
-                     False)
+            report("Run scene: cancelled; the runs made so far are kept.")
+            notify("Scene run cancelled", "The runs planned so far are kept; the other keyframes were not planned.",
+                   False)
         except BackboneChanged as exc:
-            s.report_run("Run scene: stopped, the backbone changed.", error=True)
-            s.notify("Scene run stopped", str(exc), True)
+            report("Run scene: stopped, the backbone changed.", error=True)
+            notify("Scene run stopped", str(exc), True)
         except Exception as exc:  # noqa: BLE001 - a failed scene run is reported, the session goes on
-            traceback.print_exc()
-            s.report_run(f"Run scene failed: {describe_failure(exc)}", error=True)
-            s.notify("Scene run failed", describe_failure(exc), True)
+            log.exception("a scene run failed")
+            report(f"Run scene failed: {describe_failure(exc)}", error=True)
+            notify("Scene run failed", describe_failure(exc), True)
         finally:
-            self.busy = False
-            if not s.closed:
-                s.set_running(False)
-                s.settings_changed()  # the keyframe on screen shows the run made for it; the strip follows
+            self.model.end("scene run")
+            self.model.show_run(None)  # the keyframe on screen shows the run made for it; the strip follows
 
     @staticmethod
     def _total(rows: list[SceneRow], merged: PlannedKeyframes, conventions) -> SceneRow | None:

@@ -141,9 +141,10 @@ class BackbonePanel:
             return
         self.progress.visible = True
         self.load.disabled = True
-        threading.Thread(target=self._load, args=(key, opts), daemon=True, name="load-backbone").start()
+        threading.Thread(target=self.load_now, args=(key, opts), daemon=True, name="load-backbone").start()
 
-    def _load(self, key: str, opts: dict) -> None:
+    def load_now(self, key: str, opts: dict) -> None:
+        """Load a backbone here and now (Load runs it in a thread), saying how it went."""
         t0 = time.perf_counter()
         try:
             loaded = self.manager.load(key, by=self.client_id, **opts)

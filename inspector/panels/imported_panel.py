@@ -251,6 +251,11 @@ class ImportedPanel:
         if self.token is not None:
             self.show(self.token)
 
+    @property
+    def listed(self) -> dict[str, Run]:
+        """The frames listed, worst first, by their label in the list."""
+        return dict(self._listed)
+
     def _list_frames(self) -> None:
         wanted = self._experiments.get(self.model.value)
         runs = [r for r in self._runs if wanted is None or r.record.experiment == wanted]

@@ -36,6 +36,6 @@ class InputsPanel:
     def run_settings(self, carried: bool = False, decoding_temperature: float = 0.0) -> RunSettings:
         """The panel's switches; `carried` when the run gets the previous keyframe's intent."""
         return RunSettings(n_images=int(self.n_images.value), detections=DETECTION_LABELS[self.detections.value],
-                           n_samples=int(self.n_samples.value), temperature=float(self.temperature.value),
+                           n_samples=int(self.n_samples.value), sample_temperature=float(self.temperature.value),
                            sample_stage1=bool(self.sample_stage1.value), carry_intent=carried,
                            decoding_temperature=decoding_temperature)

@@ -3,7 +3,7 @@ LiDAR colouring and point size, box filters, the camera presets and a legend of 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import fields
+from dataclasses import fields, replace
 
 import viser
 
@@ -22,7 +22,8 @@ from openemma.render.drawing import (
 )
 
 from ..frames import COLOR_MODES, COLOR_SCALES, colormap_css
-from ..layers import MAP_OPACITY, LayerSettings
+from ..layers import MAP_OPACITY
+from ..tab_types import LayerSettings
 
 LABELS = {
     "lidar": "LiDAR", "gt_boxes": "Ground-truth boxes", "box_labels": "Box labels",
@@ -83,9 +84,9 @@ def lidar_legend(mode: str) -> str:
 
 
 class LayersPanel:
-    """Edits a LayerSettings in place and calls `on_change()` after each edit."""
+    """The Layers folder: each edit makes new LayerSettings, given to `on_change(settings)`."""
 
-    def __init__(self, gui: viser.GuiApi, settings: LayerSettings, on_change: Callable[[], None],
+    def __init__(self, gui: viser.GuiApi, settings: LayerSettings, on_change: Callable[[LayerSettings], None],
                  on_view: Callable[[str], None]):
         self.settings = settings
         self.map_available: bool | None = None  # of the keyframe shown; None before the first
@@ -129,7 +130,21 @@ class LayersPanel:
         return (f"<div style='font-size:0.8em;line-height:1.6'>{boxes_legend()}<br>"
                 f"{trajectories_legend(past=True)}<br>{map_line}{lidar_legend(s.color_mode)}</div>")
 
-    def _set(self, name: str, value, on_change: Callable[[], None]) -> None:
-        setattr(self.settings, name, value)
+    def _set(self, name: str, value, on_change: Callable[[LayerSettings], None]) -> None:
+        if getattr(self.settings, name) == value:  # a value `show` set: already the settings
+            return
+        self.settings = replace(self.settings, **{name: value})
         self.legend.content = self._legend_html()
-        on_change()
+        on_change(self.settings)
+
+    def show(self, settings: LayerSettings) -> None:
+        """Put the controls to `settings` (a layout opened) without an edit of their own."""
+        self.settings = settings
+        for name, box in self.toggles.items():
+            box.value = getattr(settings, name)
+        self.color_mode.value = settings.color_mode
+        self.point_size.value = settings.point_size_m
+        self.min_visibility.value = next((k for k, v in VISIBILITY_CHOICES.items()
+                                          if v == settings.box_min_visibility_pct), self.min_visibility.value)
+        self.box_range.value = settings.box_range_m
+        self.legend.content = self._legend_html()

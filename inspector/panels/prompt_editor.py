@@ -171,8 +171,8 @@ class PromptLab:
         self.against.on_update(lambda _: self._show_diff())
         rescan.on_click(lambda _: self._list_saved())
         self.download.on_click(lambda e: self._download(e.client))
-        self.rename.on_click(lambda _: self._rename())
-        self.save.on_click(lambda _: self._save())
+        self.rename.on_click(lambda _: self.rename_variant())
+        self.save.on_click(lambda _: self.save_variant())
         self.load.on_click(lambda _: self._load())
         s.prompt_panel.add_listener(self.refresh)
         self._list_saved()
@@ -345,12 +345,12 @@ class PromptLab:
         if moved is not None:
             self._list_saved()
 
-    def _rename(self) -> None:
+    def rename_variant(self) -> None:
         variant = self._named_current(move_saved=True)
         if variant is not None:
             self.s.notify("Variant named", f"Runs of these inputs are now listed as {variant.name}.", False)
 
-    def _save(self) -> None:
+    def save_variant(self) -> None:
         variant = self._named_current(move_saved=False)
         if variant is None:
             return

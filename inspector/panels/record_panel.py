@@ -13,13 +13,15 @@ import viser
 
 from openemma.paths import plain_file_name
 
-from ..controllers.recording import RecordingKind
+from ..tab_types import RecordingKind
+from ..untrusted import as_html
+
 
 RESOLUTIONS = {"1280 x 720": (1280, 720), "1920 x 1080": (1920, 1080), "960 x 540": (960, 540)}
 
 
 class RecordPanel:
-    """Buttons and options; `session` does the work (it knows the scene, runs and client)."""
+    """Buttons and options; `start(kind)` asks for a recording, which reports back here (`report`, `show_files`)."""
 
     def __init__(self, gui: viser.GuiApi, start: Callable[[RecordingKind], None], out_dir: Path):
         self.out_dir = out_dir
@@ -52,12 +54,18 @@ class RecordPanel:
         """A new file directly inside the recordings folder, whatever the dataset calls the scene."""
         return self.out_dir / plain_file_name(f"{scene_name}-{time.strftime('%Y%m%d-%H%M%S')}{suffix}", (suffix,))
 
-    def set_busy(self, busy: bool) -> None:
+    def set_busy(self, recording: bool, any_busy: bool) -> None:
+        """`recording`: this tab records (Cancel and progress shown); `any_busy`: it does anything (buttons off)."""
         for b in (self.video, self.screenshot, self.camera_path, self.viser_file):
-            b.disabled = busy
-        self.progress.visible = self.cancel.visible = busy
-        if busy:
+            b.disabled = any_busy
+        self.progress.visible = self.cancel.visible = recording
+        if recording:
             self.progress.value = 0.0
+
+    def show_files(self, files: list[Path]) -> None:
+        """The files a recording wrote ([]: it was cancelled)."""
+        self.status.content = "<small>" + ("<br>".join(f"<code>{as_html(str(f))}</code>" for f in files)
+                                           if files else "cancelled; nothing was written") + "</small>"
 
     def report(self, done: int, total: int, what: str) -> None:
         self.progress.value = 100.0 * done / max(total, 1)

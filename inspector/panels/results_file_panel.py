@@ -64,7 +64,7 @@ class ResultsFilePanel:
     def __init__(self, gui: viser.GuiApi, offers: Offers, open_path: Callable[[str], None],
                  open_upload: Callable[[str, bytes], None], jump: Callable[[Run], None],
                  notify: Callable[[str, str, bool], None]):
-        self._runs: dict[str, Run] = {}
+        self._runs: dict[str, Run] = {}  # the samples listed, worst first, by their label
         self._jump, self.offers, self._notify = jump, offers, notify
         roots = ", ".join(f"`{r}`" for r in offers.results_roots) or "none (start with --results-dir)"
         gui.add_markdown(f"<small>Results folders of this server: {as_markdown(roots)}</small>")
@@ -82,6 +82,11 @@ class ResultsFilePanel:
         self.open.on_click(lambda _: open_path(self.file.value))
         self.upload.on_upload(lambda e: open_upload(e.target.value.name, e.target.value.content))
         self.samples.on_update(lambda _: self._picked())
+
+    @property
+    def listed(self) -> dict[str, Run]:
+        """The samples listed, worst first, by their label in the list."""
+        return dict(self._runs)
 
     def _too_big(self, name: str, size_bytes: int) -> None:
         self._notify("Upload refused", f"{name} is {size_text(size_bytes)}; uploads are limited to "

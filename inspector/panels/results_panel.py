@@ -6,7 +6,6 @@ run and a run read from a results file look the same.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 import viser
@@ -19,6 +18,7 @@ from openemma.render.composition import safety_text
 from openemma.render.drawing import COMPARE_LETTERS, COMPARE_PALETTE, PRED_RGB
 
 from ..messages import counted
+from ..tab_types import Compared
 from ..untrusted import as_html, as_markdown
 
 STAGE_TITLES = {"scene_description": "Scene description", "critical_objects": "Critical objects",
@@ -38,20 +38,6 @@ def css(rgb) -> str:
 
 
 PRED_CSS = css(PRED_RGB)
-
-
-@dataclass(frozen=True)
-class Compared:
-    """A run compared with the shown one on this keyframe: its slot's letter and colour, a name, and its
-    record (None: its variant has no run on this keyframe)."""
-    letter: str
-    rgb: tuple[int, int, int]
-    name: str
-    record: RunRecord | None
-
-    @property
-    def title(self) -> str:
-        return f"{self.letter} · {self.name}"
 
 
 # uPlot's y axis is 50 px whatever its labels say, with no padding at the panel's edges: "-0.025" loses its

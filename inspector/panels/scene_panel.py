@@ -12,8 +12,6 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Literal
 
 import viser
 
@@ -21,10 +19,10 @@ from openemma.data import SceneInfo
 from openemma.metrics import finite, format_m
 
 from ..run_store import OpenedResults
+from ..tab_types import Cell, SceneRow
 from ..untrusted import as_markdown
 from ..viser_compat import input_row_selector
 
-CellState = Literal["none", "scored", "failed", "unparsed", "short"]
 L2_BINS_M = ((1.0, "#2e7d32", "#ffffff"), (2.0, "#9ccc65", "#000000"), (4.0, "#ffb300", "#000000"),
              (math.inf, "#f4511e", "#ffffff"))  # (L2 at 3 s below, background, text)
 FAILED_COLORS = ("#b71c1c", "#ffffff")
@@ -32,13 +30,6 @@ UNPARSED_COLORS = ("#6a1b9a", "#ffffff")
 SHORT_COLORS = ("#b0bec5", "#000000")  # parsed, but the plan or the ground truth ends before 3 s
 CURRENT_OUTLINE = "#1e8cff"  # the inspector's brand colour
 STRIP_LABEL = "L2 at 3 s"
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One keyframe of the strip: its run's state and L2 at 3 s in metres (scored and failed runs)."""
-    state: CellState
-    l2_3s_m: float | None = None
 
 
 def cell_colors(cell: Cell) -> tuple[str, str] | None:
@@ -115,18 +106,6 @@ BUTTON_LABELS = {THIS_SCENE: "Run scene", THESE_SCENES: "Run these scenes", EVER
                  RESULTS_FILE: "Run the results file's keyframes"}
 
 
-@dataclass(frozen=True)
-class SceneRow:
-    """One line of the scene table."""
-    name: str
-    n_keyframes: int
-    n_runs: int
-    n_planned: int  # planned by this scene run (the other runs were reused)
-    n_errors: int  # keyframes whose planning failed with an error
-    by_convention: dict[str, dict]  # convention -> its summary_rows row
-    seconds_per_keyframe: float | None  # mean planning time of the runs, cached ones as they were planned
-
-
 def _rate(row: dict | None) -> str:
     rate = finite(row["failure_rate"]) if row else None
     return "–" if rate is None else f"{100 * rate:.0f}% ({row['n_failed']}/{row['n_scored']})"
@@ -185,6 +164,11 @@ class ScenePanel:
     def _scope_changed(self) -> None:
         self.scenes_text.visible = self.scope.value == THESE_SCENES
         self._run_button.label = BUTTON_LABELS[self.scope.value]
+
+    @property
+    def results(self) -> OpenedResults | None:
+        """The opened results file whose keyframes Run scene can plan."""
+        return self._results
 
     def set_results(self, opened: OpenedResults) -> None:
         """Offer the keyframes of a results file this tab opened (the latest one)."""

@@ -42,7 +42,7 @@ class TimelinePanel:
         self.slider.on_update(lambda e: e.client_id is not None and self._emit())
         self.steps.on_click(lambda e: self.step(-1 if e.target.value.startswith("◀") else 1))
         self.play.on_click(lambda _: self.toggle_play())
-        self._configure_slider(first)
+        self.configure_slider(first)
 
     @staticmethod
     def _describe(s: SceneInfo) -> str:
@@ -66,11 +66,11 @@ class TimelinePanel:
         with self._lock:
             if scene_name != self.scene.value:
                 self.scene.value = scene_name
-                self._configure_slider(self.scenes[scene_name])
+                self.configure_slider(self.scenes[scene_name])
             self.slider.value = index
             self._emit()
 
-    def _configure_slider(self, s: SceneInfo) -> None:
+    def configure_slider(self, s: SceneInfo) -> None:
         """A scene of one keyframe gets no slider (a 0..1 slider whose 1 shows keyframe 0 misleads)."""
         self.description.content = self._describe(s)
         self.slider.max = max(s.n_keyframes - 1, 1)
@@ -78,7 +78,7 @@ class TimelinePanel:
 
     def _scene_changed(self) -> None:
         with self._lock:
-            self._configure_slider(self.scenes[self.scene.value])
+            self.configure_slider(self.scenes[self.scene.value])
             if self.slider.update_timestamp <= self.scene.update_timestamp:  # no keyframe typed since the switch
                 self.slider.value = 0
             self._emit()
@@ -97,6 +97,10 @@ class TimelinePanel:
             self.slider.value = new
             self._emit()
         return True
+
+    @property
+    def playing(self) -> bool:
+        return self._playing.is_set()
 
     def toggle_play(self) -> None:
         if self._playing.is_set():

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Literal, TypeVar
@@ -23,18 +24,11 @@ from openemma.backbones import BACKBONES, BackboneError, load_backbone
 from openemma.data import DatasetError, open_dataset
 from openemma.data.maps import MapLayer
 from openemma.evaluation.compare import Baseline, compare_all, load_runs
-from openemma.evaluation.records import Experiment, RunKey, RunRecord, plan_record
+from openemma.evaluation.plan_records import load_detect, plan_records, stored_intent_before
+from openemma.evaluation.records import Experiment, RunRecord
 from openemma.evaluation.results_file import ERRORS, RESULTS, ErrorsFile, ResultsFile
-from openemma.evaluation.runner import (
-    FolderBusy,
-    Group,
-    ServerPool,
-    WriteFailed,
-    folder_lock,
-    plan_within,
-    run_samples,
-)
-from openemma.evaluation.safety_scores import CollisionGeometry, group_safety
+from openemma.evaluation.runner import FolderBusy, Group, ServerPool, WriteFailed, folder_lock, run_samples
+from openemma.evaluation.safety_scores import CollisionGeometry
 from openemma.evaluation.samples import eligible_samples, select_scenes
 from openemma.evaluation.summary import (
     DEFAULT_PRINTED,
@@ -43,6 +37,7 @@ from openemma.evaluation.summary import (
     write_summary,
 )
 from openemma.evaluation.terminal import terminal_text
+from openemma.logs import configure_logging
 from openemma.metrics import ConventionName
 from openemma.planner import METHOD_SPECS, Method, Planner
 from openemma.planner.settings import RunSettings
@@ -103,7 +98,7 @@ class EvalArgs:
     """YOLO weights for --detections detector (default: the synthetic demo weights in openemma/assets/detector)."""
     n_samples: int = 1
     """Self-consistency: stage-2 answers per sample; the plan is their per-step median."""
-    temperature: float = 0.7
+    sample_temperature: float = 0.7
     """Sampling temperature of the self-consistency answers."""
     sample_stage1: bool = False
     decoding_temperature: float = 0.0
@@ -125,7 +120,7 @@ class EvalArgs:
     collision: CollisionGeometry = "polygon"
     """Collision and off-road checks of each plan against the true future boxes (and the map's drivable area):
     polygon (the exact ego footprint with its heading against each box, as SparseDrive's evaluation checks;
-    README, Definitions) or none."""
+    docs/evaluation.md, Definitions) or none."""
 
 
 class UsageError(ValueError):
@@ -148,49 +143,9 @@ def _backbone_options(args: EvalArgs, base_url: str | None) -> dict:
     return {k: v for k, v in opts.items() if v is not None}
 
 
-def carried_intent(ds, results: ResultsFile, experiment: Experiment, sample_token: str) -> str | None:
-    """The intent stored for the keyframe before this one (same experiment), to resume a carried chain."""
-    scene = ds.sample_tokens(ds.scene_of(sample_token))
-    i = scene.index(sample_token)
-    if i == 0:
-        return None
-    prev = scene[i - 1]
-    key = RunKey(prev, experiment)
-    for r in reversed(results.records):
-        if r.key == key:
-            return r.intent
-    return None
-
-
-def tokens_text(n_tokens: int, seconds: float) -> str:
-    """How much the model wrote, for people (the kinematic baseline writes no tokens: no rate, no NaN)."""
-    if n_tokens == 0 or seconds <= 0:
-        return "no tokens generated (this backbone reports none)"
-    return f"{n_tokens} tokens generated ({n_tokens / seconds:.1f} tokens/s)"
-
-
-def make_detector(weights: Path | None):
-    """frame -> (ego-frame boxes, detection quality) with YOLO + 3D lifting (loaded once)."""
-    from openemma.detection import detect_frame, load_detector
-    detector = load_detector(weights)
-
-    def detect(frame):
-        lifted, quality = detect_frame(detector, frame)
-        return [lb.box for lb in lifted], quality.summary()
-    return detect
-
-
 def say(text: object, file=None) -> None:
     """Print a line that may hold text from files or servers (names, errors), its control characters escaped."""
     print(terminal_text(text), file=file or sys.stdout, flush=True)
-
-
-def write_summary_in(out: Path, *args, **kwargs) -> list[dict]:
-    """`write_summary`, a failed write (a full disk) told as one line naming the folder."""
-    try:
-        return write_summary(out, *args, **kwargs)
-    except OSError as exc:
-        raise WriteFailed(out, exc) from None
 
 
 @COMMANDS.command(name="run", is_default=True, help=EvalArgs.__doc__)
@@ -220,12 +175,12 @@ def evaluate(args: EvalArgs) -> int:
         for url in urls or (None,):  # one client per server, each with its own --concurrency
             backbones.append(load_backbone(args.backbone, **_backbone_options(args, url)))
         backbone = backbones[0]
-        run_settings = RunSettings(args.n_images, args.detections, args.n_samples, args.temperature,
+        run_settings = RunSettings(args.n_images, args.detections, args.n_samples, args.sample_temperature,
                                    args.sample_stage1, args.carry_intent, args.decoding_temperature)
         planners = [Planner(b, prompts, args.method, retries=args.retries, **run_settings.planner_options())
                     for b in backbones]
         settings = run_settings.identity()
-        detect = make_detector(args.detector_weights) if args.detections == "detector" else None
+        detect = load_detect(args.detector_weights) if args.detections == "detector" else None
         results, errors = ResultsFile(args.out / RESULTS), ErrorsFile(args.out / ERRORS)
         experiment = Experiment.of(backbone.name, args.method, prompts.hash, settings)
         say(f"{len(scenes)} scene{'s' * (len(scenes) != 1)}, {elig.n_keyframes} keyframe{'s' * (elig.n_keyframes != 1)}, "
@@ -234,30 +189,13 @@ def evaluate(args: EvalArgs) -> int:
             f"with {backbone.name} / {args.method} / prompts {prompts.hash}"
             + (f" on {len(urls)} servers" if len(urls) > 1 else ""))
 
-        maps = MapLayer(ds) if args.collision != "none" else None
-
-        def safety(items, plans) -> list[dict | None]:
-            if args.collision == "none":
-                return [None] * len(items)
-            return group_safety(ds, [(it.frame, plan.trajectory_xy, it.motion.future_xy)
-                                     for it, plan in zip(items, plans)], maps)
+        maps = MapLayer(ds) if args.collision != "none" else None  # None: no collision or off-road checks
 
         def plan_group(group: Group, planner: Planner) -> list[RunRecord]:
-            built = [run_settings.plan_item(ds, token, backbone.uses_images, detect) for _, token in group]
-            if not args.carry_intent:
-                plans = plan_within(planner, [it for it, _ in built], args.sample_deadline)
-                checks = safety([it for it, _ in built], plans)
-                return [plan_record(token, scene, it.motion, plan, settings, safety=check, **extra)
-                        for (scene, token), (it, extra), plan, check in zip(group, built, plans, checks)]
-            records = []  # one scene in time order: each keyframe gets the previous one's intent
-            prev = carried_intent(ds, results, experiment, group[0][1])
-            for (scene, token), (it, extra) in zip(group, built):
-                it.prev_intent = prev
-                plan = plan_within(planner, [it], args.sample_deadline)[0]
-                records.append(plan_record(token, scene, it.motion, plan, settings, previous_intent=prev,
-                                           safety=safety([it], [plan])[0], **extra))
-                prev = plan.intent
-            return records
+            tokens = [token for _, token in group]  # with --carry-intent: one scene in time order
+            previous = stored_intent_before(ds, results, experiment, tokens[0]) if args.carry_intent else None
+            return [p.record for p in plan_records(ds, planner, tokens, run_settings, maps=maps, detect=detect,
+                                                   previous_intent=previous, deadline_s=args.sample_deadline)]
 
         local = BACKBONES[args.backbone].backend == "transformers"
         group = args.batch_size or (1 if api else 8)
@@ -274,12 +212,9 @@ def evaluate(args: EvalArgs) -> int:
     finally:
         for b in backbones:
             b.close()
-    rows = write_summary_in(args.out, results.records, errors.records, args.implausible == "exclude")
+    rows = write_summary(args.out, results.records, errors.records, args.implausible == "exclude")
     say(summary_markdown(rows, unresolved_errors(results.records, errors.records), args.conventions))
-    stage = ", ".join(f"{k} {v:.1f} s" for k, v in totals.stage_seconds.items()) or "–"
-    say(f"planned {totals.n_planned}, already done {totals.n_skipped_done}, errors {totals.n_errors}, "
-        f"in {totals.wall_seconds:.1f} s; time per stage (summed): {stage}; "
-        f"{tokens_text(totals.completion_tokens, totals.generate_seconds)}")
+    say(totals.text())
     for line in totals.errors[:5]:
         say(f"  error: {terminal_text(line, keep_newlines=False)}", file=sys.stderr)
     say(f"wrote {args.out / RESULTS}, {args.out / ERRORS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}")
@@ -335,7 +270,7 @@ def import_main(args: Flags[ImportArgs]) -> int:
         imported = import_lightemma(args.path, args.out)
         results = ResultsFile(args.out / RESULTS)
         results.close()
-        rows = write_summary_in(args.out, results.records, exclude_implausible=args.implausible == "exclude")
+        rows = write_summary(args.out, results.records, exclude_implausible=args.implausible == "exclude")
     say(summary_markdown(rows, conventions=args.conventions))
     for model, n_frames, n_written in imported:
         say(f"{terminal_text(model, keep_newlines=False)}: {n_frames} frames, {n_written} new records "
@@ -345,6 +280,7 @@ def import_main(args: Flags[ImportArgs]) -> int:
 
 
 def main(argv: list[str] | None = None) -> None:
+    configure_logging("openemma-eval", verbose=bool(os.environ.get("OPENEMMA_VERBOSE")))
     try:  # no subcommand named: run (so today's `openemma-eval --out ...` lines keep working)
         code = COMMANDS.cli(prog="openemma-eval", args=argv, description=DESCRIPTION)
     except UsageError as exc:

@@ -11,6 +11,7 @@ is planned when a backbone is given and drawn without a prediction otherwise.
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 from pathlib import Path
 
@@ -22,12 +23,13 @@ from openemma.evaluation.compare import load_results
 from openemma.render.composition import Layout, compose
 from openemma.data import Dataset, DatasetError, open_dataset
 from openemma.data.maps import MapLayer
-from openemma.evaluation.safety_scores import sample_safety
 from openemma.planner import Planner
 from openemma.prompts import PromptError, PromptSet
-from openemma.evaluation.records import RunRecord, plan_record
+from openemma.evaluation.plan_records import plan_records
+from openemma.evaluation.records import RunRecord
 from openemma.evaluation.results_file import read_records
 from openemma.evaluation.terminal import terminal_text
+from openemma.logs import configure_logging
 from openemma.render.video import VideoWriter
 
 
@@ -91,9 +93,8 @@ def records_for(ds: Dataset, tokens: list[str], runs: dict[str, RunRecord], plan
         frame_map = maps.frame_map(frame)
         record = runs.get(token)
         if record is None and planner is not None:
-            plan = planner.plan(frame, motion)
-            record = plan_record(token, frame.scene_name, motion, plan,
-                                 safety=sample_safety(ds, frame, plan.trajectory_xy, motion.future_xy, maps))
+            (planned,) = plan_records(ds, planner, [token], maps=maps, views=[(frame, motion)])
+            record = planned.record
         yield frame, motion, record, frame_map
 
 
@@ -137,6 +138,7 @@ def run(args: RecordArgs) -> Path:
 
 def main() -> None:
     args = tyro.cli(RecordArgs)
+    configure_logging("openemma-record", verbose=bool(os.environ.get("OPENEMMA_VERBOSE")))
     try:
         run(args)
     except (DatasetError, BackboneError, PromptError, FileNotFoundError, ValueError) as exc:

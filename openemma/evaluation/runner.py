@@ -105,6 +105,20 @@ class RunTotals:
     wall_seconds: float = 0.0
     errors: list[str] = field(default_factory=list)
 
+    def text(self) -> str:
+        """The run's counts and times as one line, for people."""
+        stage = ", ".join(f"{k} {v:.1f} s" for k, v in self.stage_seconds.items()) or "–"
+        return (f"planned {self.n_planned}, already done {self.n_skipped_done}, errors {self.n_errors}, "
+                f"in {self.wall_seconds:.1f} s; time per stage (summed): {stage}; "
+                f"{tokens_text(self.completion_tokens, self.generate_seconds)}")
+
+
+def tokens_text(n_tokens: int, seconds: float) -> str:
+    """How much the model wrote, for people (the kinematic baseline writes no tokens: no rate, no NaN)."""
+    if n_tokens == 0 or seconds <= 0:
+        return "no tokens generated (this backbone reports none)"
+    return f"{n_tokens} tokens generated ({n_tokens / seconds:.1f} tokens/s)"
+
 
 def _account(totals: RunTotals, record: RunRecord, lock: threading.Lock) -> None:
     with lock:
@@ -120,21 +134,36 @@ class DeadlineExceeded(RuntimeError):
     """Planning that took longer than its deadline (the sample is recorded as an error; the run goes on)."""
 
 
-def plan_within(planner, items: list, deadline_s: float | None) -> list:
-    """`planner.plan_batch(items)`, cancelled after `deadline_s` seconds (None: no deadline), so that a
-    hanging server costs a sample at most that long whatever the request timeout and retries."""
+DEADLINE_POLL_S = 0.1  # how often a deadline's watcher looks at the caller's own cancel event
+
+
+def plan_within(planner, items: list, deadline_s: float | None, cancel: threading.Event | None = None,
+                on_stage: Callable | None = None) -> list:
+    """`planner.plan_batch(items, cancel, on_stage)`, cancelled after `deadline_s` seconds (None: no deadline)
+    with DeadlineExceeded, so that a hanging server costs a sample at most that long whatever the request
+    timeout and retries. A set `cancel` raises Cancelled, deadline or not."""
     if deadline_s is None:
-        return planner.plan_batch(items)
-    cancel = threading.Event()
-    timer = threading.Timer(deadline_s, cancel.set)
+        return planner.plan_batch(items, cancel, on_stage)
+    stop, finished = threading.Event(), threading.Event()
+    timer = threading.Timer(deadline_s, stop.set)
     timer.daemon = True
     timer.start()
+    if cancel is not None:  # the planner watches one event: the deadline's, which the caller's cancel sets too
+        def relay() -> None:
+            while not finished.wait(DEADLINE_POLL_S):
+                if cancel.is_set():
+                    stop.set()
+                    return
+        threading.Thread(target=relay, daemon=True, name="deadline-cancel").start()
     try:
-        return planner.plan_batch(items, cancel=cancel)
+        return planner.plan_batch(items, cancel=stop, on_stage=on_stage)
     except Cancelled:
+        if cancel is not None and cancel.is_set():
+            raise
         raise DeadlineExceeded(f"no plan within the sample deadline of {deadline_s:g} s "
                                f"(all stages and retries)") from None
     finally:
+        finished.set()
         timer.cancel()
 
 

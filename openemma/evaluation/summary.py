@@ -11,6 +11,7 @@ from typing import Iterable, Mapping
 
 from openemma.evaluation.records import Experiment, RunRecord, json_safe
 from openemma.evaluation.results_file import ERRORS, ErrorsFile
+from openemma.evaluation.runner import WriteFailed
 from openemma.evaluation.safety_scores import SAFETY_CONVENTIONS, SAFETY_KEYS, safety_columns
 from openemma.evaluation.terminal import terminal_text
 from openemma.metrics import (ALL_CONVENTIONS, CONVENTIONS, CONVENTIONS_BY_NAME, ConventionName, finite, format_m,
@@ -165,8 +166,13 @@ def summary_markdown(rows: list[dict], errors: Mapping[Experiment, Mapping[str, 
 
 def write_summary(out_dir: Path, records: list[RunRecord], errors: Iterable[dict] = (),
                   exclude_implausible: bool = False) -> list[dict]:
+    """Write summary.json and summary.md of `out_dir` and return the rows; a failed write (a full disk) is
+    a WriteFailed naming the folder, told as one line."""
     errors = list(errors)
     rows = summary_rows(records, errors, exclude_implausible)
-    (out_dir / SUMMARY_JSON).write_text(json.dumps(json_safe(rows), indent=1, allow_nan=False) + "\n")
-    (out_dir / SUMMARY_MD).write_text(summary_markdown(rows, unresolved_errors(records, errors), ALL_CONVENTIONS))
+    try:
+        (out_dir / SUMMARY_JSON).write_text(json.dumps(json_safe(rows), indent=1, allow_nan=False) + "\n")
+        (out_dir / SUMMARY_MD).write_text(summary_markdown(rows, unresolved_errors(records, errors), ALL_CONVENTIONS))
+    except OSError as exc:
+        raise WriteFailed(out_dir, exc) from None
     return rows

@@ -44,12 +44,12 @@ class Planner:
                  retries: int = 2, retry_temperature: float = 0.7, max_new_tokens: int | None = None,
                  n_future: int | None = None, dt_s: float = 0.5, integration: str = "paper", batch_stage1: bool = True,
                  n_images: int = 1, n_samples: int = 1, sample_temperature: float = 0.7, sample_stage1: bool = False,
-                 temperature: float = 0.0):
+                 decoding_temperature: float = 0.0):
         """n_future: pairs predicted (default: the method's, 10 or 6).
         n_images: keyframes sent as images (1 = the current one, up to 10 = the last 5 s).
         n_samples > 1: self-consistency: that many stage-2 answers at `sample_temperature` (and,
         with sample_stage1, that many stage-1 chains), the trajectory from their per-step median.
-        temperature: of the ordinary requests (0 = greedy decoding, the default)."""
+        decoding_temperature: of the ordinary requests (0 = greedy decoding, the default)."""
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
         if integration not in INTEGRATION_METHODS:
@@ -71,7 +71,7 @@ class Planner:
             raise ValueError(f"n_images must be 1..{MAX_IMAGES}, got {n_images}")
         if int(n_samples) < 1:
             raise ValueError(f"n_samples must be >= 1, got {n_samples}")
-        self.temperature = float(temperature)
+        self.decoding_temperature = float(decoding_temperature)
         self.n_images = int(n_images)
         self.n_samples = int(n_samples)
         self.sample_temperature = float(sample_temperature)
@@ -149,7 +149,7 @@ class Planner:
         reasoning = self.spec.reasoning
         names = [st.name for st in reasoning]
         n_chains = n_chains if reasoning else 1
-        temp = self.sample_temperature if n_chains > 1 else self.temperature
+        temp = self.sample_temperature if n_chains > 1 else self.decoding_temperature
         chains: list[list[dict[str, StageOutput]]] = []
         asked: list[tuple[int, int]] = []  # (item, chain) that the backbone answers
         for i, it in enumerate(items):
@@ -225,7 +225,7 @@ class Planner:
             if attempt == 0 and self.n_samples > 1:
                 wanted = [(i, k, self.sample_temperature) for i in pending for k in range(self.n_samples)]
             else:
-                wanted = [(i, 0, self.temperature if attempt == 0 else self.retry_temperature) for i in pending]
+                wanted = [(i, 0, self.decoding_temperature if attempt == 0 else self.retry_temperature) for i in pending]
             requests = [self._request(key, TRAJECTORY, items[i], values(i, k), temp) for i, k, temp in wanted]
             for (i, _, _), request, gen in zip(wanted, requests, self._generate(requests, cancel)):
                 out = self._stage(request, gen)

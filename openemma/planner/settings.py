@@ -36,7 +36,7 @@ class RunSettings:
     n_images: int = 1  # keyframes sent as images, the current one last
     detections: DetectionSource = "none"  # source of {detections}: none, gt (ground truth, an upper bound), detector
     n_samples: int = 1  # self-consistency: stage-2 answers whose per-step median is the plan
-    temperature: float = 0.7  # their sampling temperature
+    sample_temperature: float = 0.7  # their sampling temperature
     sample_stage1: bool = False  # sample stage 1 as many times too (one chain per answer)
     carry_intent: bool = False  # keyframe t's stated intent fills {previous_intent} at t + 1
     decoding_temperature: float = 0.0  # of the ordinary requests; 0 = greedy
@@ -49,13 +49,25 @@ class RunSettings:
         check_whole_number("n_images", self.n_images, N_IMAGES_RANGE)
         check_whole_number("n_samples", self.n_samples, N_SAMPLES_RANGE)
         low, high = TEMPERATURE_RANGE
-        for name in ("temperature", "decoding_temperature"):
+        for name in ("sample_temperature", "decoding_temperature"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
                 raise ValueError(f"{name} must be a number from {low:g} to {high:g}, not {str(value)[:40]}")
         for name in ("sample_stage1", "carry_intent"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, not {str(getattr(self, name))[:40]}")
+
+    @classmethod
+    def from_identity(cls, identity: dict) -> RunSettings:
+        """The settings a stored `identity()` names (a results line's or a saved variant's `settings`);
+        ValueError for an unknown switch or a value no widget offers."""
+        fields = dict(identity)
+        if "temperature" in fields:  # the identity key of `sample_temperature`
+            fields["sample_temperature"] = fields.pop("temperature")
+        try:
+            return cls(**fields)
+        except TypeError as exc:
+            raise ValueError(f"unknown run setting ({str(exc)[-60:]})") from None
 
     def identity(self) -> dict:
         """The non-default switches (an empty dict for a default run)."""
@@ -65,7 +77,8 @@ class RunSettings:
         if self.detections != "none":
             out["detections"] = self.detections
         if self.n_samples > 1:
-            out.update(n_samples=int(self.n_samples), temperature=round(float(self.temperature), 3))
+            # stored as `temperature`, the key results written before the rename carry
+            out.update(n_samples=int(self.n_samples), temperature=round(float(self.sample_temperature), 3))
             if self.sample_stage1:
                 out["sample_stage1"] = True
         if self.carry_intent:
@@ -97,5 +110,5 @@ class RunSettings:
     def planner_options(self) -> dict:
         """Keyword arguments of `Planner` for these settings."""
         return {"n_images": int(self.n_images), "n_samples": int(self.n_samples),
-                "sample_temperature": float(self.temperature), "sample_stage1": bool(self.sample_stage1),
-                "temperature": float(self.decoding_temperature)}
+                "sample_temperature": float(self.sample_temperature), "sample_stage1": bool(self.sample_stage1),
+                "decoding_temperature": float(self.decoding_temperature)}
