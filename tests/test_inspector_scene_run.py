@@ -171,7 +171,8 @@ def _load_api_backbone(page, app, url: str, served_model: str) -> None:
     page.get_by_role("option", name=f"test-server ({url})").click()
     text_input(page, "Served model name").fill(served_model)
     text_input(page, "Served model name").blur()
-    time.sleep(0.5)
+    s = session(app)
+    wait_until(lambda: s.backbone_panel.served_model.value == served_model, what="the served model's name")
     page.get_by_role("button", name="Load backbone").click()
     wait_until(lambda: app.backbones.current.key == "openai-compatible", timeout_s=60, what="the API backbone")
     page.get_by_role("tab", name="Scene").click()
@@ -220,6 +221,8 @@ def test_failed_and_unparsed_keyframes_are_colour_coded_and_counted(page, app, c
 
 def test_cancel_stops_a_scene_run_and_r_meanwhile_starts_nothing(page, app, chat):
     s = session(app)
+    if app.backbones.current.key != "openai-compatible":  # alone or first: the served model, as the others use
+        _load_api_backbone(page, app, chat.url, "served-model")
     chat.delay_s = 30.0
     try:
         page.get_by_label("Scene", exact=True).click()  # a scene never run with this backbone

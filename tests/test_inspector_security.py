@@ -13,9 +13,11 @@ import pytest
 
 from inspector.offers import NotOffered
 from inspector.panels.prompt_panel import prompt_file_name
+from inspector.viser_compat import input_handles, set_value_silently
 from openemma.evaluation.records import RunRecord
 
 from .browser import serve_inspector, text_input, wait_until
+from .viser_forge import forge_value
 
 pytest.importorskip("playwright")
 
@@ -122,7 +124,7 @@ def test_the_model_tab_offers_servers_not_urls_or_variables(page_and_session, ap
     for forged in ("http://127.0.0.1:9/v1", "attacker (http://127.0.0.1:9/v1)", "HOME"):
         panel.server.value = forged  # what a hand-made websocket message can set: set back at once
         assert panel.server.value != forged
-        panel.server._impl.value = forged  # as viser holds it before that check runs: Load refuses it too
+        set_value_silently(panel.server, forged)  # as viser holds it before that check runs: Load refuses it too
         panel.served_model.value = "m"
         with pytest.raises(NotOffered):
             panel.options()
@@ -177,10 +179,24 @@ def test_scrubbing_queues_at_most_one_detection_job(page_and_session, app):
     assert app.detector.available and s.settings.detections
     scene = s.view.frame.scene_name
     tokens = app.dataset.sample_tokens(scene)
-    queued = []
-    for i in range(60):
-        s.show_keyframe(scene, i % len(tokens))
-        queued.append(app.detection_pool._work_queue.qsize())
+    pool, waiting, queued = app.detection_pool, [0], []
+
+    class CountingPool:  # the shared pool, counting the jobs submitted and not yet started
+        def submit(self, work):
+            waiting[0] += 1
+
+            def started():
+                waiting[0] -= 1
+                return work()
+            return pool.submit(started)
+
+    app.detection_pool = CountingPool()
+    try:
+        for i in range(60):
+            s.show_keyframe(scene, i % len(tokens))
+            queued.append(waiting[0])
+    finally:
+        app.detection_pool = pool
     assert max(queued) <= 1
     last = s.view
     wait_until(lambda: s.detected is not None and not s.detection.busy, timeout_s=120, what="the last boxes")
@@ -235,21 +251,14 @@ def test_a_load_in_one_tab_is_announced_in_another_and_never_used_unseen(page_an
 
 # --- #23 items 9 and 14: forged widget values are refused in the page; the tab keeps working ---------
 def forge(session, handle, value) -> None:
-    """Set `handle` to `value` as a hand-made websocket message of this tab does (viser's own handler)."""
-    import asyncio
-
-    from viser._messages import GuiUpdateMessage
-    gui = session.client.gui
-    asyncio.run_coroutine_threadsafe(gui._handle_gui_updates(session.client.client_id, GuiUpdateMessage(
-        handle._impl.uuid, {"value": value})), gui._event_loop).result(timeout=10)
+    forge_value(session.client, handle, value)
 
 
 def test_a_forged_choice_in_any_dropdown_is_refused_and_the_tab_keeps_working(page_and_session, app):
     import viser
     page, s = page_and_session
     notes = recorded_notifications(s)
-    dropdowns = [h for h in list(s.client.gui._gui_input_handle_from_uuid.values())
-                 if isinstance(h, viser.GuiDropdownHandle) and not h._impl.removed]
+    dropdowns = [h for h in input_handles(s.client.gui) if isinstance(h, viser.GuiDropdownHandle)]
     assert len(dropdowns) >= 10  # backbone, method, scene, detections, layers, runs, layouts, ...
     for handle in dropdowns:
         forge(s, handle, "forged")

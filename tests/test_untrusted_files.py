@@ -3,7 +3,6 @@ links out of a folder, devices, FIFOs, huge or deeply nested lines are refused o
 blocking, and everything readable is kept."""
 from __future__ import annotations
 
-import asyncio
 import json
 import os
 import threading
@@ -12,11 +11,14 @@ from pathlib import Path
 import pytest
 
 from inspector.offers import NotOffered, Offers
+from inspector.viser_compat import upload_transfers
 from openemma.evaluation.lightemma import NotALightEMMARun, import_lightemma
 from openemma.evaluation.records import dumps
 from openemma.evaluation.results_file import (MAX_DEPTH, MAX_LINE_BYTES, RESULTS, FileRefused, ResultsFile,
                                               parse_records, read_records, results_path)
 from openemma.prompts import PromptError, PromptSet
+
+from .viser_forge import send_from_client, upload_part, upload_start
 
 DEEP = "[" * 100_000 + "]" * 100_000  # json.loads and yaml.safe_load raise RecursionError on it
 
@@ -175,8 +177,6 @@ def upload_server():
 
 
 def test_an_upload_over_the_cap_is_dropped_at_its_start_or_once_its_parts_pass_it(upload_server):
-    from viser._messages import FileTransferPart, FileTransferStartUpload
-
     from inspector.uploads import refuse_uploads_over
 
     gui = upload_server.gui
@@ -189,17 +189,13 @@ def test_an_upload_over_the_cap_is_dropped_at_its_start_or_once_its_parts_pass_i
         done.release()
 
     refuse_uploads_over(gui, button, 1000, note)
-    transfers = gui._current_file_upload_states
-
-    def send(message) -> None:  # through viser's own dispatch, as a websocket message arrives
-        asyncio.run_coroutine_threadsafe(
-            upload_server._websock_server._handle_incoming_message("client", message), gui._event_loop).result(30)
+    transfers = upload_transfers(gui)
 
     def start(uuid, size, parts, to=button):
-        send(FileTransferStartUpload(to._impl.uuid, uuid, f"{uuid}.jsonl", "", parts, size))
+        send_from_client(upload_server, upload_start(to, uuid, size, parts))
 
     def part(uuid, index, content, to=button):
-        send(FileTransferPart(to._impl.uuid, uuid, index, content))
+        send_from_client(upload_server, upload_part(to, uuid, index, content))
 
     start("big", 100_000_000, 200)  # stated too big: dropped before any part is buffered
     assert "big" not in transfers and done.acquire(timeout=30) and refused == [("big.jsonl", 100_000_000)]
