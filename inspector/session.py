@@ -38,6 +38,7 @@ from .panels.backbone_panel import BackbonePanel
 from .panels.box_info import HINT as BOX_HINT
 from .panels.box_info import BoxInfoPanel, box_text, matched_gt
 from .panels.cameras_panel import CamerasPanel
+from .panels.confirm import ask
 from .panels.image_panel import ImagePanel
 from .panels.imported_panel import ImportedPanel
 from .panels.inputs_panel import InputsPanel
@@ -130,8 +131,8 @@ class Session:
         tabs = self._tabs = gui.add_tab_group()
         with tabs.add_tab("Scene", icon=viser.Icon.ROAD):
             self.timeline = TimelinePanel(gui, app.scenes, self.request_keyframe, self.play.step)
-            self.shortcuts = Shortcuts(gui, {"arrowleft": lambda: self.timeline.step(-1),
-                                             "arrowright": lambda: self.timeline.step(1),
+            self.shortcuts = Shortcuts(gui, {"J": lambda: self.timeline.step(-1),
+                                             "L": lambda: self.timeline.step(1),
                                              "space": self.timeline.toggle_play,
                                              "R": lambda: self.planning.start(stage2_only=False),
                                              "C": self.compare_previous})
@@ -409,7 +410,14 @@ class Session:
         self.model.remove_compare(slot)
 
     def compare_previous(self) -> None:
-        """C: compare with the newest run of this keyframe before the shown one; stop comparing if comparing."""
+        """C: compare with the newest run of this keyframe before the shown one; stop comparing if comparing
+        (asked first when that clears several compared runs)."""
+        n_compared = len(self.model.state.slots)
+        if n_compared > 1:
+            ask(self.client.gui, f"Stop comparing {n_compared} runs?", "C clears the whole comparison. To take one "
+                "run out, press its Remove button in the Runs tab.", "Stop comparing", "Keep them",
+                lambda: self.model.compare_only(None))
+            return
         if self.model.compare_previous() is False:
             self.notify("Nothing to compare", "This keyframe has no other run yet: press Run with other prompts "
                         "or another backbone first.", False)

@@ -1,7 +1,9 @@
 """Keyboard shortcuts, registered as viser commands.
 
 viser's client fires a command's hotkey on a key press anywhere in the page except while the user
-types in a text field, so editing a prompt never steps the timeline. The commands are also listed
+types in a text field, so editing a prompt never steps the timeline. No shortcut is one of viser's
+camera keys (W A S D Q E and the arrows move or turn the 3D view wherever the focus is, whatever else
+the key does), so stepping through keyframes never moves the view: J and L step, as in video editors. The commands are also listed
 in viser's command palette (Ctrl+K or Cmd+K); the Keyboard shortcuts button opens the same list.
 """
 from __future__ import annotations
@@ -12,8 +14,8 @@ import viser
 
 # hotkey (viser's name) -> what it does; the key as a user reads it
 SHORTCUTS: dict[str, tuple[str, str]] = {
-    "arrowleft": ("←", "Previous keyframe"),
-    "arrowright": ("→", "Next keyframe"),
+    "J": ("J", "Previous keyframe"),
+    "L": ("L", "Next keyframe"),
     "space": ("Space", "Play or pause"),
     "R": ("R", "Run this keyframe"),
     "C": ("C", "Compare with the run before the shown one (again: stop comparing)"),
@@ -23,6 +25,7 @@ SHORTCUTS: dict[str, tuple[str, str]] = {
 def shortcuts_markdown() -> str:
     rows = "\n".join(f"| {key} | {what} |" for key, what in SHORTCUTS.values())
     return ("| Key | Does |\n|---|---|\n" + rows + "\n\nKeys do nothing while you type in a text field. "
+            "W A S D Q E and the arrow keys move and turn the 3D view. "
             "Ctrl+K (Cmd+K on a Mac) lists every command.")
 
 

@@ -26,6 +26,7 @@ from viser._threadpool_exceptions import print_threadpool_errors
 # --- Mantine (viser's React component library) class names the app's CSS and tests select ------------
 MANTINE_SCROLL_CONTENT = ".mantine-ScrollArea-content"  # a panel's or tab's scrolled content
 MANTINE_TEXTAREA = "textarea.mantine-Textarea-input"  # a text area's editable box
+MANTINE_NOTIFICATIONS = ".mantine-Notifications-root"  # the toasts' container (viser: top-left, inline style)
 
 
 def input_row_selector(handle: Any) -> str:

@@ -132,9 +132,9 @@ def test_keyboard_shortcuts_step_play_run_and_compare(app, browser):
         page.get_by_role("button", name="Close").click()
         page.evaluate("document.activeElement && document.activeElement.blur()")  # no field has the focus
         start = s.view.frame.index_in_scene
-        page.keyboard.press("ArrowRight")
+        page.keyboard.press("L")
         wait_until(lambda: s.view.frame.index_in_scene == start + 1, what="the next keyframe")
-        page.keyboard.press("ArrowLeft")
+        page.keyboard.press("J")
         wait_until(lambda: s.view.frame.index_in_scene == start, what="the previous keyframe")
         token = s.view.frame.sample_token
         for n in (1, 2):
@@ -157,7 +157,7 @@ def test_keyboard_shortcuts_step_play_run_and_compare(app, browser):
         area.click()
         here, runs = s.view.frame.index_in_scene, len(s.history(s.view.frame.sample_token))
         area.press("r")
-        area.press("ArrowRight")
+        area.press("l")
         time.sleep(2.0)
         assert s.view.frame.index_in_scene == here and len(s.history(s.view.frame.sample_token)) == runs
     finally:

@@ -22,6 +22,7 @@ from openemma.prompts import (
 )
 
 from ..uploads import refuse_uploads_over
+from .confirm import ask
 
 TITLES = {"system": "System", "scene_description": "Stage 1 · scene description",
           "critical_objects": "Stage 1 · critical objects", "driving_intent": "Stage 1 · driving intent",
@@ -187,18 +188,8 @@ class PromptPanel:
 
 def confirm_replace(gui: viser.GuiApi, name: str, what: str, replace_it: Callable[[], None]) -> None:
     """Ask before a save replaces the saved file `name` ("`what` named <name> is saved already")."""
-    with gui.add_modal(f"Replace {name}?") as modal:
-        gui.add_markdown(f"{what} named <code>{html.escape(name)}</code> is saved already.")
-        replace = gui.add_button("Replace it", color="red")
-        keep = gui.add_button("Keep the saved one", color="gray")
-
-    def decide(write: bool) -> None:
-        modal.close()
-        if write:
-            replace_it()
-
-    replace.on_click(lambda _: decide(True))
-    keep.on_click(lambda _: decide(False))
+    ask(gui, f"Replace {name}?", f"{what} named <code>{html.escape(name)}</code> is saved already.",
+        "Replace it", "Keep the saved one", replace_it)
 
 
 class Stage1Editor:

@@ -102,6 +102,7 @@ class KeyframeStrip:
 
 THIS_SCENE, THESE_SCENES, EVERY_SCENE = "This scene", "These scenes", "Every scene"
 RESULTS_FILE = "The opened results file's keyframes"
+SCOPES = [THIS_SCENE, THESE_SCENES, EVERY_SCENE, RESULTS_FILE]  # the results file's: said when none is open
 BUTTON_LABELS = {THIS_SCENE: "Run scene", THESE_SCENES: "Run these scenes", EVERY_SCENE: "Run every scene",
                  RESULTS_FILE: "Run the results file's keyframes"}
 
@@ -154,7 +155,7 @@ class ScenePanel:
         self.scene_names = [s.name for s in scenes]
         self._run_button = run_button
         self._results: OpenedResults | None = None
-        self.scope = gui.add_dropdown("Keyframes", [THIS_SCENE, THESE_SCENES, EVERY_SCENE], initial_value=THIS_SCENE,
+        self.scope = gui.add_dropdown("Keyframes", SCOPES, initial_value=THIS_SCENE,
                                       hint="what Run scene plans with the current backbone, prompts and inputs")
         self.scenes_text = gui.add_text("Scenes", "", visible=False, hint="scene names, separated by commas or spaces")
         self.table = gui.add_markdown("<small>Press Run scene to plan every keyframe of the scene on screen and "
@@ -173,7 +174,6 @@ class ScenePanel:
     def set_results(self, opened: OpenedResults) -> None:
         """Offer the keyframes of a results file this tab opened (the latest one)."""
         self._results = opened
-        self.scope.options = [THIS_SCENE, THESE_SCENES, EVERY_SCENE, RESULTS_FILE]
 
     def keyframes(self, scene_on_screen: str, tokens_of: Callable[[str], list[str]]) -> list[tuple[str, list[str]]]:
         """(scene name, sample tokens in time order) to plan, in the dataset's scene order; ValueError
@@ -184,7 +184,10 @@ class ScenePanel:
         if scope == EVERY_SCENE:
             return [(name, tokens_of(name)) for name in self.scene_names]
         if scope == RESULTS_FILE:
-            if self._results is None or not self._results.runs:
+            if self._results is None:
+                raise ValueError("No results file is open in this tab: open one under Runs › Results file "
+                                 "(openemma-eval) first, then Run scene plans its keyframes.")
+            if not self._results.runs:
                 raise ValueError("The opened results file has no keyframes of this dataset.")
             wanted = {r.record.sample_token for r in self._results.runs}
             groups = [(name, [t for t in tokens_of(name) if t in wanted]) for name in self.scene_names]
