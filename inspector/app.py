@@ -46,6 +46,7 @@ from .viser_icons import use_one_archive
 log = logging.getLogger(__name__)
 
 DEFAULT_PORT = 8080
+MAX_INTERRUPTED = 5  # what closed pages were in the middle of, kept for the next page (the latest)
 
 
 @dataclasses.dataclass
@@ -132,6 +133,7 @@ class InspectorApp:
             self._preload(args)
         self.sessions: dict[int, Session] = {}
         self._lock = threading.Lock()
+        self._interrupted: list[str] = []  # what closed pages were in the middle of, for the next page
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
 
@@ -168,12 +170,18 @@ class InspectorApp:
         session = Session(self, client)
         with self._lock:
             self.sessions[client.client_id] = session
+            told, self._interrupted = self._interrupted, []
+        for text in told:  # a reload ends the old page's session: the new page hears what that stopped
+            session.notify("Cancelled when its page closed", text, False)
 
     def _disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             session = self.sessions.pop(client.client_id, None)
-        if session is not None:
-            session.close()
+        interrupted = session.close() if session is not None else None
+        if interrupted is not None:
+            log.info("%s", interrupted)
+            with self._lock:
+                self._interrupted = [*self._interrupted, interrupted][-MAX_INTERRUPTED:]
 
 
 @dataclasses.dataclass(frozen=True)

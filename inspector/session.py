@@ -577,6 +577,8 @@ class Session:
             "</div>")
 
     def report_run(self, text: str, progress: float | None = None, error: bool = False) -> None:
+        if self.closed:  # a worker ending after its page closed: no page to tell
+            return
         style = " style='color:#c62828'" if error else ""
         self.run_status.content = f"<small{style}>{as_html(text)}</small>"
         if progress is not None:
@@ -585,6 +587,9 @@ class Session:
     # --- misc ------------------------------------------------------------------------------------------
     def notify(self, title: str, body: str, error: bool = False) -> None:
         """A toast with the start of `body`; the whole text goes to the Messages folder."""
+        if self.closed:
+            log.info("%s: %s (its page is closed)", title, body)
+            return
         self.messages.add(title, body, error)
         try:
             self.client.add_notification(title, toast_text(body), color="red" if error else "blue",
@@ -592,7 +597,9 @@ class Session:
         except Exception:  # noqa: BLE001 - the client may have disconnected
             log.debug("toast %r not sent: the page is gone", title, exc_info=True)
 
-    def close(self) -> None:
+    def close(self) -> str | None:
+        """Stop this tab's work (its page is gone); what it was in the middle of, for the next page to say."""
+        interrupted = self.model.interrupted()
         self.closed = True
         self.planning.close()
         self.timeline.stop()
@@ -600,3 +607,4 @@ class Session:
         self._wake.set()
         with self._drawn:
             self._drawn.notify_all()
+        return interrupted

@@ -64,6 +64,7 @@ class TabState:
     busy: Busy = "none"
     busy_token: str | None = None  # the keyframe a "run" plans
     busy_label: str = ""  # what the tab is busy with, for a person
+    busy_progress: str = ""  # how far it got, for a person ("keyframe 52 of 160")
 
     @property
     def token(self) -> str | None:
@@ -349,8 +350,27 @@ class TabModel:
             self._set(busy=busy, busy_label=label, busy_token=sample_token)
             return True
 
+    def progress(self, busy: Busy, text: str) -> None:
+        """How far `busy` got (not drawn: the status line says it; kept for the page that comes after)."""
+        with self._changing():
+            if self._state.busy == busy:
+                self._set(draw=False, busy_progress=text)
+
     def end(self, busy: Busy) -> None:
         """`busy` is over (a no-op if the tab is busy with something else)."""
         with self._changing():
             if self._state.busy == busy:
-                self._set(busy="none", busy_label="", busy_token=None)
+                self._set(busy="none", busy_label="", busy_token=None, busy_progress="")
+
+    def interrupted(self) -> str | None:
+        """What a page closed in the middle of, as a sentence for the page that opens next (None: nothing)."""
+        state = self._state
+        if state.busy == "run":
+            return f"A page was closed while {state.busy_label}: the run was cancelled and nothing was stored."
+        if state.busy == "scene run":
+            how_far = f" at {state.busy_progress}" if state.busy_progress else ""
+            return (f"A page was closed during Run scene: it was cancelled{how_far}. The runs it made are kept; "
+                    "Run scene with the same inputs reuses them and plans the rest.")
+        if state.busy == "recording":
+            return "A page was closed during a recording: it was cancelled and nothing was written."
+        return None

@@ -204,3 +204,16 @@ def test_listeners_hear_each_change_once_after_the_lock_is_released(model):
     model.restore(model.layout({}))  # several changes made as one: heard once
     model.request_keyframe("scene-a", 1)  # asked for, not reached: nothing to draw yet
     assert len(heard) == 3
+
+
+def test_what_a_closed_page_was_doing_is_said_with_how_far_it_got(model):
+    assert model.interrupted() is None
+    model.begin("scene run", "Run scene")
+    model.progress("run", "keyframe 9 of 9")  # not what the tab is busy with: ignored
+    model.progress("scene run", "keyframe 52 of 160")
+    assert "cancelled at keyframe 52 of 160" in model.interrupted() and "runs it made are kept" in model.interrupted()
+    model.end("scene run")
+    assert model.state.busy_progress == "" and model.interrupted() is None
+    model.begin("run", "running kinematic on keyframe 3", "a3")
+    assert model.interrupted() == ("A page was closed while running kinematic on keyframe 3: the run was cancelled "
+                                   "and nothing was stored.")

@@ -159,6 +159,7 @@ class SceneRun:
                 def progress(i: int, n: int, so_far: PlannedKeyframes, name=name, done=done) -> None:
                     report(f"Run scene: {name}, keyframe {i} of {n} ({so_far.n_planned} planned, "
                            f"{len(so_far.runs) - so_far.n_planned} reused).", 100.0 * (done + i) / total)
+                    self.model.progress("scene run", f"keyframe {done + i} of {total}")
                     view = self.model.state.view
                     if view is not None and view.frame.scene_name == name:
                         services.redraw()  # the strip shows the runs made so far
