@@ -92,7 +92,7 @@ def main() -> None:
             n_run = len(app.dataset.sample_tokens(run_scene))
             app.frames._views.clear()
             t0 = time.perf_counter()
-            session.scene_run.start()
+            session.start_scene_run()  # Keyframes: This scene (the default), the scene on screen
             wait_until(lambda: not session.scene_run.busy, 300, 0.005, what="the scene run")
             scene_run_s = time.perf_counter() - t0
             planned = sum(session.lookup(session.run_key(t)) is not None for t in app.dataset.sample_tokens(run_scene))
@@ -101,13 +101,14 @@ def main() -> None:
             ours = [session.lookup(session.run_key(t)).record for t in app.dataset.sample_tokens(run_scene)]
             app.add_results("other models", [other_model_record(r, name, f) for name, f in OTHER_MODELS.items()
                                              for r in ours], session.own_runs, session.own_imported, 0)
-            for run in session.own_runs.history(compare_tokens[0]):
-                session.add_compare(run)
-            slots = session._compared
+            others = session.own_runs.history(compare_tokens[0])
+            slots = others
             six, shown_only = [], []
             for i in range(len(compare_tokens)):
-                for compared, times in ((slots, six), ([], shown_only)):
-                    session._compared = compared
+                for compared, times in ((others, six), ([], shown_only)):
+                    session.pick_compare(None)
+                    for run in compared:
+                        session.add_compare(run)
                     settle(app, session)
                     t0 = time.perf_counter()
                     session.show_keyframe(run_scene, i)

@@ -20,8 +20,47 @@ from pathlib import Path
 from openemma.evaluation.records import RunKey, RunRecord, dumps
 from openemma.evaluation.results_file import read_records
 from openemma.metrics import format_m
+from openemma.render.composition import CONVENTION_NAMES, record_scores
 
 _run_ids = itertools.count(1)  # shared by every store, so labels never collide
+BESIDE_OWN = ("stp3", "uniad")  # the conventions shown after a run's own: every record has them stored
+DEFAULT_CONVENTION = "stp3"  # the paper's: a label names any other
+
+
+def conventions_first(own: str) -> tuple[str, ...]:
+    """`own` first, then stp3 and uniad: the rows of a run's (or a scene's) scores."""
+    return (own,) + tuple(c for c in BESIDE_OWN if c != own)
+
+
+def run_conventions(record: RunRecord) -> tuple[str, ...]:
+    """The conventions a run is shown in: its method's own (`record.convention`) first."""
+    return conventions_first(record.convention)
+
+
+def convention_name(convention: str) -> str:
+    """'LightEMMA' for "lightemma": how tables and labels name a convention."""
+    return CONVENTION_NAMES.get(convention, convention)
+
+
+def run_scores(record: RunRecord, convention: str | None = None) -> dict:
+    """A run's scores in `convention`, by default its method's own (composition.record_scores)."""
+    return record_scores(record, convention)
+
+
+def parse_text(record: RunRecord) -> str:
+    """What the parser made of the answer, counted against the pairs the run's method asked for
+    ('parsed: 6 of 6 pairs' for a lightemma run, 10 for openemma)."""
+    got, asked = len(record.pairs), record.n_future
+    return {"complete": f"parsed: {got} of {asked} pairs", "partial": f"partial answer: {got} of {asked} pairs",
+            "none": "no answer found", "invalid": "invalid values"}.get(record.status, str(record.status))
+
+
+def l2_avg_text(record: RunRecord) -> str | None:
+    """'L2 1.23 m' (stp3) or 'L2 1.23 m (LightEMMA)': the run's L2 avg in its own convention; None unscored."""
+    avg = format_m(run_scores(record).get("avg"))
+    if avg == "–":
+        return None
+    return f"L2 {avg} m" + ("" if record.convention == DEFAULT_CONVENTION else f" ({convention_name(record.convention)})")
 
 
 @dataclass
@@ -37,12 +76,11 @@ class Run:
         return self.label_as(f"{r.backbone} · {r.method} · {r.prompt_hash[:6]}")
 
     def label_as(self, variant_name: str) -> str:
-        """'#id <variant> · HH:MM · L2 x.xx m'; the id keeps two runs of one variant apart."""
+        """'#id <variant> · HH:MM · L2 x.xx m' (in the run's own convention, l2_avg_text); the id keeps two
+        runs of one variant apart."""
         r = self.record
-        avg = format_m(r.l2.get("avg"))
         made = time.strftime("%H:%M", time.localtime(r.created_unix)) if r.created_unix > 0 else ""
-        return " · ".join(p for p in (f"#{self.run_id} {variant_name}", made,
-                                      r.status if avg == "–" else f"L2 {avg} m") if p)
+        return " · ".join(p for p in (f"#{self.run_id} {variant_name}", made, l2_avg_text(r) or r.status) if p)
 
 
 @dataclass

@@ -21,7 +21,7 @@ from openemma.planner.settings import RunSettings
 from openemma.prompts import PromptSet
 from openemma.render.drawing import COMPARE_PALETTE
 
-from .run_store import OpenedResults, Run, RunStore
+from .run_store import OpenedResults, Run, RunStore, run_scores
 from .saved_layouts import Layout
 from .tab_types import Busy, LayerSettings
 
@@ -277,10 +277,11 @@ class TabModel:
 
     def scene_changes(self, state: TabState) -> list[list[tuple[int, float | None, float | None]]]:
         """Per compared slot, the keyframes of the scene with runs of both the shown run's variant and the
-        compared one: (keyframe index, shown L2 3 s, compared L2 3 s)."""
+        compared one: (keyframe index, shown L2 3 s, compared L2 3 s), both in the shown run's convention."""
         if state.shown is None or not state.slots or state.view is None:
             return []
         here, base_exp = state.token, state.shown.record.experiment
+        convention = state.shown.record.convention  # both runs scored as the shown one is
         tokens = self.sample_tokens(state.view.frame.scene_name)
         base = [state.shown if t == here else self.lookup(RunKey(t, base_exp)) for t in tokens]
         out = []
@@ -289,7 +290,8 @@ class TabModel:
             for i, (t, b) in enumerate(zip(tokens, base)):
                 run = run_here if t == here else self.lookup(RunKey(t, exp))
                 if b is not None and run is not None:
-                    rows.append((i, b.record.l2.get("3s"), run.record.l2.get("3s")))
+                    rows.append((i, run_scores(b.record, convention).get("3s"),
+                                 run_scores(run.record, convention).get("3s")))
             out.append(rows)
         return out
 

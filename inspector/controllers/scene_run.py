@@ -17,13 +17,13 @@ import numpy as np
 
 from openemma.backbones import Cancelled
 from openemma.evaluation.records import RunKey, RunRecord
-from openemma.evaluation.summary import sample_score, summary_rows
+from openemma.evaluation.summary import summary_rows
 from openemma.metrics import finite
 from openemma.planner import METHOD_SPECS
 
 from ..backbone_manager import BackboneChanged
 from ..messages import counted, describe_failure
-from ..run_store import Run
+from ..run_store import Run, conventions_first, run_scores
 from ..tab_model import BUSY_MESSAGE, TabModel
 from ..tab_types import Cell, SceneRow
 from .planning import Planning
@@ -83,7 +83,7 @@ def cell_of(record: RunRecord | None) -> Cell:
         return Cell("none")
     if not record.trajectory_xy:  # nothing parsed
         return Cell("unparsed")
-    scores = sample_score(record, record.convention)
+    scores = run_scores(record)  # its own convention, as the record names it
     l2_3s_m = finite(scores.get("3s"))
     if l2_3s_m is None or finite(scores.get("1s")) is None or finite(scores.get("2s")) is None:
         return Cell("short")
@@ -91,9 +91,9 @@ def cell_of(record: RunRecord | None) -> Cell:
 
 
 def table_conventions(method: str) -> tuple[str, ...]:
-    """The method's own convention first, then stp3 and uniad (both scored from the stored trajectory)."""
-    own = METHOD_SPECS[method].convention
-    return (own,) + tuple(c for c in ("stp3", "uniad") if c != own)
+    """The method's own convention first, then stp3 and uniad (both scored from the stored trajectory), as a
+    run's own table has them (run_store.run_conventions)."""
+    return conventions_first(METHOD_SPECS[method].convention)
 
 
 def scene_row(name: str, n_keyframes: int, planned: PlannedKeyframes, conventions: tuple[str, ...]) -> SceneRow:

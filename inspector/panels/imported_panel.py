@@ -23,19 +23,18 @@ from viser import uplot
 
 from openemma.evaluation.records import Experiment, RunRecord
 from openemma.kinematics import estimate_curvature
-from openemma.metrics import ALL_CONVENTIONS, CONVENTIONS, finite, format_m
-from openemma.planner import METHOD_SPECS
+from openemma.metrics import ALL_CONVENTIONS, finite, format_m
 from openemma.render.drawing import path_with_origin
 
 from ..messages import counted
-from ..run_store import Run
+from ..run_store import Run, conventions_first, convention_name, l2_avg_text, parse_text, run_scores
 from ..untrusted import as_html, as_markdown
 from .results_file_panel import MAX_LISTED
 from .results_panel import (
     DT_S,
     PLOT_PADDING,
     STAGE_TITLES,
-    STATUS_STYLE,
+    status_colour,
     value_axis,
     y_range,
 )
@@ -50,22 +49,20 @@ SCORES_NOTE = ("L2 at 1, 2, 3 s, their avg, ADE and FDE in m; miss: a step over 
 TABLE = "style='font-size:0.75em;border-collapse:collapse;width:100%'"
 
 
-def method_convention(rec: RunRecord) -> str:
-    """The convention the record's method is scored in (stp3 for a method this version does not know)."""
-    spec = METHOD_SPECS.get(rec.method)
-    return spec.convention if spec is not None else "stp3"
+def scores_in(rec: RunRecord, convention: str | None = None) -> dict:
+    """The record's scores in a convention, by default its method's own (`rec.convention`)."""
+    return run_scores(rec, convention)
 
 
-def scores_in(rec: RunRecord, convention: str) -> dict:
-    """The record's scores in a convention; {} where it has none (or its file wrote something else)."""
-    by_name = rec.l2_by_convention if isinstance(rec.l2_by_convention, dict) else {}
-    scores = by_name.get(convention) or (rec.l2_in(convention) if convention in CONVENTIONS else {})
-    return scores if isinstance(scores, dict) else {}
+def model_conventions(rec: RunRecord) -> tuple[str, ...]:
+    """Every convention, the record's own first, then stp3 and uniad, then the rest."""
+    first = conventions_first(rec.convention)
+    return first + tuple(c for c in ALL_CONVENTIONS if c not in first)
 
 
 def badness(run: Run) -> float:
     """Sort key, worst first: unparsed frames, failed ones, then the highest L2 avg in the method's convention."""
-    scores = scores_in(run.record, method_convention(run.record))
+    scores = scores_in(run.record)
     avg = finite(scores.get("avg"))
     if avg is None:
         return math.inf
@@ -75,10 +72,9 @@ def badness(run: Run) -> float:
 def frame_label(rec: RunRecord) -> str:
     index = rec.extra.get("frame_index")
     where = f"#{index}" if index is not None else rec.sample_token[:8]
-    scores = scores_in(rec, method_convention(rec))
-    avg = format_m(scores.get("avg"))
+    scores, l2 = scores_in(rec), l2_avg_text(rec)
     failed = " FAILED" if scores.get("failed") is True else ""
-    score = f"no L2 ({rec.status})" if avg == "–" else f"L2 {avg} m{failed}"
+    score = f"no L2 ({rec.status})" if l2 is None else f"{l2}{failed}"
     return f"{rec.scene_name} {where} · {rec.backbone} · {score}"
 
 
@@ -187,9 +183,9 @@ def scores_table(rows: list[tuple[str, dict]]) -> str:
 
 def status_html(rec: RunRecord, model_colour: str) -> str:
     """Parse status, its message and the implausible values, as the file has them."""
-    colour = STATUS_STYLE.get(rec.status, ("#555",))[0]
+    colour = status_colour(rec)
     seconds = finite(rec.seconds)
-    parts = [f"<span style='color:{model_colour}'>■</span> <b style='color:{colour}'>{as_html(rec.status)}</b>"
+    parts = [f"<span style='color:{model_colour}'>■</span> <b style='color:{colour}'>{as_html(parse_text(rec))}</b>"
              + (f" · {as_html(rec.message)}" if rec.message else "")
              + (f" · {seconds:.1f} s" if seconds else "")]
     if rec.implausible:
@@ -309,9 +305,8 @@ class ImportedPanel:
         named = [(self._names.get(r.record.experiment, r.record.backbone),
                   self._colours.get(r.record.experiment, PALETTE[0]), r.record) for r in runs]
         gui.add_html(frame_header(first))
-        conventions = sorted({method_convention(rec) for _, _, rec in named})
-        rows = [(f"<span style='color:{c}'>■ {as_html(name)}</span>", scores_in(rec, method_convention(rec)))
-                for name, c, rec in named]
+        conventions = sorted({convention_name(rec.convention) for _, _, rec in named})
+        rows = [(f"<span style='color:{c}'>■ {as_html(name)}</span>", scores_in(rec)) for name, c, rec in named]
         gui.add_html(f"<div style='font-size:0.8em'>Scores in each method's convention "
                      f"({as_html(', '.join(conventions))})</div>{scores_table(rows)}"
                      f"<div style='font-size:0.7em;color:#666'>{SCORES_NOTE}</div>")
@@ -333,10 +328,10 @@ class ImportedPanel:
                 self._model(rec, colour)
 
     def _model(self, rec: RunRecord, colour: str) -> None:
-        gui, own = self.gui, method_convention(rec)
+        gui = self.gui
         gui.add_html(status_html(rec, colour))
-        rows = [(("★ " if c == own else "") + as_html(c), scores_in(rec, c)) for c in ALL_CONVENTIONS
-                if finite(scores_in(rec, c).get("1s")) is not None]
+        rows = [(("★ " if c == rec.convention else "") + as_html(convention_name(c)), scores_in(rec, c))
+                for c in model_conventions(rec) if finite(scores_in(rec, c).get("1s")) is not None]
         if rows:
             gui.add_html("<div style='font-size:0.8em'>Scores in every convention (★ the method's)</div>"
                          + scores_table(rows))

@@ -12,11 +12,11 @@ import viser
 
 from openemma.evaluation.results_file import MAX_UPLOAD_BYTES, size_text
 from openemma.evaluation.records import invalid_fields_note
-from openemma.metrics import finite, format_m
+from openemma.metrics import finite
 
 from ..messages import counted
 from ..offers import Offers
-from ..run_store import OpenedResults, Run
+from ..run_store import OpenedResults, Run, l2_avg_text, run_scores
 from ..untrusted import as_markdown
 from ..uploads import refuse_uploads_over
 
@@ -26,8 +26,9 @@ NO_FILES = "(no results files found)"
 
 
 def badness(run: Run) -> float:
-    """Sort key, worst first: unparsed and failed samples, then the highest L2 avg."""
-    l2 = run.record.l2
+    """Sort key, worst first: unparsed and failed samples, then the highest L2 avg (each run in its method's
+    convention)."""
+    l2 = run_scores(run.record)
     avg = finite(l2.get("avg"))
     if avg is None:
         return math.inf
@@ -36,9 +37,8 @@ def badness(run: Run) -> float:
 
 def row_label(run: Run, index_in_scene: int) -> str:
     r = run.record
-    avg = format_m(r.l2.get("avg"))
-    score = r.status if avg == "–" else f"L2 {avg} m"
-    fail = " FAILED" if r.l2.get("failed") else ""
+    score = l2_avg_text(r) or r.status
+    fail = " FAILED" if run_scores(r).get("failed") else ""
     return f"{score}{fail} · {r.scene_name} #{index_in_scene} · {r.backbone} · {r.method} · #{run.run_id}"
 
 

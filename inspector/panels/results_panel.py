@@ -18,13 +18,14 @@ from openemma.render.composition import safety_text
 from openemma.render.drawing import COMPARE_LETTERS, COMPARE_PALETTE, PRED_RGB
 
 from ..messages import counted
+from ..run_store import convention_name, parse_text, run_conventions, run_scores
 from ..tab_types import Compared
 from ..untrusted import as_html, as_markdown
 
 STAGE_TITLES = {"scene_description": "Scene description", "critical_objects": "Critical objects",
                 "driving_intent": "Driving intent", "trajectory": "Stage 2: speed and curvature"}
-STATUS_STYLE = {"complete": ("#1a7f37", "parsed: 10 of 10 pairs"), "partial": ("#b35900", "partial answer"),
-                "none": ("#c62828", "no answer found"), "invalid": ("#c62828", "invalid values")}
+STATUS_COLOURS = {"complete": "#1a7f37", "partial": "#b35900", "none": "#c62828", "invalid": "#c62828"}
+UNKNOWN_STATUS_COLOUR = "#555"
 DT_S = 0.5
 X_SCALE = {"x": uplot.Scale(time=False, auto=False, range=(-5.0, 5.0))}
 SIDE_BY_SIDE_CHARS = 400  # of each stage's text in the side-by-side table; the whole text is in a folder below
@@ -81,24 +82,28 @@ def y_range(series, pad: float) -> tuple[float, float]:
     return (lo - margin, hi + margin)
 
 
+def status_colour(rec: RunRecord) -> str:
+    return STATUS_COLOURS.get(rec.status, UNKNOWN_STATUS_COLOUR)
+
+
 def metrics_html(runs: list[tuple[str, str, RunRecord | None]]) -> str:
-    """A table of L2 and failure flags for each (name, colour, record): both conventions for one or two
-    runs, beyond that the first run's UniAD row only, so that six runs stay readable."""
+    """A table of L2 and failure flags for each (name, colour, record), each in its method's conventions,
+    its own first (run_store.run_conventions): every row for the first run and for one or two runs, beyond
+    that the own row only, so that six runs stay readable; the parse status counts the method's pairs."""
     rows = []
     for i, (name, colour, rec) in enumerate(runs):
         if rec is None:
             continue
-        status_colour, status_text = STATUS_STYLE.get(rec.status, ("#555", str(rec.status)))
-        convs = (("ST-P3", "stp3"), ("UniAD", "uniad"))[:2 if i == 0 or len(runs) <= 2 else 1]
-        for conv, key in convs:
-            l2 = rec.l2_in(key)
+        convs = run_conventions(rec)[:None if i == 0 or len(runs) <= 2 else 1]
+        for j, conv in enumerate(convs):
+            l2 = run_scores(rec, conv)
             failed = l2.get("failed") if finite(l2.get("1s")) is not None else None
             rows.append(
-                f"<tr><td style='color:{colour}'>■ {as_html(name)}</td><td>{conv}</td>"
+                f"<tr><td style='color:{colour}'>■ {as_html(name)}</td><td>{as_html(convention_name(conv))}</td>"
                 + "".join(f"<td>{format_m(l2.get(h))}</td>" for h in ("1s", "2s", "3s", "avg"))
                 + f"<td>{'<b style=color:#c62828>FAILED</b>' if failed else 'ok' if failed is not None else '–'}</td>"
-                + (f"<td rowspan={len(convs)} style='color:{status_colour}'>{as_html(status_text)}"
-                   f"{f' · {rec.retries:d} retries' if rec.retries else ''}</td>" if conv == "ST-P3" else "")
+                + (f"<td rowspan={len(convs)} style='color:{status_colour(rec)}'>{as_html(parse_text(rec))}"
+                   f"{f' · {rec.retries:d} retries' if rec.retries else ''}</td>" if j == 0 else "")
                 + "</tr>")
     if not rows:
         return ""
@@ -158,43 +163,49 @@ def detection_html(q: dict | None, demo_weights: bool = False) -> str:
             f"{f(q['mean_orientation_error_rad'], '{:.2f} rad')}{flip}{demo}</div>")
 
 
-def failure_text(rec: RunRecord) -> str:
-    """'FAILED' (more than 10 m off at 1 s, ST-P3), 'ok', or '–' when nothing was scored."""
-    l2 = rec.l2_in("stp3")
+def failure_text(rec: RunRecord, convention: str | None = None) -> str:
+    """'FAILED' (more than 10 m off at 1 s in `convention`, by default the run's own), 'ok', or '–' when
+    nothing was scored."""
+    l2 = run_scores(rec, convention)
     if finite(l2.get("1s")) is None:
         return "–"
     return "FAILED" if l2.get("failed") else "ok"
 
 
 def differences_html(rec: RunRecord | None, compared: list[Compared]) -> str:
-    """Each compared run against the shown one: ΔL2 at 1, 2 and 3 s (ST-P3, negative: closer to the
-    ground truth than the shown run), its failure flag and parse status."""
+    """Each compared run against the shown one, all in the shown run's convention (its method's): ΔL2 at
+    1, 2 and 3 s (negative: closer to the ground truth than the shown run), its failure flag and what its
+    parser made of the answer, counted against its own method's pairs."""
     if not compared:
         return ""
     if rec is None:
         return ("<div style='font-size:0.8em'><i>No run is shown on this keyframe, so there is nothing to "
                 "take differences to: press Run, or pick a run under Show run.</i></div>")
+    conv = rec.convention
+    shown = run_scores(rec, conv)
     rows = [f"<tr><td style='color:{PRED_CSS}'>■ shown</td>"
-            + "".join(f"<td>{format_m(rec.l2.get(h))}</td>" for h in ("1s", "2s", "3s"))
-            + f"<td>{failure_text(rec)}</td><td>{as_html(rec.status)}</td></tr>"]
+            + "".join(f"<td>{format_m(shown.get(h))}</td>" for h in ("1s", "2s", "3s"))
+            + f"<td>{failure_text(rec, conv)}</td><td>{as_html(parse_text(rec))}</td></tr>"]
     for c in compared:
         head = f"<td style='color:{css(c.rgb)}'>■ {as_html(c.letter)}</td>"
         if c.record is None:
             rows.append(f"<tr>{head}<td colspan=5><i>no run on this keyframe</i></td></tr>")
             continue
+        other = run_scores(c.record, conv)
         cells = []
         for h in ("1s", "2s", "3s"):
-            a, b = finite(rec.l2.get(h)), finite(c.record.l2.get(h))
+            a, b = finite(shown.get(h)), finite(other.get(h))
             d = None if a is None or b is None else b - a
             colour = "" if d is None or abs(d) < 0.005 else " style='color:#1a7f37'" if d < 0 else \
                 " style='color:#c62828'"
             cells.append(f"<td{colour}>{format_m(d, signed=True)}</td>")
-        rows.append(f"<tr>{head}{''.join(cells)}<td>{failure_text(c.record)}</td>"
-                    f"<td>{as_html(c.record.status)}</td></tr>")
+        rows.append(f"<tr>{head}{''.join(cells)}<td>{failure_text(c.record, conv)}</td>"
+                    f"<td>{as_html(parse_text(c.record))}</td></tr>")
     head = "<tr><th></th><th>ΔL2 1 s</th><th>Δ 2 s</th><th>Δ 3 s</th><th>&gt;10 m @1 s</th><th>parse</th></tr>"
     names = "".join(f"<div><span style='color:{css(c.rgb)}'>■ {as_html(c.letter)}</span> {as_html(c.name)}</div>"
                     for c in compared)
-    return (f"<div style='font-size:0.8em'>{names}<b>Differences to the shown run</b> (ST-P3, m; negative: "
+    return (f"<div style='font-size:0.8em'>{names}<b>Differences to the shown run</b> "
+            f"({as_html(convention_name(conv))} convention, the shown run's; m; negative: "
             f"closer to the ground truth)</div><table style='font-size:0.8em;width:100%'>{head}{''.join(rows)}</table>")
 
 
@@ -261,10 +272,12 @@ def full_texts_markdown(compared: list[Compared]) -> str:
 
 
 def pairs_markdown(rec: RunRecord) -> str:
+    """The parsed pairs beside the ground truth, under how many the run's method asked for."""
     pairs, gt_v, gt_k = rec.pairs, rec.gt_future_speed_mps, rec.gt_future_curvature_per_m
     if not pairs:
         return "_no pairs parsed_"
-    lines = ["| t (s) | speed (m/s) | curvature (1/m) | GT speed | GT curvature |", "|---|---|---|---|---|"]
+    lines = [f"_{as_markdown(parse_text(rec))}, {rec.n_future * DT_S:g} s ahead_", "",
+             "| t (s) | speed (m/s) | curvature (1/m) | GT speed | GT curvature |", "|---|---|---|---|---|"]
     for i, (v, k) in enumerate(pairs):
         gv = f"{gt_v[i]:.2f}" if i < len(gt_v) else "–"
         gk = f"{gt_k[i]:+.4f}" if i < len(gt_k) else "–"
@@ -389,7 +402,7 @@ class ResultsPanel:
 
     @staticmethod
     def _header(rec: RunRecord) -> str:
-        colour, text = STATUS_STYLE.get(rec.status, ("#555", str(rec.status)))
+        colour, text = status_colour(rec), parse_text(rec)
         msg, intent, prev = rec.message, rec.intent, rec.previous_intent
         intent_html = ""
         if intent:

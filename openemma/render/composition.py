@@ -20,7 +20,8 @@ from matplotlib import font_manager
 from PIL import Image, ImageDraw, ImageFont
 
 from openemma.evaluation.records import RunRecord
-from openemma.metrics import finite, format_m
+from openemma.evaluation.summary import sample_score
+from openemma.metrics import ALL_CONVENTIONS, CONVENTIONS, finite, format_m
 from openemma.render.bev import BevWindow, render_bev
 from openemma.render.drawing import (
     COMPARE_RGB,
@@ -90,9 +91,24 @@ def _excerpt(record: RunRecord | None, max_chars: int) -> str:
     return text if len(text) <= max_chars else text[: max_chars - 1].rsplit(" ", 1)[0] + " …"
 
 
+CONVENTION_NAMES = {"stp3": "ST-P3", "uniad": "UniAD", "lightemma": "LightEMMA",
+                    "openemma-reference": "OpenEMMA code"}  # as captions and tables name them
+
+
+def record_scores(record: RunRecord, convention: str | None = None) -> dict:
+    """A record's scores in `convention` (default: its method's own, `record.convention`): stp3 and uniad
+    as stored from its trajectory (as Table 1 scores them), the others as stored or from its pairs
+    (`sample_score`); {} for a name that is no convention."""
+    conv = record.convention if convention is None else convention
+    if conv in CONVENTIONS and record.l2_in(conv):
+        return record.l2_in(conv)
+    return sample_score(record, conv) if conv in ALL_CONVENTIONS else {}
+
+
 def l2_text(record: RunRecord | None) -> str:
-    """The L2s of a record in one line; a horizon the prediction or the ground truth does not reach is '–'."""
-    l2 = record.l2 if record is not None else {}
+    """The L2s of a record in its method's convention, in one line; a horizon the prediction or the ground
+    truth does not reach is '–'."""
+    l2 = record_scores(record) if record is not None else {}
     if finite(l2.get("1s")) is None:
         return f"L2: – ({record.status if record is not None else 'no run'})"
 
@@ -100,7 +116,8 @@ def l2_text(record: RunRecord | None) -> str:
         return "–" if finite(l2.get(key)) is None else f"{format_m(l2[key])} m"
 
     fail = "  FAILED (>10 m at 1 s)" if l2.get("failed") else ""
-    return f"L2 (ST-P3)  1 s {m('1s')}   2 s {m('2s')}   3 s {m('3s')}   avg {m('avg')}{fail}"
+    name = CONVENTION_NAMES.get(record.convention, record.convention)
+    return f"L2 ({name})  1 s {m('1s')}   2 s {m('2s')}   3 s {m('3s')}   avg {m('avg')}{fail}"
 
 
 def _when(fields: dict, prefix: str) -> str:
@@ -215,7 +232,7 @@ def _strip(head: str, record: RunRecord | None, compare: RunRecord | None, W: in
     if intent:
         d.text((pad, y), "Intent: " + " ".join(intent.split())[:160], font=font(mid, True), fill=(255, 210, 120))
         y += int(mid * 1.5)
-    failed = record is not None and record.l2.get("failed")
+    failed = record is not None and bool(record_scores(record).get("failed"))
     d.text((pad, y), l2_text(record), font=font(mid), fill=(255, 120, 120) if failed else TEXT)
     y += int(mid * 1.6)
     if record is not None:
