@@ -1,19 +1,22 @@
-"""What NAVSIM's PDM terms (`openemma.data.pdm_inputs.pdm_scores`) cost against a kinematic evaluation.
+"""What NAVSIM's PDM terms cost inside a kinematic evaluation of the demo, against the rest of it.
 
-Runs `openemma-eval` with the kinematic baseline on the demo dataset (which ships a map), then scores
-every record it wrote, one at a time with `pdm_scores` and in groups of 8 with `pdm_scores_many` (the
-plan's pairs against the logged trajectory, EC against the same scene's previous keyframe), the three
-rotating in each repeat so that the machine's drift hits all alike; the ratio is of the medians per
-sample, `pdm_vs_evaluation_ratio` the groups'. The two must give the same scores. Target: the PDM
-terms under 25 % of the evaluation (a ratio below 0.25). The location's lanes are decoded once before
-(as an evaluation keeps one `MapLayer`); that one-time cost is printed apart.
+Runs `openemma-eval` with the kinematic baseline on the demo dataset (which ships a map): since issue 26
+every record carries the PDM terms (`plan_records` -> `pdm_columns.record_pdm`) and the summary scores
+the ego-status baseline's plans too (`baseline._score_pdm`). Each evaluation times those two steps as it
+runs them, so the PDM time and the rest of the same evaluation are measured side by side in one run;
+the ratio is of the medians over the repeats (`pdm_vs_evaluation_ratio`: the records' PDM terms
+against the rest of the evaluation, the baseline's PDM terms counted in neither; target: under 0.25;
+`pdm_with_baseline_vs_evaluation_ratio` adds the baseline's). It then scores the records again, one at
+a time with `pdm_scores` and in groups with `pdm_scores_many`, with and without the per-keyframe
+input cache: all four must give the same scores.
 
-    python benchmarks/pdm_bench.py [--repeats 7 --limit 80 --group 8]
+    python benchmarks/pdm_bench.py [--repeats 5 --limit 80 --group 8]
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import io
 import json
 import os
@@ -28,39 +31,68 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from common import print_result  # noqa: E402
 
 import openemma.cli.eval as eval_cli  # noqa: E402
+import openemma.evaluation.baseline as baseline_module  # noqa: E402
+import openemma.evaluation.plan_records as plan_records_module  # noqa: E402
 from openemma.data import demo_dataroot, open_dataset  # noqa: E402
 from openemma.data.maps import MapLayer  # noqa: E402
-from openemma.data.pdm_inputs import lane_map, pdm_scores, pdm_scores_many  # noqa: E402
+from openemma.data.pdm_inputs import pdm_scores, pdm_scores_many  # noqa: E402
+
+TIMED = {"records": (plan_records_module, "record_pdm"), "baseline": (baseline_module, "_score_pdm")}
 
 
-def evaluation_s(root: Path, out: Path, limit: int) -> tuple[float, list[dict]]:
-    """Seconds per sample of one kinematic evaluation into a fresh folder, and the records it wrote."""
+@contextlib.contextmanager
+def timed_steps():
+    """Seconds spent in each step of TIMED while the block runs (the steps themselves are unchanged)."""
+    spent = dict.fromkeys(TIMED, 0.0)
+    originals = {name: getattr(module, attr) for name, (module, attr) in TIMED.items()}
+
+    def timer(name, fn):
+        @functools.wraps(fn)
+        def wrapped(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[name] += time.perf_counter() - t0
+        return wrapped
+    for name, (module, attr) in TIMED.items():
+        setattr(module, attr, timer(name, originals[name]))
+    try:
+        yield spent
+    finally:
+        for name, (module, attr) in TIMED.items():
+            setattr(module, attr, originals[name])
+
+
+def evaluation_s(root: Path, out: Path, limit: int) -> tuple[dict, list[dict]]:
+    """Seconds per sample of one kinematic evaluation into a fresh folder (its own dataset, so no input is
+    cached from before): in all, in the records' PDM terms, in the baseline's; and the records it wrote."""
     args = eval_cli.EvalArgs(out=out, dataroot=root, limit=limit, progress=False)
-    with contextlib.redirect_stdout(io.StringIO()):
+    with contextlib.redirect_stdout(io.StringIO()), timed_steps() as spent:
         t0 = time.perf_counter()
         if eval_cli.run(args) != 0:
             raise SystemExit("evaluation reported errors")
         seconds = time.perf_counter() - t0
     with open(out / "results.jsonl", encoding="utf-8") as f:
         records = [json.loads(line) for line in f if line.strip()]
-    return seconds / limit, records
+    return {"all": seconds / limit, **{k: v / limit for k, v in spent.items()}}, records
 
 
-def pdm_s(ds, maps, records: list[dict], group: int) -> tuple[float, list]:
+def pdm_s(ds, maps, records: list[dict], group: int, cached: bool = True) -> tuple[float, list]:
     """Seconds per record of scoring every record (in scene order, so that EC has the keyframe before):
     `pdm_scores` one record at a time (group 1), else `pdm_scores_many` on groups of `group` records,
-    as an evaluation's planning groups."""
+    as an evaluation's planning groups (`cached=False`: every keyframe's inputs read afresh)."""
     t0 = time.perf_counter()
     out = []
     for g in range(0, len(records), group):
         chunk = records[g:g + group]
         prev = out[-1].states if out and _consecutive(ds, records[g - 1], chunk[0]) else None
-        if group == 1:
+        if group == 1 and cached:
             out.append(pdm_scores(ds, chunk[0]["sample_token"], chunk[0]["pairs"], chunk[0]["gt_future_xy"], maps,
                                   previous=prev))
         else:
             out += pdm_scores_many(ds, [(r["sample_token"], r["pairs"], r["gt_future_xy"]) for r in chunk], maps,
-                                   previous=[prev] + [None] * (len(chunk) - 1))
+                                   previous=[prev] + [None] * (len(chunk) - 1), cached=cached)
     return (time.perf_counter() - t0) / len(records), out
 
 
@@ -72,47 +104,50 @@ def _consecutive(ds, before: dict, after: dict) -> bool:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--limit", type=int, default=80, help="samples per evaluation")
     ap.add_argument("--group", type=int, default=8, help="records scored together (an evaluation's planning group)")
     args = ap.parse_args()
     root = Path(demo_dataroot())
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        evaluation_s(root, Path(tmp) / "warm", args.limit)  # imports, the dataset index, the demo's files
+        for i in range(args.repeats):
+            seconds, records = evaluation_s(root, Path(tmp) / f"run{i}", args.limit)
+            runs.append(seconds)
+    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    rest_s = statistics.median(r["all"] - r["records"] - r["baseline"] for r in runs)
+    ratio = statistics.median(r["records"] / (r["all"] - r["records"] - r["baseline"]) for r in runs)
+    with_baseline = statistics.median((r["records"] + r["baseline"]) / (r["all"] - r["records"] - r["baseline"])
+                                      for r in runs)
     ds = open_dataset(root)
     maps = MapLayer(ds)
-    t0 = time.perf_counter()
-    lane_map(ds, maps, ds.sample_tokens(ds.scenes()[0].name)[0])  # the location's lanes, decoded once
-    decode_s = time.perf_counter() - t0
-    evaluation, pdm = [], {1: [], args.group: []}
-    with tempfile.TemporaryDirectory() as tmp:
-        _, records = evaluation_s(root, Path(tmp) / "warm", args.limit)  # imports, dataset index, map load
-        for group in pdm:
-            pdm_s(ds, maps, records, group)
-        sides = ["eval", *pdm]
-        for i in range(args.repeats):  # the order rotates, so that no side always runs first
-            for side in sides[i % len(sides):] + sides[:i % len(sides)]:
-                if side == "eval":
-                    seconds, records = evaluation_s(root, Path(tmp) / f"run{i}", args.limit)
-                    evaluation.append(seconds)
-                else:
-                    seconds, scores = pdm_s(ds, maps, records, side)
-                    pdm[side].append(seconds)
-    one, batched = pdm_s(ds, maps, records, 1)[1], pdm_s(ds, maps, records, args.group)[1]
-    if [s.to_json() for s in one] != [s.to_json() for s in batched]:
-        raise SystemExit("scores of groups differ from scores one at a time")
-    eval_s = statistics.median(evaluation)
-    single_s, group_s = statistics.median(pdm[1]), statistics.median(pdm[args.group])
-    ratio = group_s / eval_s
-    computed = {k: sum(s[k].value is not None for s in batched) for k in batched[0].terms}
-    print(f"kinematic evaluation of {args.limit} demo samples and the PDM terms of its records, "
-          f"{args.repeats} runs of each, interleaved")
-    print(f"  evaluation {eval_s * 1e3:.2f} ms per sample | PDM terms one sample at a time "
-          f"{single_s * 1e3:.2f} ms (ratio {single_s / eval_s:.3f}) | in groups of {args.group} "
-          f"{group_s * 1e3:.2f} ms (ratio {ratio:.3f}, target < 0.25); the same scores both ways")
-    print(f"  decoding the location's lanes once: {decode_s * 1e3:.0f} ms; terms computed (of {len(batched)}): "
-          + ", ".join(f"{k} {n}" for k, n in computed.items()))
-    print_result({"pdm_vs_evaluation_ratio": ratio, "single_pdm_vs_evaluation_ratio": single_s / eval_s,
-                  "target_ratio_max": 0.25, "evaluation_s_per_sample": eval_s, "pdm_s_per_sample": group_s,
-                  "single_pdm_s_per_sample": single_s, "group_size": args.group, "lane_decode_once_s": decode_s})
+    fresh = pdm_s(ds, maps, records, args.group, cached=False)
+    one, grouped, again = pdm_s(ds, maps, records, 1), pdm_s(ds, maps, records, args.group), \
+        pdm_s(ds, maps, records, args.group)
+    scores = [[s.to_json() for s in side[1]] for side in (fresh, one, grouped, again)]
+    if any(s != scores[0] for s in scores[1:]):
+        raise SystemExit("scores differ between groups, single records, cached and uncached inputs")
+    stored = [r["pdm"] for r in records]
+    if stored != [json.loads(json.dumps(s)) for s in scores[0]]:
+        raise SystemExit("the evaluation's records hold other PDM scores than pdm_scores_many gives")
+    computed = {k: sum(s[k].value is not None for s in grouped[1]) for k in grouped[1][0].terms}
+    print(f"kinematic evaluation of {args.limit} demo samples, {args.repeats} runs; in each, the PDM steps timed "
+          "as they ran")
+    print(f"  per sample: evaluation {med['all'] * 1e3:.2f} ms = the records' PDM terms {med['records'] * 1e3:.2f} ms"
+          f" + the baseline's PDM terms {med['baseline'] * 1e3:.2f} ms + the rest {rest_s * 1e3:.2f} ms")
+    print(f"  the records' PDM terms / the rest: {ratio:.3f} (target < 0.25); with the baseline's: {with_baseline:.3f}")
+    print(f"  scored again outside the evaluation (ms per record): inputs read afresh {fresh[0] * 1e3:.2f}, one at "
+          f"a time {one[0] * 1e3:.2f}, in groups of {args.group} {grouped[0] * 1e3:.2f} (inputs cached) -- the same "
+          "scores all four ways, and the records'")
+    print(f"  terms computed (of {len(grouped[1])}): " + ", ".join(f"{k} {n}" for k, n in computed.items()))
+    print_result({"pdm_vs_evaluation_ratio": ratio, "pdm_with_baseline_vs_evaluation_ratio": with_baseline,
+                  "target_ratio_max": 0.25, "evaluation_s_per_sample": med["all"],
+                  "pdm_s_per_sample": med["records"], "baseline_pdm_s_per_sample": med["baseline"],
+                  "rest_s_per_sample": rest_s, "uncached_pdm_s_per_sample": fresh[0],
+                  "single_cached_pdm_s_per_sample": one[0], "grouped_cached_pdm_s_per_sample": grouped[0],
+                  "group_size": args.group})
+
 
 if __name__ == "__main__":
     main()

@@ -95,7 +95,7 @@ def test_frames_are_named_by_scene_and_keyframe_index(tmp_path):
 
 def test_identical_inputs_print_no_improved_or_worsened_rows(folders, capsys):
     with pytest.raises(SystemExit) as exited:
-        main(["compare", str(folders[1]), str(folders[1])])
+        main(["compare", str(folders[1]), str(folders[1]), "--baseline", "none"])
     assert exited.value.code == 0
     out = capsys.readouterr().out
     assert "| late · openemma · p0 · " in out and "[2]" in out  # the same file twice: told apart by number
@@ -111,7 +111,7 @@ def test_the_shared_lightemma_runs_with_the_baseline_on_common_frames(lightemma_
     assert exited.value.code == 0
     shown = capsys.readouterr().out
     table = shown[shown.index("Convention: lightemma"):]
-    rows = [line for line in table.splitlines() if line.startswith("| ") and line.count("|") == 9][1:]
+    rows = [line for line in table.splitlines() if line.startswith("| ") and line.count("|") == 13][1:]
     assert [line.split(" | ")[0][2:] for line in rows] == [
         "gpt-4o · lightemma", KINEMATIC_NAME, "qwen2.5-7b · lightemma", "llama-3.2-11b · lightemma"]
     base = [float(v) for v in rows[1].split(" | ")[1:4]]
@@ -127,6 +127,6 @@ def test_the_safety_footnote_names_the_baseline_row_only_where_it_is_shown_and_i
     rows = {r.name: r for r in with_baseline.rows}
     assert rows["m · openemma"].safety and not rows[KINEMATIC_NAME].safety
     baseline_line = next(line for line in md.splitlines() if line.startswith(f"| {KINEMATIC_NAME} |"))
-    assert baseline_line.endswith("| – | – |")  # the footnote's claim: its plans were not checked
+    assert baseline_line.split(" | ")[8:10] == ["–", "–"]  # the footnote's claim: its plans were not checked
     assert f"and in the row '{KINEMATIC_NAME}': its plans are made here" in md
     assert "plans are made here" not in compare_all(load_runs([one])).markdown()

@@ -7,6 +7,7 @@ import pytest
 from openemma.backbones import Cancelled, load_backbone
 from openemma.data import open_dataset
 from openemma.data.maps import MapLayer
+from openemma.data.pdm_inputs import pdm_scores
 from openemma.evaluation.plan_records import plan_records
 from openemma.evaluation.records import plan_record
 from openemma.evaluation.runner import DeadlineExceeded
@@ -43,12 +44,16 @@ def test_a_batch_makes_the_records_that_planning_each_keyframe_and_scoring_it_ma
     settings = RunSettings(detections="gt")
     planned = plan_records(ds, planner, tokens, settings, maps=maps)
     assert [p.record.sample_token for p in planned] == tokens
+    previous = None  # EC: the plan of the keyframe before, within the batch
     for token, p in zip(tokens, planned):
         frame, motion = ds.frame(token), ds.ego_motion(token)
         result = planner.plan(frame, motion, detections=frame.gt_boxes)
+        pdm = pdm_scores(ds, token, result.pairs, None, maps, previous=previous)
         before = plan_record(token, SCENE, motion, result, settings.identity(),
-                             safety=sample_safety(ds, frame, result.trajectory_xy, motion.future_xy, maps))
+                             safety=sample_safety(ds, frame, result.trajectory_xy, motion.future_xy, maps),
+                             pdm=pdm.to_json())
         assert untimed(p.record.to_json()) == untimed(before.to_json())
+        previous = pdm.states
         assert p.result.intent == p.record.intent and p.record.settings == {"detections": "gt"}
         assert len(p.record.collision["steps"]) == len(p.record.off_road["steps"]) == 10  # the demo has a map
 
@@ -58,7 +63,23 @@ def test_without_a_map_layer_neither_collision_nor_off_road_is_checked(demo, pla
     (without,) = plan_records(ds, planner, tokens[:1])
     assert without.record.collision == {} and without.record.off_road == {}
     (with_map,) = plan_records(ds, planner, tokens[:1], maps=maps)
-    assert untimed({**with_map.record.to_json(), "collision": {}, "off_road": {}}) == untimed(without.record.to_json())
+    assert untimed({**with_map.record.to_json(), "collision": {}, "off_road": {}, "pdm": {}}) == \
+        untimed(without.record.to_json())
+    assert with_map.record.pdm["pdms"] is not None and without.record.pdm == {}
+
+
+def test_ec_takes_the_runs_stored_plan_of_the_keyframe_before_and_is_absent_without_one(demo, planner):
+    ds, maps, tokens = demo
+    first, second = plan_records(ds, planner, tokens[:2], maps=maps)
+    assert second.record.pdm["terms"]["EC"]["value"] is not None  # the batch's plan before it
+    stored = {first.record.sample_token: first.record}
+    (alone,) = plan_records(ds, planner, tokens[1:2], maps=maps, previous_record=stored.get)
+    assert untimed(alone.record.pdm) == untimed(second.record.pdm)
+    (unknown,) = plan_records(ds, planner, tokens[1:2], maps=maps, previous_record={}.get)
+    assert unknown.record.pdm["terms"]["EC"] == {**second.record.pdm["terms"]["EC"], "value": None,
+                                                 "why_absent": "no plan of the same run at the keyframe before",
+                                                 "detail": ""}
+    assert "EC" in unknown.record.pdm["left_out"] and unknown.record.pdm["epdms"] is not None  # over 14
 
 
 def test_a_carried_chain_gives_each_keyframe_its_predecessors_intent(demo, planner):

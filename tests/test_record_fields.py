@@ -38,7 +38,7 @@ FORGED = {
     "convention": IMG, "intent": 3, "previous_intent": [IMG], "retries": IMG, "seconds": IMG, "n_images": -1,
     "notes": IMG, "samples": [[[1.0, IMG]]], "samples_xy": [[1.0, 2.0]], "spread": {"xy_m": [IMG]},
     "detection_quality": {"n_tp": IMG}, "collision": {"first_step": IMG}, "off_road": {"steps": [IMG]},
-    "created_unix": 1e300,
+    "pdm": {"terms": {"NC": {"value": 1.5, "detail": IMG}}, "pdms": IMG}, "created_unix": 1e300,
 }
 DEFAULTS = RunRecord(**{k: v for k, v in IDENTITY.items()})
 
@@ -119,7 +119,10 @@ def test_values_of_the_right_type_are_kept_as_they_are():
                                   "mean_translation_error_m": None, "mean_scale_error": None,
                                   "mean_orientation_error_rad": 3.12},
             "collision": {"geometry": "polygon", "steps": [False, True], "first_step": 2, "first_t_s": 1.0,
-                          "object_category": "vehicle.car", "gt_first_step": None, "later_key": [1]}}
+                          "object_category": "vehicle.car", "gt_first_step": None, "later_key": [1]},
+            "pdm": {"terms": {"HC": {"value": 0.0, "step": -3, "t_s": -0.3, "detail": "yaw_rate 1.2 at -0.3 s"},
+                              "EC": {"value": None, "why_absent": "no plan of the same run at the keyframe before"}},
+                    "pdms": 0.5, "epdms": None, "left_out": ["TLC", "EC"], "human_filtered": ["DAC"]}}
     rec = RunRecord.from_json({**IDENTITY, **good})
     assert rec.invalid_fields == [] and rec.extra == {}
     assert all(getattr(rec, k) == v for k, v in good.items() if k != "intent")
@@ -132,7 +135,7 @@ def test_records_openemma_eval_writes_read_back_with_no_field_flagged(demo_root,
                         detections="gt", progress=False)) == 0
     records, bad = read_records(out / RESULTS)
     assert len(records) == 2 and bad == 0
-    assert all(r.collision and r.spread and r.samples for r in records)
+    assert all(r.collision and r.spread and r.samples and r.pdm["terms"] for r in records)
     assert [r.invalid_fields for r in records] == [[], []]
     assert [r.to_json() for r in records] == [json.loads(line) for line in (out / RESULTS).read_text().splitlines()]
 

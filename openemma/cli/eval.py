@@ -23,14 +23,16 @@ import tyro
 from openemma.backbones import BACKBONES, BackboneError, load_backbone
 from openemma.data import DatasetError, open_dataset
 from openemma.data.maps import MapLayer
-from openemma.evaluation.compare import Baseline, compare_all, load_runs
+from openemma.evaluation.baseline import baseline_records
+from openemma.evaluation.compare import compare_all, load_runs
 from openemma.evaluation.plan_records import load_detect, plan_records, stored_intent_before
-from openemma.evaluation.records import Experiment, RunRecord
+from openemma.evaluation.records import Experiment, RunKey, RunRecord
 from openemma.evaluation.results_file import ERRORS, RESULTS, ErrorsFile, ResultsFile
 from openemma.evaluation.runner import FolderBusy, Group, ServerPool, WriteFailed, folder_lock, run_samples
 from openemma.evaluation.safety_scores import CollisionGeometry
 from openemma.evaluation.samples import eligible_samples, select_scenes
 from openemma.evaluation.summary import (
+    BASELINE_JSON,
     DEFAULT_PRINTED,
     summary_markdown,
     unresolved_errors,
@@ -120,7 +122,10 @@ class EvalArgs:
     collision: CollisionGeometry = "polygon"
     """Collision and off-road checks of each plan against the true future boxes (and the map's drivable area):
     polygon (the exact ego footprint with its heading against each box, as SparseDrive's evaluation checks;
-    docs/evaluation.md, Definitions) or none."""
+    docs/evaluation.md, Definitions) or none. NAVSIM's PDM terms are scored with them (none: neither)."""
+    baseline: Literal["kinematic", "none"] = "kinematic"
+    """The ego-status baseline's row in the summary (each frame's last history pair held, on the same frames,
+    with its PDM terms) and each run's gain over it in L2 and PDMS; none: no baseline."""
 
 
 class UsageError(ValueError):
@@ -195,7 +200,11 @@ def evaluate(args: EvalArgs) -> int:
             tokens = [token for _, token in group]  # with --carry-intent: one scene in time order
             previous = stored_intent_before(ds, results, experiment, tokens[0]) if args.carry_intent else None
             return [p.record for p in plan_records(ds, planner, tokens, run_settings, maps=maps, detect=detect,
-                                                   previous_intent=previous, deadline_s=args.sample_deadline)]
+                                                   previous_intent=previous, deadline_s=args.sample_deadline,
+                                                   previous_record=stored)]
+
+        def stored(sample_token: str) -> RunRecord | None:  # EC: this run's plan at the keyframe before
+            return results.latest(RunKey(sample_token, experiment))
 
         local = BACKBONES[args.backbone].backend == "transformers"
         group = args.batch_size or (1 if api else 8)
@@ -212,12 +221,14 @@ def evaluate(args: EvalArgs) -> int:
     finally:
         for b in backbones:
             b.close()
-    rows = write_summary(args.out, results.records, errors.records, args.implausible == "exclude")
+    baseline = baseline_records(results.records, ds, maps) if args.baseline != "none" else None
+    rows = write_summary(args.out, results.records, errors.records, args.implausible == "exclude", baseline)
     say(summary_markdown(rows, unresolved_errors(results.records, errors.records), args.conventions))
     say(totals.text())
     for line in totals.errors[:5]:
         say(f"  error: {terminal_text(line, keep_newlines=False)}", file=sys.stderr)
-    say(f"wrote {args.out / RESULTS}, {args.out / ERRORS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}")
+    say(f"wrote {args.out / RESULTS}, {args.out / ERRORS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}"
+        + (f", {args.out / BASELINE_JSON}" if baseline is not None else ""))
     return 1 if totals.n_errors else 0
 
 
@@ -231,8 +242,12 @@ class CompareArgs:
     convention: ConventionName = "stp3"
     common: bool = False
     """Score every run only on the frames that every run parsed (LightEMMA's rule for a fair table)."""
-    baseline: Baseline | None = None
-    """kinematic: add the row of each frame's last history pair (speed, curvature) held over the horizon."""
+    baseline: Literal["kinematic", "none"] = "kinematic"
+    """kinematic: the row of each frame's last history pair (speed, curvature) held over the horizon, and each
+    run's gain over it in L2 and PDMS (the reference of the frame-by-frame comparisons); none: no baseline."""
+    dataroot: Path | None = None
+    """The runs' nuScenes dataroot, to score the baseline's PDM terms on it (default: none, they are –)."""
+    version: str = "v1.0-mini"
     top: int = 10
     """Most improved and most worsened frames listed per pair of runs."""
 
@@ -242,7 +257,10 @@ def compare_main(args: Flags[CompareArgs]) -> int:
     if not args.paths:
         raise UsageError("compare needs at least one results file or folder")
     runs = load_runs(args.paths, args.select, args.convention)
-    say(compare_all(runs, args.common, args.baseline).markdown(args.top))
+    baseline = None if args.baseline == "none" else "kinematic"
+    ds = open_dataset(args.dataroot, args.version) if args.dataroot is not None and baseline else None
+    maps = MapLayer(ds) if ds is not None else None
+    say(compare_all(runs, args.common, baseline, ds, maps).markdown(args.top))
     return 0
 
 
@@ -261,6 +279,9 @@ class ImportArgs:
     """Conventions of the printed tables (summary.json and summary.md have every one)."""
     implausible: Literal["score", "exclude"] = "score"
     """Frames with implausible values (negative speed, ...): scored as written like every peer does, or excluded."""
+    baseline: Literal["kinematic", "none"] = "kinematic"
+    """The ego-status baseline's row (each frame's last history pair held) and each model's L2 gain over it;
+    none: no baseline. No dataset is at hand: its PDM terms are –."""
 
 
 @COMMANDS.command(name="import", help=ImportArgs.__doc__)
@@ -270,12 +291,15 @@ def import_main(args: Flags[ImportArgs]) -> int:
         imported = import_lightemma(args.path, args.out)
         results = ResultsFile(args.out / RESULTS)
         results.close()
-        rows = write_summary(args.out, results.records, exclude_implausible=args.implausible == "exclude")
+        baseline = baseline_records(results.records) if args.baseline != "none" else None
+        rows = write_summary(args.out, results.records, exclude_implausible=args.implausible == "exclude",
+                             baseline=baseline)
     say(summary_markdown(rows, conventions=args.conventions))
     for model, n_frames, n_written in imported:
         say(f"{terminal_text(model, keep_newlines=False)}: {n_frames} frames, {n_written} new records "
             f"({n_frames - n_written} already there)")
-    say(f"wrote {args.out / RESULTS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}")
+    say(f"wrote {args.out / RESULTS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}"
+        + (f", {args.out / BASELINE_JSON}" if baseline is not None else ""))
     return 0
 
 

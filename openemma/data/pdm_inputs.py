@@ -22,6 +22,8 @@ from __future__ import annotations
 import logging
 import threading
 import weakref
+from collections import OrderedDict
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -270,10 +272,109 @@ def _densify(xy: np.ndarray, spacing_m: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- the entry point
+KEYFRAME_CACHE = 512  # keyframes whose inputs are kept, per dataset (a planning group, its baseline, EC's previous)
+
+
+@dataclass(frozen=True)
+class _Inputs:
+    """What scoring any plan on one keyframe needs besides the plan, the same for every plan: read once."""
+    stamp_us: int
+    speed0_mps: float | None
+    curvature0_per_m: float | None
+    ahead_m: float
+    future_xy: np.ndarray
+    future_t_s: np.ndarray
+    logged: EgoStates | None  # of the dataset's own future
+    history: EgoStates | None
+    agents: Agents | None
+    why_agents: str
+    lanes: LaneMap | None
+    why_map: str
+
+
+class _Cache:
+    """One dataset's keyframe inputs (by token and map layer, least recently used dropped) and its scenes'
+    annotation counts."""
+
+    def __init__(self):
+        self.keyframes: OrderedDict = OrderedDict()
+        self.annotation_counts: dict[str, int] = {}
+        self.lock = threading.Lock()
+
+
+_CACHES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Dataset -> _Cache
+_CACHES_LOCK = threading.Lock()
+
+
+def _cache(ds: Dataset) -> _Cache:
+    with _CACHES_LOCK:
+        if ds not in _CACHES:
+            _CACHES[ds] = _Cache()
+        return _CACHES[ds]
+
+
+def clear_cache(ds: Dataset | None = None) -> None:
+    """Forget the keyframe inputs kept for `ds` (None: for every dataset); the next scores read them again."""
+    with _CACHES_LOCK:
+        if ds is None:
+            _CACHES.clear()
+        else:
+            _CACHES.pop(ds, None)
+
+
 def _scene_annotation_count(ds: Dataset, scene_name: str) -> int:
     s = next(s for s in ds.index.scenes if s["name"] == scene_name)
     starts = ds.index.sample_ann_start
     return int(starts[s["first"] + s["count"]]) - int(starts[s["first"]])
+
+
+def _start(ds: Dataset, token: str, scene: str, i: int):
+    """(the keyframe's ego motion, time (us), t = 0's speed and curvature, the footprint's centre ahead of
+    the ego origin): what integrating a plan on it needs."""
+    _, stamps = ds.scene_poses(scene)
+    motion = ds.ego_motion(token)
+    ahead_m = float(ds.T_ego_sensor(token, LIDAR)[0, 3]) + CENTER_AHEAD_OF_LIDAR_M
+    # t = 0's speed and curvature: the last step's, unknown at a scene's first keyframe
+    v0, k0 = (motion.speed_mps, motion.curvature_per_m) if motion.n_past else (None, None)
+    return motion, int(stamps[i]), v0, k0, ahead_m
+
+
+def _read_inputs(ds: Dataset, token: str, scene: str, i: int, maps: MapLayer | None, counts: dict) -> _Inputs:
+    motion, stamp, v0, k0, ahead_m = _start(ds, token, scene, i)
+    gt = np.asarray(motion.future_xy, dtype=float).reshape(-1, 2)
+    logged = EgoStates.from_xy(gt, motion.future_t_s[:len(gt)], v0, ahead_m, timestamp_us=stamp) if len(gt) else None
+    history = EgoStates.history(motion.past_xy, motion.past_t_s, v0, ahead_m) if motion.n_past else None
+    if scene not in counts:
+        counts[scene] = _scene_annotation_count(ds, scene)
+    agents, why_agents = None, ""
+    if counts[scene] == 0:
+        why_agents = "the scene has no annotations (a test split)"
+    elif motion.n_future == 0:
+        why_agents = "no annotated keyframe after this one"
+    else:
+        agents = interpolated_boxes(ds, token)
+    lanes, why_map = lane_map(ds, maps, token)
+    return _Inputs(stamp, v0, k0, ahead_m, gt, np.asarray(motion.future_t_s, dtype=float), logged, history, agents,
+                   why_agents, lanes, why_map)
+
+
+def _inputs(ds: Dataset, token: str, scene: str, i: int, maps: MapLayer | None, cached: bool = True) -> _Inputs:
+    """The keyframe's inputs, read once per dataset and map layer (`cached=False`: read afresh, kept nowhere)."""
+    if not cached:
+        return _read_inputs(ds, token, scene, i, maps, {})
+    cache = _cache(ds)
+    key = (token, id(maps), maps)  # the layer itself kept in the key: its id is not reused while cached
+    with cache.lock:
+        hit = cache.keyframes.get(key)
+        if hit is not None:
+            cache.keyframes.move_to_end(key)
+            return hit
+    value = _read_inputs(ds, token, scene, i, maps, cache.annotation_counts)
+    with cache.lock:
+        cache.keyframes[key] = value
+        while len(cache.keyframes) > KEYFRAME_CACHE:
+            cache.keyframes.popitem(last=False)
+    return value
 
 
 def pdm_scores(ds: Dataset, frame_or_token, plan, gt_future_xy=None, maps: MapLayer | None = None, *,
@@ -287,10 +388,13 @@ def pdm_scores(ds: Dataset, frame_or_token, plan, gt_future_xy=None, maps: MapLa
 
 
 def pdm_scores_many(ds: Dataset, requests, maps: MapLayer | None = None, *,
-                    plan_kind: Literal["pairs", "xy"] = "pairs", previous=None) -> list[PdmScores]:
+                    plan_kind: Literal["pairs", "xy"] = "pairs", previous=None, cached: bool = True
+                    ) -> list[PdmScores]:
     """`pdm_scores` of a group of (frame or token, plan, gt_future_xy or None) requests of one run, scored
     in one pass (`openemma.pdm.score_many`). EC: a request whose keyframe directly follows the request
-    before it in the group (same scene) takes that plan as its previous; else `previous[i]` (None: no EC)."""
+    before it in the group (same scene) takes that plan as its previous; else `previous[i]` (None: no EC).
+    Each keyframe's inputs (boxes at 10 Hz, its route's lanes, the logged trajectory and history) are read
+    once per dataset and kept for the next plans on it (`cached=False`: read afresh; the scores are the same)."""
     previous = list(previous) if previous is not None else [None] * len(requests)
     plans, keyframes, prior, out, where = [], [], [], [None] * len(requests), []
     before = None  # (scene, keyframe index, states) of the request before
@@ -298,7 +402,8 @@ def pdm_scores_many(ds: Dataset, requests, maps: MapLayer | None = None, *,
         token = getattr(frame_or_token, "sample_token", frame_or_token)
         scene = ds.scene_of(token)
         i = ds.sample_tokens(scene).index(token)
-        states, keyframe = _plan_and_keyframe(ds, token, scene, i, plan, gt_future_xy, maps, plan_kind)
+        inputs = _inputs(ds, token, scene, i, maps, cached)
+        states, keyframe = _plan_on(inputs, plan, gt_future_xy, plan_kind)
         if states is None:
             out[r], before = keyframe, None
             continue
@@ -313,35 +418,49 @@ def pdm_scores_many(ds: Dataset, requests, maps: MapLayer | None = None, *,
     return out
 
 
+def plan_states(ds: Dataset, frame_or_token, plan, *, plan_kind: Literal["pairs", "xy"] = "pairs"
+                ) -> EgoStates | None:
+    """The plan's ego states on its keyframe, as `pdm_scores` integrates them (None for a plan with values
+    that are not finite): the `previous` of the same run's next keyframe, from a stored plan."""
+    token = getattr(frame_or_token, "sample_token", frame_or_token)
+    scene = ds.scene_of(token)
+    _, stamp, v0, k0, ahead_m = _start(ds, token, scene, ds.sample_tokens(scene).index(token))
+    plan = np.asarray(plan, dtype=float).reshape(-1, 2)
+    if not np.isfinite(plan).all():
+        return None
+    return _integrated(plan, plan_kind, stamp, v0, k0, ahead_m)
+
+
+def _integrated(plan: np.ndarray, plan_kind: str, stamp_us: int, v0, k0, ahead_m: float) -> EgoStates:
+    if plan_kind == "pairs":
+        return EgoStates.from_pairs(plan, v0, k0, ahead_m, timestamp_us=stamp_us)
+    return EgoStates.from_xy(plan, 0.5 * np.arange(1, len(plan) + 1), v0, ahead_m, timestamp_us=stamp_us)
+
+
+def _states(inputs: _Inputs, plan: np.ndarray, plan_kind: str) -> EgoStates:
+    return _integrated(plan, plan_kind, inputs.stamp_us, inputs.speed0_mps, inputs.curvature0_per_m, inputs.ahead_m)
+
+
 def _plan_and_keyframe(ds: Dataset, token: str, scene: str, i: int, plan, gt_future_xy, maps, plan_kind):
     """(the plan's EgoStates, the `Keyframe` to score it on), or (None, absent scores) for a plan that
     cannot be scored."""
-    _, stamps = ds.scene_poses(scene)
-    motion = ds.ego_motion(token)
-    ahead_m = float(ds.T_ego_sensor(token, LIDAR)[0, 3]) + CENTER_AHEAD_OF_LIDAR_M
-    # t = 0's speed and curvature: the last step's, unknown at a scene's first keyframe
-    v0, k0 = (motion.speed_mps, motion.curvature_per_m) if motion.n_past else (None, None)
-    stamp = int(stamps[i])
+    return _plan_on(_inputs(ds, token, scene, i, maps), plan, gt_future_xy, plan_kind)
+
+
+def _plan_on(inputs: _Inputs, plan, gt_future_xy, plan_kind):
+    """`_plan_and_keyframe` on the keyframe's inputs."""
     plan = np.asarray(plan, dtype=float).reshape(-1, 2)
     if not np.isfinite(plan).all():
         return None, absent_scores("the plan holds values that are not finite numbers")
-    if plan_kind == "pairs":
-        states = EgoStates.from_pairs(plan, v0, k0, ahead_m, timestamp_us=stamp)
-    else:
-        states = EgoStates.from_xy(plan, 0.5 * np.arange(1, len(plan) + 1), v0, ahead_m, timestamp_us=stamp)
-    gt = motion.future_xy if gt_future_xy is None else np.asarray(gt_future_xy, dtype=float).reshape(-1, 2)
-    logged, why_logged = None, "no logged future (the scene's last keyframe)"
-    if len(gt):
-        t_gt = motion.future_t_s[:len(gt)] if len(gt) <= len(motion.future_t_s) else 0.5 * np.arange(1, len(gt) + 1)
-        logged = EgoStates.from_xy(gt, t_gt, v0, ahead_m, timestamp_us=stamp)
-    history = EgoStates.history(motion.past_xy, motion.past_t_s, v0, ahead_m) if motion.n_past else None
-    agents, why_agents = None, ""
-    if _scene_annotation_count(ds, scene) == 0:
-        why_agents = "the scene has no annotations (a test split)"
-    elif motion.n_future == 0:
-        why_agents = "no annotated keyframe after this one"
-    else:
-        agents = interpolated_boxes(ds, token)
-    lanes, why_map = lane_map(ds, maps, token)
-    return states, Keyframe(logged, agents, lanes, history, why_no_agents=why_agents, why_no_map=why_map,
-                            why_no_logged=why_logged)
+    states = _states(inputs, plan, plan_kind)
+    logged, why_logged = inputs.logged, "no logged future (the scene's last keyframe)"
+    if gt_future_xy is not None:
+        gt = np.asarray(gt_future_xy, dtype=float).reshape(-1, 2)
+        if not (gt.shape == inputs.future_xy.shape and np.array_equal(gt, inputs.future_xy)):
+            logged = None
+            if len(gt):
+                t_gt = inputs.future_t_s[:len(gt)] if len(gt) <= len(inputs.future_t_s) \
+                    else 0.5 * np.arange(1, len(gt) + 1)
+                logged = EgoStates.from_xy(gt, t_gt, inputs.speed0_mps, inputs.ahead_m, timestamp_us=inputs.stamp_us)
+    return states, Keyframe(logged, inputs.agents, inputs.lanes, inputs.history, why_no_agents=inputs.why_agents,
+                            why_no_map=inputs.why_map, why_no_logged=why_logged)

@@ -21,16 +21,19 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
+from openemma.data import Dataset
+from openemma.data.maps import MapLayer
+from openemma.evaluation.baseline import (KINEMATIC_NAME, baseline_records, frame_score, gains,  # noqa: F401
+                                         kinematic_score)  # kinematic_score: kept importable from here
+from openemma.evaluation.pdm_columns import SHOWN_TERMS, filter_text, gain_cell, mean_cell, pdm_columns
 from openemma.evaluation.records import Experiment, RunRecord
 from openemma.evaluation.results_file import read_records, results_path
 from openemma.evaluation.safety_scores import SAFETY_CONVENTIONS, safety_columns
 from openemma.evaluation.terminal import terminal_text
-from openemma.metrics import (CONVENTIONS_BY_NAME, ConventionName, ScoreSummary, finite, format_m, score,
-                              summarize_scores)
+from openemma.metrics import (CONVENTIONS_BY_NAME, ConventionName, ScoreSummary, finite, format_m, summarize_scores)
 
 TIE_M = 0.05  # differences below 5 cm count as unchanged
 Baseline = Literal["kinematic"]
-KINEMATIC_NAME = "kinematic baseline (last history pair held)"
 
 
 def _experiments(path, select: str | None) -> tuple[Path, list[tuple[Experiment, list[RunRecord]]]]:
@@ -56,19 +59,6 @@ def load_results(path, select: str | None = None) -> tuple[list[RunRecord], str]
         raise ValueError(f"{path}: several experiments match {select!r}; pick one with a substring of:\n  {listing}")
     experiment, records = chosen[0]
     return records, experiment.label
-
-
-def frame_score(rec: RunRecord, convention: ConventionName) -> dict:
-    """The frame's `metrics.score` in a convention: as stored, or from its pairs."""
-    return rec.l2_by_convention.get(convention) or score(rec.pairs, rec.gt_future_xy, convention)
-
-
-def kinematic_score(rec: RunRecord, convention: ConventionName) -> dict:
-    """The frame scored as if the car held its last history pair over the convention's horizon ({} without one)."""
-    if not rec.past_speed_mps or not rec.past_curvature_per_m:
-        return {}
-    held = [(rec.past_speed_mps[-1], rec.past_curvature_per_m[-1])] * CONVENTIONS_BY_NAME[convention].horizon_steps
-    return score(held, rec.gt_future_xy, convention)
 
 
 def frame_names(records: list[RunRecord]) -> dict[str, str]:
@@ -139,14 +129,13 @@ def load_runs(paths, select: str | None = None, convention: ConventionName = "st
     return [Run.of(n, recs, convention) for n, (_, _, recs) in zip(names, sources)]
 
 
-def kinematic_baseline(runs: list[Run]) -> Run:
-    """The kinematic baseline on every frame of the runs, from each frame's record in the first run holding it."""
-    records: dict[str, RunRecord] = {}
-    for run in runs:
-        for t, r in run.records.items():
-            records.setdefault(t, r)
+def kinematic_baseline(runs: list[Run], ds: Dataset | None = None, maps: MapLayer | None = None) -> Run:
+    """The kinematic baseline on every frame of the runs, from each frame's record in the first run holding it
+    (`baseline.baseline_records`: with `ds` and `maps`, its PDM terms on the frames in `ds`)."""
+    records = {r.sample_token: r for r in baseline_records([r for run in runs for r in run.records.values()],
+                                                           ds, maps)}
     convention = runs[0].convention
-    return Run(KINEMATIC_NAME, records, {t: kinematic_score(r, convention) for t, r in records.items()},
+    return Run(KINEMATIC_NAME, records, {t: r.l2_by_convention.get(convention) or {} for t, r in records.items()},
                {t: n for run in reversed(runs) for t, n in run.frames.items()}, convention, plans_recorded=False)
 
 
@@ -220,6 +209,9 @@ class RunRow:
     n_frames: int  # the run's frames
     n_unparsed: int  # of those, the ones whose score does not reach 3 s
     safety: dict  # summary.safety_columns over the frames scored ({} for the baseline: its plans have no checks)
+    pdm: dict  # pdm_columns.pdm_columns over the frames scored
+    gain: dict  # baseline.gains over the baseline on the frames scored ({} for the baseline, or without one)
+    is_baseline: bool = False
 
 
 @dataclass
@@ -239,25 +231,45 @@ class Table:
                  if self.n_common is not None else f"each run scored on the frames it parsed ({self.n_frames} in all)")
         rate_title = "Miss rate (2 m)" if miss else "Failure rate"
         safety = self.convention in SAFETY_CONVENTIONS
+        base = any(r.is_baseline for r in self.rows)
         lines = [f"Convention: {conv.name} ({conv.source}); {scope}; best (lowest L2 avg) first.", "",
                  (f"| Run | L2 1 s (m) | L2 2 s (m) | L2 3 s (m) | L2 avg (m) | {rate_title} | Frames scored "
-                  "| Frames unparsed |" + (" Collision 1 / 2 / 3 s | Off-road 1 / 2 / 3 s |" if safety else "")),
-                 "|---" * (8 + 2 * safety) + "|"]
+                  "| Frames unparsed |" + (" Collision 1 / 2 / 3 s | Off-road 1 / 2 / 3 s |" if safety else "")
+                  + " PDMS | EPDMS |" + (" L2 avg gain (m) | PDMS gain |" if base else "")),
+                 "|---" * (10 + 2 * safety + 2 * base) + "|"]
         for r in self.rows:
             s = r.summary
             rate = finite(s.miss_rate_2m if miss else s.failure_rate)
+            gain = ""
+            if base:
+                gain = (" – | – |" if r.is_baseline else
+                        f" {gain_cell(r.gain.get('l2_avg_gain_m'), r.gain.get('n_l2_gain'))} | "
+                        f"{gain_cell(r.gain.get('pdms_gain'), r.gain.get('n_pdms_gain'))} |")
             lines.append(f"| {terminal_text(r.name, keep_newlines=False)} | {format_m(s.l2_1s)} | "
                          f"{format_m(s.l2_2s)} | {format_m(s.l2_3s)} | "
                          f"{format_m(s.l2_avg)} | {_percent(rate)} | {s.n_scored} | {r.n_unparsed} of {r.n_frames} |"
-                         + (f" {_rates(r.safety, 'collision')} | {_rates(r.safety, 'off_road')} |" if safety else ""))
+                         + (f" {_rates(r.safety, 'collision')} | {_rates(r.safety, 'off_road')} |" if safety else "")
+                         + f" {mean_cell(r.pdm.get('pdms'), r.pdm.get('n_pdms'))} |"
+                         f" {mean_cell(r.pdm.get('epdms'), r.pdm.get('n_epdms'))} |" + gain)
+        lines += ["", "PDMS, EPDMS: NAVSIM's scores (4 s at 10 Hz, docs/evaluation.md), each mean with the frames it is "
+                  "over; – where no frame of the run has one (records written before them, plans short of 4 s, no map)."
+                  + (f" Gains over the '{KINEMATIC_NAME}' row, on the frames both score: its L2 avg minus the run's "
+                     "(positive: the run is better), the run's PDMS minus its." if base else "")]
+        if base and not any(r.pdm.get("n_pdms") for r in self.rows if r.is_baseline):
+            lines.append("The baseline's PDM terms need the runs' dataset: give --dataroot.")
         if safety:
             lines += ["", "Collision and off-road: the share of frames whose plan hits a true future box (leaves the "
                       "drivable area) where the ground truth does not, "
                       + ("at t" if self.convention == "uniad" else "averaged over the steps up to t")
                       + "; – where none of a run's frames was checked (no future boxes, no map)"
                       + (f", and in the row '{KINEMATIC_NAME}': its plans are made here, from the records' "
-                         "histories, and no dataset is at hand to check them"
-                         if any(r.name == KINEMATIC_NAME for r in self.rows) else "") + "."]
+                         "histories, and are not checked for collisions"
+                         if base else "") + "."]
+        lines += ["", "NAVSIM's terms, each mean with the frames it is over:", "",
+                  "| Run | " + " | ".join(SHOWN_TERMS) + " | Human filter |", "|---" * (2 + len(SHOWN_TERMS)) + "|"]
+        lines += [f"| {terminal_text(r.name, keep_newlines=False)} | "
+                  + " | ".join(mean_cell(r.pdm.get(f"pdm_{k}"), r.pdm.get(f"n_pdm_{k}")) for k in SHOWN_TERMS)
+                  + f" | {filter_text(r.pdm)} |" for r in self.rows]
         return terminal_text("\n".join(lines + [""] + [c.markdown(top) for c in self.comparisons]))
 
 
@@ -272,17 +284,22 @@ def _rates(columns: dict, name: str) -> str:
     return "–" if all(v is None for v in values) else " / ".join(_percent(v) for v in values)
 
 
-def compare_all(runs: list[Run], common: bool = False, baseline: Baseline | None = None) -> Table:
-    """The table of `runs` (and the baseline), best first; frame by frame, the baseline (else the first run)
-    against each other run, in the table's order."""
+def compare_all(runs: list[Run], common: bool = False, baseline: Baseline | None = None,
+                ds: Dataset | None = None, maps: MapLayer | None = None) -> Table:
+    """The table of `runs` (and the baseline, with its PDM terms where `ds` and `maps` are given), best first;
+    frame by frame, the baseline (else the first run) against each other run, in the table's order."""
     if baseline is not None:
-        runs = [kinematic_baseline(runs)] + runs
+        runs = [kinematic_baseline(runs, ds, maps)] + runs
     n_frames = len({t for run in runs for t in run.records})
     shared = set.intersection(*(run.parsed() for run in runs)) if common else None
     scored = [run.only(shared) if common else run for run in runs]
+    base = scored[0] if baseline is not None else None
     rows = [RunRow(run.name, summarize_scores(s.scores.values(), run.convention), len(run.records),
                    len(run.records) - len(run.parsed()),
-                   safety_columns(s.records.values(), run.convention) if run.plans_recorded else {})
+                   safety_columns(s.records.values(), run.convention) if run.plans_recorded else {},
+                   pdm_columns(s.records.values()),
+                   gains(list(s.records.values()), list(base.records.values()), run.convention)
+                   if base is not None and s is not base else {}, base is not None and s is base)
             for run, s in zip(runs, scored)]
     order = sorted(range(len(runs)), key=lambda i: (finite(rows[i].summary.l2_avg) is None,
                                                     finite(rows[i].summary.l2_avg) or 0.0))

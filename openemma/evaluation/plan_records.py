@@ -1,6 +1,6 @@
 """Plan a group of keyframes and score them as results records: the one plan-score-record step that
 `openemma-eval`, `openemma-record`, the inspector and the examples share, so that a record means the
-same wherever it was made (every convention's L2, collision and off-road, the intent carried).
+same wherever it was made (every convention's L2, collision and off-road, NAVSIM's PDM terms, the intent carried).
 
     planned = plan_records(ds, planner, tokens, settings, maps=MapLayer(ds))
     records = [p.record for p in planned]          # p.result: the PlanResult (its notes, intent, timings)
@@ -14,6 +14,7 @@ from pathlib import Path
 
 from openemma.data import Dataset
 from openemma.data.maps import MapLayer
+from openemma.evaluation.pdm_columns import record_pdm
 from openemma.evaluation.records import Experiment, RunKey, RunRecord, plan_record
 from openemma.evaluation.results_file import ResultsFile
 from openemma.evaluation.runner import plan_within
@@ -34,7 +35,8 @@ def plan_records(ds: Dataset, planner: Planner, sample_tokens: Sequence[str], se
                  *, maps: MapLayer | None = None, detect: Callable | None = None, views: Sequence | None = None,
                  stage1: Mapping[str, str] | None = None, previous_intent: str | None = None,
                  deadline_s: float | None = None, cancel: threading.Event | None = None,
-                 on_stage: Callable[[str, StageOutput], None] | None = None) -> list[PlannedSample]:
+                 on_stage: Callable[[str, StageOutput], None] | None = None,
+                 previous_record: Callable[[str], RunRecord | None] | None = None) -> list[PlannedSample]:
     """Plan keyframes with `planner` under `settings` and score them; one PlannedSample per token, in order.
 
     Without `settings.carry_intent` the keyframes are planned as one batch (one `generate` per stage for a
@@ -46,8 +48,11 @@ def plan_records(ds: Dataset, planner: Planner, sample_tokens: Sequence[str], se
     only"). `detect(frame) -> (boxes, quality)` fills {detections} for `detections="detector"`.
 
     Records carry every convention's L2 (`plan_record`) and, with `maps`, the collision and off-road
-    fields of `safety_scores.group_safety` (off-road where the keyframe's location has a map); without
-    `maps` neither is checked. Whatever planning raises (Cancelled, DeadlineExceeded, a BackboneError)
+    fields of `safety_scores.group_safety` (off-road where the keyframe's location has a map) and NAVSIM's
+    PDM terms (`pdm_columns.record_pdm`: the terms the map and annotations allow, the others absent with the
+    reason); without `maps` none of these is checked. EC compares a plan with the same run's plan at the
+    keyframe before: the group's where it planned that keyframe just before, else `previous_record(token)`
+    (the run's stored record of that keyframe, or None: EC absent). Whatever planning raises (Cancelled, DeadlineExceeded, a BackboneError)
     propagates and no record is returned: the caller records the whole group as failed.
     """
     settings = settings or RunSettings()
@@ -70,10 +75,13 @@ def plan_records(ds: Dataset, planner: Planner, sample_tokens: Sequence[str], se
             prev = results[-1].intent
     checks = (group_safety(ds, [(it.frame, r.trajectory_xy, it.motion.future_xy) for it, r in zip(items, results)],
                            maps) if maps is not None else [None] * len(items))
+    pdm = (record_pdm(ds, list(sample_tokens), [r.pairs for r in results], maps, previous_record)
+           if maps is not None else [None] * len(items))
     identity = settings.identity()
     return [PlannedSample(plan_record(token, item.frame.scene_name, item.motion, result, identity,
-                                      previous_intent=prev, safety=check, **extra), result)
-            for token, (item, extra), result, prev, check in zip(sample_tokens, built, results, given, checks)]
+                                      previous_intent=prev, safety=check, pdm=scores, **extra), result)
+            for token, (item, extra), result, prev, check, scores
+            in zip(sample_tokens, built, results, given, checks, pdm)]
 
 
 def stored_intent_before(ds: Dataset, results: ResultsFile, experiment: Experiment, sample_token: str) -> str | None:

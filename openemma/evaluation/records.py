@@ -275,6 +275,30 @@ _safety_checks = {f"{p}{k}": check for p in ("", "gt_") for k, check in (
     ("steps", _steps), ("first_step", _step), ("first_t_s", _optional_number), ("object_token", _optional_text),
     ("object_instance_token", _optional_text), ("object_category", _optional_text))}
 _SAFETY = {**_safety_checks, "geometry": _text, "center_ahead_m": _number}
+
+
+def _fraction(value) -> float:
+    """A sub-score or score: a number from 0 to 1."""
+    value = _number(value)
+    if not 0.0 <= value <= 1.0:
+        raise _Invalid("not a number from 0 to 1")
+    return value
+
+
+def _step_10hz(value) -> int:
+    """A 10 Hz step of a PDM term (negative: in the logged history before the keyframe)."""
+    if type(value) is not int or not -MAX_COUNT <= value <= MAX_COUNT:
+        raise _Invalid("not a whole number")
+    return value
+
+
+_optional_fraction = _optional(_fraction)
+_PDM_TERM = _object({"value": _optional_fraction, "why_absent": _text, "step": _optional(_step_10hz),
+                     "t_s": _optional_number, "agent_token": _optional_text, "detail": _text,
+                     "human": _optional_fraction, "filtered": _flag}, "a PDM term")
+_PDM = _object({"terms": _object({}, "PDM terms by name", others=_PDM_TERM), "pdms": _optional_fraction,
+                "epdms": _optional_fraction, "left_out": _list_of(_text, "texts"),
+                "human_filtered": _list_of(_text, "texts"), "horizon_s": _number}, "PDM scores")
 _DETECTION_COUNTS = ("n_pred", "n_gt", "n_tp")
 _DETECTION_RATES = ("precision", "recall", "mean_translation_error_m", "mean_scale_error", "mean_orientation_error_rad")
 _SETTINGS = {"n_images": _count, "detections": _one_of(DETECTION_SOURCES), "n_samples": _count,
@@ -314,7 +338,7 @@ FIELD_CHECKS = {
                                             **{k: _optional_number for k in _DETECTION_RATES}},
                                            "detection quality", required=_DETECTION_COUNTS + _DETECTION_RATES)),
     "collision": _object(_SAFETY, "collision fields"), "off_road": _object(_SAFETY, "off-road fields"),
-    "created_unix": _unix_time,
+    "pdm": _PDM, "created_unix": _unix_time,
 }  # each field of RunRecord but the identity (checked by Experiment.of_json) and the stages (by _stage)
 
 STAGE_CHECKS = {
@@ -409,6 +433,7 @@ class RunRecord:
     detection_quality: dict | None = None
     collision: dict = field(default_factory=dict)  # evaluation.safety_scores.collision_fields ({}: not checked)
     off_road: dict = field(default_factory=dict)  # evaluation.safety_scores.off_road_fields ({}: no map)
+    pdm: dict = field(default_factory=dict)  # pdm.PdmScores.to_json(): NAVSIM's terms, PDMS, EPDMS ({}: not scored)
     created_unix: float = 0.0
     extra: dict = field(default_factory=dict)  # fields this version does not know or could not read, as they came
     invalid_fields: list[str] = field(default_factory=list)  # "retries (not a whole number ...)"; never written
@@ -475,9 +500,10 @@ def scores_by_convention(pairs, gt_future_xy) -> dict:
 
 def plan_record(sample_token: str, scene_name: str, motion: EgoMotion, result, settings: Mapping | None = None,
                 previous_intent: str | None = None, detection_quality: dict | None = None,
-                safety: Mapping | None = None) -> RunRecord:
+                safety: Mapping | None = None, pdm: Mapping | None = None) -> RunRecord:
     """The record of a PlanResult on one keyframe, with L2s in both conventions (and `safety`'s
-    `collision` and `off_road` fields, as `evaluation.safety_scores.sample_safety` gives them)."""
+    `collision` and `off_road` fields, as `evaluation.safety_scores.sample_safety` gives them; `pdm`, the
+    plan's `pdm.PdmScores.to_json()`)."""
     l2 = {c: l2_errors(result.trajectory_xy, motion.future_xy, c) for c in CONVENTIONS}
     return RunRecord.from_json(json_safe({
         "sample_token": sample_token, "scene_name": scene_name, "backbone": result.backbone,
@@ -495,7 +521,8 @@ def plan_record(sample_token: str, scene_name: str, motion: EgoMotion, result, s
         "attempts": [asdict(a) for a in result.attempts], "n_images": result.n_images, "notes": result.notes,
         "samples": result.samples, "samples_xy": result.samples_xy, "spread": result.spread,
         "stage1_chains": [{k: asdict(v) for k, v in chain.items()} for chain in result.stage1_chains],
-        "detection_quality": detection_quality, **(safety or {}), "created_unix": time.time(),
+        "detection_quality": detection_quality, **(safety or {}), "pdm": dict(pdm or {}),
+        "created_unix": time.time(),
     }))
 
 

@@ -188,7 +188,8 @@ class ResultsFile:
                         self.records.append(self.parse(line))
                     except (ValueError, TypeError, AttributeError, RecursionError):
                         self.n_bad_lines += 1
-        self._done = {self.key(r) for r in self.records}
+        self._latest = {self.key(r): r for r in self.records}
+        self._done = set(self._latest)
         self._lock = threading.Lock()
         self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - held for appends, closed by close()
 
@@ -214,6 +215,11 @@ class ResultsFile:
     def done(self, key: RunKey) -> bool:
         return key in self._done
 
+    def latest(self, key: RunKey):
+        """The last record written of `key` (None: none yet)."""
+        with self._lock:
+            return self._latest.get(key)
+
     def write(self, record, line: str | None = None, sync: bool = True) -> None:
         """Append `record` (`line`: its `dumps`, when the caller made it already). With `sync`, the line is on
         disk when this returns, so a killed evaluation resumes after it; an import, which is simply run again,
@@ -225,7 +231,9 @@ class ResultsFile:
                 self._fh.flush()
                 os.fsync(self._fh.fileno())
             self.records.append(record)
-            self._done.add(self.key(record))
+            key = self.key(record)
+            self._done.add(key)
+            self._latest[key] = record
 
     def close(self) -> None:
         with self._lock:

@@ -9,6 +9,8 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Iterable, Mapping
 
+from openemma.evaluation.baseline import BASELINE_BACKBONE, KINEMATIC_NAME, gains
+from openemma.evaluation.pdm_columns import SHOWN_TERMS, filter_text, gain_cell, mean_cell, pdm_columns
 from openemma.evaluation.records import Experiment, RunRecord, json_safe
 from openemma.evaluation.results_file import ERRORS, ErrorsFile
 from openemma.evaluation.runner import WriteFailed
@@ -19,6 +21,7 @@ from openemma.metrics import (ALL_CONVENTIONS, CONVENTIONS, CONVENTIONS_BY_NAME,
 
 SUMMARY_JSON = "summary.json"
 SUMMARY_MD = "summary.md"
+BASELINE_JSON = "baseline.json"  # the ego-status baseline's rows, as summary.json's
 
 
 def unresolved_errors(records: list[RunRecord], errors: Iterable[dict]) -> dict[Experiment, dict[str, dict]]:
@@ -37,8 +40,8 @@ def sample_score(record: RunRecord, convention: ConventionName) -> dict:
     return record.l2_by_convention.get(convention) or score(record.pairs, record.gt_future_xy, convention)
 
 
-def summary_rows(records: list[RunRecord], errors: Iterable[dict] = (), exclude_implausible: bool = False
-                 ) -> list[dict]:
+def summary_rows(records: list[RunRecord], errors: Iterable[dict] = (), exclude_implausible: bool = False,
+                 baseline: list[RunRecord] | None = None) -> list[dict]:
     """One row per (experiment, convention of metrics.ALL_CONVENTIONS) with the Table 1 columns and
     every count; an experiment whose samples all failed with errors still gets its rows.
 
@@ -47,7 +50,10 @@ def summary_rows(records: list[RunRecord], errors: Iterable[dict] = (), exclude_
     values are implausible (a negative speed, ...) are scored as written, as every peer scores them,
     and counted (`n_implausible`); `exclude_implausible` leaves them out of every mean instead.
     Each row has the collision and off-road rates at 1/2/3 s (`safety_columns`: in stp3 and uniad,
-    NaN in the others and where no record has them)."""
+    NaN in the others and where no record has them) and NAVSIM's PDMS, EPDMS and term means, each with
+    the records it is over (`pdm_columns`, the same in every convention). `baseline` (the records of
+    `baseline.baseline_records`): its rows first (`is_baseline`), and each experiment's gain over it on
+    the frames both score (`baseline.gains`: L2 avg in the row's convention, PDMS)."""
     failed = unresolved_errors(records, errors)
     groups: dict[Experiment, list[RunRecord]] = defaultdict(list)
     for r in records:
@@ -55,6 +61,18 @@ def summary_rows(records: list[RunRecord], errors: Iterable[dict] = (), exclude_
     for ident in failed:
         groups.setdefault(ident, [])
     rows = []
+    if baseline is not None:
+        for conv in ALL_CONVENTIONS:
+            s = summarize_scores([b.l2_by_convention.get(conv) or {} for b in baseline], conv)
+            row = {"backbone": BASELINE_BACKBONE, "method": KINEMATIC_NAME, "prompt_hash": "", "settings": {},
+                   "convention": conv, "is_baseline": True,
+                   "l2_1s": s.l2_1s, "l2_2s": s.l2_2s, "l2_3s": s.l2_3s, "l2_avg": s.l2_avg,
+                   "failure_rate": s.failure_rate, "n_samples": s.n_samples, "n_scored": s.n_scored,
+                   "n_failed": s.n_failed, "n_unparsed": s.n_unparsed, "n_unparsable_status": 0, "n_errors": 0,
+                   "n_implausible": 0, "implausible_excluded": exclude_implausible}
+            if "ade" in CONVENTIONS_BY_NAME[conv].metrics:
+                row.update(ade=s.ade, fde=s.fde, miss_rate_2m=s.miss_rate_2m)
+            rows.append({**row, **safety_columns(baseline, conv), **pdm_columns(baseline)})
     for experiment, recs in sorted(groups.items()):
         n_implausible = sum(1 for r in recs if r.implausible)
         if exclude_implausible:
@@ -64,7 +82,7 @@ def summary_rows(records: list[RunRecord], errors: Iterable[dict] = (), exclude_
         for conv in ALL_CONVENTIONS:
             s = summarize(scored, conv) if conv in CONVENTIONS else \
                 summarize_scores([sample_score(r, conv) for r in recs], conv)
-            row = {**experiment.fields(), "convention": conv,
+            row = {**experiment.fields(), "convention": conv, "is_baseline": False,
                    "l2_1s": s.l2_1s, "l2_2s": s.l2_2s, "l2_3s": s.l2_3s, "l2_avg": s.l2_avg,
                    "failure_rate": s.failure_rate, "n_samples": s.n_samples, "n_scored": s.n_scored,
                    "n_failed": s.n_failed, "n_unparsed": s.n_unparsed, "n_unparsable_status": unparsable,
@@ -72,7 +90,8 @@ def summary_rows(records: list[RunRecord], errors: Iterable[dict] = (), exclude_
                    "implausible_excluded": exclude_implausible}
             if "ade" in CONVENTIONS_BY_NAME[conv].metrics:
                 row.update(ade=s.ade, fde=s.fde, miss_rate_2m=s.miss_rate_2m)
-            rows.append({**row, **safety_columns(recs, conv)})
+            rows.append({**row, **safety_columns(recs, conv), **pdm_columns(recs),
+                         **(gains(recs, baseline, conv) if baseline is not None else {})})
     return rows
 
 
@@ -84,7 +103,7 @@ def _cell(v: float, pct: bool = False) -> str:
 
 def _experiment(backbone: str, method: str, prompt_hash: str, settings: Mapping) -> list[str]:
     """The cells that name an experiment in summary.md, each on one line."""
-    cells = [method, backbone, prompt_hash[:8], ", ".join(f"{k}={v}" for k, v in settings.items()) or "–"]
+    cells = [method, backbone, prompt_hash[:8] or "–", ", ".join(f"{k}={v}" for k, v in settings.items()) or "–"]
     return [terminal_text(c, keep_newlines=False) for c in cells]
 
 
@@ -117,32 +136,69 @@ def _safety_table(rows: list[dict], conv: ConventionName) -> list[str]:
     return out + [""]
 
 
+def _pdm_table(rows: list[dict]) -> list[str]:
+    """NAVSIM's PDMS, EPDMS and term means of each experiment (and the baseline), with the records each is
+    over; the PDMS gain over the baseline where there is one."""
+    conv = rows[0]["convention"] if rows else None
+    mine = [r for r in rows if r["convention"] == conv]
+    gain = any(r.get("is_baseline") for r in mine)
+    out = ["### NAVSIM PDM score (4 s at 10 Hz; each mean with the records it is over)", "",
+           "| Method | Backbone | Prompts | Settings | PDMS | " + ("PDMS gain | " if gain else "") + "EPDMS | "
+           + " | ".join(SHOWN_TERMS) + " | Human filter |", "|---" * (7 + gain + len(SHOWN_TERMS)) + "|"]
+    for r in mine:
+        names = _experiment(r["backbone"], r["method"], r["prompt_hash"], r["settings"])
+        cells = [mean_cell(r.get("pdms"), r.get("n_pdms"))]
+        if gain:
+            cells.append("–" if r.get("is_baseline") else gain_cell(r.get("pdms_gain"), r.get("n_pdms_gain")))
+        cells.append(mean_cell(r.get("epdms"), r.get("n_epdms")))
+        cells += [mean_cell(r.get(f"pdm_{k}"), r.get(f"n_pdm_{k}")) for k in SHOWN_TERMS]
+        out.append(f"| {' | '.join(names)} | " + " | ".join(cells) + f" | {filter_text(r)} |")
+    return out + ["", "PDMS = NC x DAC x (5 TTC + 5 EP + 2 HC) / 12; EPDMS = NC x DAC x DDC x (5 EP + 5 TTC + 2 LK + "
+                  "2 HC + 2 EC) / 16, over 14 where EC is absent; TLC is left out (nuScenes has no traffic light "
+                  "states). A term is averaged over the records that have it; – where none has it (records "
+                  "written before the PDM terms, plans shorter than 4 s, no map, EC without the run's plan at the "
+                  "keyframe before). Human filter: records where the logged trajectory itself fails a term, "
+                  "which is then 1 for the plan (NAVSIM's rule), and how often per term."
+                  + (" PDMS gain: the run's PDMS minus the baseline's on the frames both have one." if gain else ""),
+                  ""]
+
+
 def summary_markdown(rows: list[dict], errors: Mapping[Experiment, Mapping[str, dict]] | None = None,
                      conventions: Iterable[ConventionName] = DEFAULT_PRINTED) -> str:
     """Table 1's layout, one table per chosen convention; then the samples that failed with an error
     (`errors` as `unresolved_errors` gives them). Names and errors come from files: their control characters
     are escaped (`terminal_text`), as the table is printed and summary.md may be."""
     out = []
+    gain = any(r.get("is_baseline") for r in rows)
     for conv in conventions:
         extra = "ade" in CONVENTIONS_BY_NAME[conv].metrics
         out += [f"### {TITLES[conv]}", "",
                 "| Method | Backbone | Prompts | Settings | L2 1 s (m) | L2 2 s (m) | L2 3 s (m) | L2 avg (m) "
-                + ("| ADE (m) | FDE (m) | Miss rate " if extra else "")
+                + ("| L2 avg gain (m) " if gain else "") + ("| ADE (m) | FDE (m) | Miss rate " if extra else "")
                 + "| Failure rate | Samples | Failed | Unparsed | Errors | Implausible |",
-                "|---" * (14 + 3 * extra) + "|"]
+                "|---" * (14 + 3 * extra + gain) + "|"]
         for r in rows:
             if r["convention"] != conv:
                 continue
             names = _experiment(r["backbone"], r["method"], r["prompt_hash"], r["settings"])
             displacement = (f"| {_cell(r['ade'])} | {_cell(r['fde'])} | {_cell(r['miss_rate_2m'], True)} "
                             if extra else "")
+            better = ""
+            if gain:
+                better = "| – " if r.get("is_baseline") else \
+                    f"| {gain_cell(r.get('l2_avg_gain_m'), r.get('n_l2_gain'))} "
             out.append(f"| {' | '.join(names)} | {_cell(r['l2_1s'])} "
-                       f"| {_cell(r['l2_2s'])} | {_cell(r['l2_3s'])} | {_cell(r['l2_avg'])} {displacement}"
+                       f"| {_cell(r['l2_2s'])} | {_cell(r['l2_3s'])} | {_cell(r['l2_avg'])} {better}{displacement}"
                        f"| {_cell(r['failure_rate'], True)} | {r['n_samples']} | {r['n_failed']} | {r['n_unparsed']} "
                        f"| {r['n_errors']} | {r['n_implausible']} |")
         out.append("")
+        if gain:
+            out += [f"L2 avg gain: the {KINEMATIC_NAME}'s L2 avg minus the run's, on the frames both score (in "
+                    "brackets; positive: the run is better). Open-loop L2 alone no longer ranks planners: an ego-status "
+                    "plan like this one wins it (docs/evaluation.md).", ""]
         if conv in SAFETY_CONVENTIONS:
             out += _safety_table(rows, conv)
+    out += _pdm_table(rows)
     out.append("L2 is averaged over samples that were parsed, reach 3 s and did not fail; a sample fails when its "
                "L2 at 1 s exceeds 10 m; failure rate = failed / scored; unparsed samples (no or invalid answer, "
                "or shorter than 3 s) are counted on their own and enter no average. Errors: samples whose planning "
@@ -165,13 +221,20 @@ def summary_markdown(rows: list[dict], errors: Mapping[Experiment, Mapping[str, 
 
 
 def write_summary(out_dir: Path, records: list[RunRecord], errors: Iterable[dict] = (),
-                  exclude_implausible: bool = False) -> list[dict]:
-    """Write summary.json and summary.md of `out_dir` and return the rows; a failed write (a full disk) is
-    a WriteFailed naming the folder, told as one line."""
+                  exclude_implausible: bool = False, baseline: list[RunRecord] | None = None) -> list[dict]:
+    """Write summary.json and summary.md of `out_dir` and return the rows (`baseline`: as `summary_rows`; its
+    rows go to baseline.json, so that summary.json keeps one row per experiment and convention); a failed
+    write (a full disk) is a WriteFailed naming the folder, told as one line."""
     errors = list(errors)
-    rows = summary_rows(records, errors, exclude_implausible)
+    rows = summary_rows(records, errors, exclude_implausible, baseline)
     try:
-        (out_dir / SUMMARY_JSON).write_text(json.dumps(json_safe(rows), indent=1, allow_nan=False) + "\n")
+        experiments = [r for r in rows if not r["is_baseline"]]  # summary.json: one row per experiment, as ever
+        (out_dir / SUMMARY_JSON).write_text(json.dumps(json_safe(experiments), indent=1, allow_nan=False) + "\n")
+        if baseline is not None:
+            (out_dir / BASELINE_JSON).write_text(json.dumps(json_safe([r for r in rows if r["is_baseline"]]),
+                                                            indent=1, allow_nan=False) + "\n")
+        else:
+            (out_dir / BASELINE_JSON).unlink(missing_ok=True)  # no stale baseline beside a summary without one
         (out_dir / SUMMARY_MD).write_text(summary_markdown(rows, unresolved_errors(records, errors), ALL_CONVENTIONS))
     except OSError as exc:
         raise WriteFailed(out_dir, exc) from None
