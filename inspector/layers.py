@@ -5,12 +5,14 @@ keyframe switch sends a handful of messages instead of rebuilding the scene. The
 ego-centred: the car stays at the origin and the world moves around it, which keeps float16
 point positions exact to millimetres and makes the chase camera follow for free. The map lies on the
 ground under everything (drivable area, then crossings, then dividers), its meshes triangulated once
-per keyframe by the FrameView. Labels are thinned
-on the ground: two shown labels are never closer than a label's width at the preset views, and none
-sits on the ego car.
+per keyframe by the FrameView. Labels (the trajectories' time labels, then the boxes') are thinned
+together on screen: each label's rectangle is projected as viser draws it (a constant pixel size) in the
+preset views the app offers (PRESET_VIEWS) at the smallest canvas we lay out, and one that would overlap a
+label kept before it, or sit on the ego car, is hidden.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,13 +42,34 @@ from openemma.render.drawing import (
 
 from .frames import FrameView, GroundMesh
 from .tab_types import LayerSettings
+from .violation_layer import ViolationLayer
 
 EGO_CAR_MESH = Path(__file__).resolve().parent / "assets" / "ego_car.glb"  # package data: ships in the wheel
 TRAJECTORY_Z_M = 0.06  # just above the ground: the grid and the map
 LABELLED_BOXES = 24  # nearest boxes that get a text label
 TIME_LABELS_S = (1.0, 2.0, 3.0, 5.0)
-LABEL_SPACING_M = 4.0  # on the ground between two shown labels: closer ones overlap at the preset views
+LABEL_SPACING_M = 4.0  # on the ground between two shown labels, and the reach of a group of boxes under one label
 EGO_CLEAR_M = 4.5  # labels nearer the ego origin (rear axle; the car's nose is at 3.2 m) would sit on the car
+# The camera presets of the View buttons (the session sets them), in the keyframe's ego frame.
+PRESET_VIEWS = {
+    "Chase": dict(position=(-18.0, -0.01, 14.0), look_at=(18.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
+    "Bird's-eye": dict(position=(18.0, 0.0, 75.0), look_at=(18.0, 0.0, 0.0), up=(1.0, 0.0, 0.0)),
+    # CAM_FRONT's viewpoint (x 1.7 m, z 1.5 m) raised 3.5 m and set back over the car's nose, so the road,
+    # the corridors and their time labels ahead spread out as on the image; the frustum image would fill
+    # it, so it is hidden there.
+    "Front": dict(position=(0.0, 0.0, 5.0), look_at=(30.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
+}
+CAMERA_FOV_RAD = np.deg2rad(75.0)  # viser's default vertical field of view, which the app keeps
+# Labels are thinned for a canvas this tall (CSS px): labels keep their pixel size while the scene scales
+# with the canvas height, so labels apart here are apart on any taller canvas (1280x800 leaves about 700).
+LABEL_CANVAS_H_PX = 600
+LABEL_MAX_ASPECT = 3.0  # labels beyond a canvas this wide (for its height) are off screen, and take no room
+# viser's screen-space labels (client label/LabelRenderer.tsx, labelLayout.ts): an em of 12 CSS px at
+# font_screen_scale 1, a line of about 1.2 em, a background padded by 0.2 of a line. Characters are taken
+# 0.62 em wide (the system sans' widest lowercase and digits), so the estimate errs on the wide side.
+LABEL_EM_PX, LABEL_LINE_EM, LABEL_PAD_LINES, LABEL_CHAR_EM = 12.0, 1.25, 0.2, 0.62
+LABEL_GAP_PX = 2.0  # kept between two label backgrounds
+BOX_LABEL_SCALE, TIME_LABEL_SCALE = 0.7, 0.8  # font_screen_scale of box and time labels
 DETECTION_DASH_M = (0.5, 0.3)  # dash and gap of detected boxes
 LANE_DIVIDER_DASH_M = (3.0, 3.0)  # as painted on US roads, roughly
 # Ground layers stacked a few cm apart under the trajectories (TRAJECTORY_Z_M), so none flickers through another;
@@ -83,18 +106,97 @@ def dashed(segs: np.ndarray, dash_m: float, gap_m: float) -> np.ndarray:
     return (a[seg, None] + t[..., None] * d[seg, None]).astype(np.float32)
 
 
-def thin_labels(spots_xy: list, taken_xy: list | None = None) -> list[bool]:
-    """Which ground spots (in order of priority) get a label: none on the ego car, none within
-    LABEL_SPACING_M of a spot already labelled (`taken_xy` are labelled beforehand)."""
-    taken = [np.asarray(xy, float) for xy in taken_xy or []]
+@dataclass(frozen=True)
+class LabelSpot:
+    """A label as the 3D view draws it: its text, anchor point (ego frame, m), font_screen_scale and
+    anchor (which corner or edge of its rectangle sits on the point)."""
+    text: str
+    position: tuple[float, float, float]
+    scale: float
+    anchor: str = "bottom-left"  # or "bottom-center"
+
+
+def label_size_px(text: str, scale: float) -> tuple[float, float]:
+    """Width and height (CSS px) of a label's background as viser draws it, erring on the large side."""
+    em = LABEL_EM_PX * scale
+    pad = LABEL_PAD_LINES * LABEL_LINE_EM * em
+    return LABEL_CHAR_EM * em * len(text) + pad, LABEL_LINE_EM * em + pad
+
+
+def camera_axes(view: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Position, forward, screen-right and screen-up unit vectors of a look-at camera (three.js' lookAt)."""
+    position = np.asarray(view["position"], float)
+    forward = np.asarray(view["look_at"], float) - position
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, np.asarray(view["up"], float))
+    right /= np.linalg.norm(right)
+    return position, forward, right, np.cross(right, forward)
+
+
+def label_rect_px(spot: LabelSpot, view: dict, canvas_h_px: float = LABEL_CANVAS_H_PX,
+                  fov_rad: float = CAMERA_FOV_RAD) -> tuple[float, float, float, float] | None:
+    """A label's rectangle (x0, y0, x1, y1) on the canvas, in CSS px from its centre, y down; None where
+    the label is behind the camera or off the canvas."""
+    position, forward, right, up = camera_axes(view)
+    d = np.asarray(spot.position, float) - position
+    depth = float(d @ forward)
+    if depth < 0.1:
+        return None
+    f_px = canvas_h_px / 2 / np.tan(fov_rad / 2)
+    x, y = f_px * float(d @ right) / depth, -f_px * float(d @ up) / depth
+    w, h = label_size_px(spot.text, spot.scale)
+    if abs(y) > canvas_h_px / 2 + h or abs(x) > LABEL_MAX_ASPECT * canvas_h_px / 2 + w:
+        return None
+    x0 = x if spot.anchor.endswith("left") else x - w / 2
+    return x0, y - h, x0 + w, y  # "bottom": the rectangle stands on the point
+
+
+def rects_overlap(a, b, gap_px: float = 0.0) -> bool:
+    """Whether two (x0, y0, x1, y1) rectangles overlap or come closer than `gap_px`."""
+    return a[0] < b[2] + gap_px and b[0] < a[2] + gap_px and a[1] < b[3] + gap_px and b[1] < a[3] + gap_px
+
+
+def thin_labels(spots: list[LabelSpot], views: dict = PRESET_VIEWS,
+                canvas_h_px: float = LABEL_CANVAS_H_PX) -> list[bool]:
+    """Which labels (in order of priority) are shown: none within EGO_CLEAR_M of the ego origin on the
+    ground (it would sit on the car), none within LABEL_SPACING_M on the ground of one kept, and none whose
+    rectangle would overlap a kept one's in any of `views` on a canvas `canvas_h_px` tall."""
+    kept_xy: list[np.ndarray] = []
+    kept_rects: list[list] = []  # per kept label, its rectangle in each view (None: not on screen there)
     keep = []
-    for xy in spots_xy:
-        xy = np.asarray(xy, float)
-        ok = np.hypot(*xy) >= EGO_CLEAR_M and all(np.hypot(*(xy - t)) >= LABEL_SPACING_M for t in taken)
+    for spot in spots:
+        xy = np.asarray(spot.position[:2], float)
+        rects = [label_rect_px(spot, v, canvas_h_px) for v in views.values()]
+        ok = (np.hypot(*xy) >= EGO_CLEAR_M
+              and all(np.hypot(*(xy - t)) >= LABEL_SPACING_M for t in kept_xy)
+              and not any(r is not None and other[i] is not None and rects_overlap(r, other[i], LABEL_GAP_PX)
+                          for other in kept_rects for i, r in enumerate(rects)))
         if ok:
-            taken.append(xy)
+            kept_xy.append(xy)
+            kept_rects.append(rects)
         keep.append(bool(ok))
     return keep
+
+
+def box_label_spots(boxes: list[Box3D]) -> list[LabelSpot]:
+    """One label per group of nearby boxes, nearest first; "barrier ×3" for three barriers side by side.
+    A box near one already labelled joins its group when of its category, and is left unlabelled otherwise."""
+    groups: list[list[Box3D]] = []  # boxes under each label, the labelled one first
+    for b in sorted(boxes, key=lambda b: float(np.hypot(*b.center[:2]))):
+        near = [g for g in groups if np.hypot(*(b.center[:2] - g[0].center[:2])) < LABEL_SPACING_M]
+        if near:
+            if near[0][0].category == b.category:
+                near[0].append(b)
+        elif np.hypot(*b.center[:2]) >= EGO_CLEAR_M:
+            groups.append([b])
+    return [LabelSpot(g[0].category.split(".")[-1] + (f" ×{len(g)}" if len(g) > 1 else ""),
+                      (float(g[0].center[0]), float(g[0].center[1]), float(g[0].center[2] + g[0].wlh[2] / 2 + 0.2)),
+                      BOX_LABEL_SCALE, "bottom-left") for g in groups]
+
+
+def time_label_spot(t_s: float, xy) -> LabelSpot:
+    """A trajectory's time label ("3 s") standing on its point, 0.5 m above the ground."""
+    return LabelSpot(f"{t_s:.0f} s", (float(xy[0]), float(xy[1]), 0.5), TIME_LABEL_SCALE, "bottom-center")
 
 
 def pick_box(boxes: list[Box3D], origin, direction) -> int | None:
@@ -140,7 +242,8 @@ class TrajectoryLayer:
                                               np.zeros((1, 3), np.uint32), color=rgb, opacity=0.25, side="double",
                                               cast_shadow=False, receive_shadow=False)
         self.labels = [scene.add_label(f"/traj/{name}/t{t:.0f}", f"{t:.0f} s", visible=False,
-                                       font_screen_scale=0.8, anchor="bottom-center") for t in TIME_LABELS_S]
+                                       font_screen_scale=TIME_LABEL_SCALE, anchor="bottom-center")
+                       for t in TIME_LABELS_S]
         self.label_spots: list = [None] * len(TIME_LABELS_S)  # (x, y) of each time label, None: not shown
 
     def update(self, xy: np.ndarray, visible: bool, corridor: bool, time_labels: bool,
@@ -185,8 +288,10 @@ class SceneLayers:
                                                   DETECTION_RGB, thickness=3.0, thickness_units="screen")
         self.shown_gt_boxes: list[Box3D] = []  # after the visibility and range filters
         self.shown_detections: list[Box3D] = []  # after the range filter
-        self.box_labels = [scene.add_label(f"/boxes/labels/{i}", "", visible=False, font_screen_scale=0.7,
-                                           anchor="bottom-left") for i in range(LABELLED_BOXES)]
+        self.box_labels = [scene.add_label(f"/boxes/labels/{i}", "", visible=False,
+                                           font_screen_scale=BOX_LABEL_SCALE, anchor="bottom-left")
+                           for i in range(LABELLED_BOXES)]
+        self._box_spots: list[LabelSpot] = []  # the box labels asked for, nearest first, before thinning
         mesh = trimesh.load(EGO_CAR_MESH, force="mesh")
         self.ego = scene.add_mesh_trimesh("/ego_car", mesh)
         self.frustum: viser.CameraFrustumHandle | None = None
@@ -216,6 +321,7 @@ class SceneLayers:
         self.collision_box: Box3D | None = None  # the box drawn, at the step of the first collision
         self.selected = scene.add_line_segments("/boxes/selected", empty_segs, SELECTED_RGB, thickness=5.0,
                                                 thickness_units="screen", visible=False)
+        self.violations = ViolationLayer(scene)  # the shown run's PDM violations, where they happen
 
     def show_frame(self, view: FrameView, s: LayerSettings, detections: list[Box3D] | None = None) -> None:
         f = view.frame
@@ -227,7 +333,7 @@ class SceneLayers:
         segs, cols = box_segments(self.shown_gt_boxes)
         self.gt_boxes.points, self.gt_boxes.colors = segs, cols
         self.gt_boxes.visible = s.gt_boxes and len(segs) > 0
-        self._label_boxes(self.shown_gt_boxes, s.gt_boxes and s.box_labels)
+        self._box_spots = box_label_spots(self.shown_gt_boxes) if s.gt_boxes and s.box_labels else []
         self.show_detections(detections or [], s)
         self._show_frustum(view, s.frustum and self.frustum_allowed)
         self.ego.visible = s.ego_car
@@ -235,7 +341,7 @@ class SceneLayers:
         m = view.motion
         self.past.update(m.past_xy, s.past, False, False)
         self.gt_future.update(m.future_xy, s.gt_future, s.corridor, s.time_labels, m.future_t_s)
-        self._place_time_labels()
+        self._place_labels()
 
     def _show_map(self, view: FrameView, s: LayerSettings) -> None:
         """The map's nodes: geometry sent only when the keyframe changed, visibility on every call."""
@@ -294,40 +400,29 @@ class SceneLayers:
                  if len(xy))]
         self.samples.points = np.concatenate(segs).astype(np.float32) if segs else np.zeros((0, 2, 3), np.float32)
         self.samples.visible = s.prediction and bool(segs)
-        self._place_time_labels()
+        self._place_labels()
 
-    def _place_time_labels(self) -> None:
-        """Time labels of the prediction, the comparisons, then the ground truth, thinned together."""
+    def _place_labels(self) -> None:
+        """Time labels of the prediction, the comparisons and the ground truth, then the box labels nearest
+        first, thinned together (thin_labels): where a box's label and a time label would overlap, the
+        time label stays (the box keeps its category colour)."""
         layers = (self.prediction, *self.comparisons, self.gt_future)
-        spots = [(label, xy) for layer in layers for label, xy in zip(layer.labels, layer.label_spots)]
-        shown = [(label, xy) for label, xy in spots if xy is not None]
-        keep = thin_labels([xy for _, xy in shown])
-        for label, _ in spots:
-            label.visible = False
-        for (label, xy), ok in zip(shown, keep):
-            if ok:
-                label.position = (float(xy[0]), float(xy[1]), 0.5)
-                label.visible = True
-
-    def _label_boxes(self, boxes: list[Box3D], visible: bool) -> None:
-        """One label per group of nearby boxes, nearest first; "barrier ×3" for three barriers side by side."""
-        order = sorted(boxes, key=lambda b: float(np.hypot(*b.center[:2]))) if visible else []
-        labelled: list[list[Box3D]] = []  # boxes under each label, the labelled one first
-        for b in order:
-            near = [g for g in labelled if np.hypot(*(b.center[:2] - g[0].center[:2])) < LABEL_SPACING_M]
-            if near:
-                if near[0][0].category == b.category:
-                    near[0].append(b)
-            elif np.hypot(*b.center[:2]) >= EGO_CLEAR_M and len(labelled) < LABELLED_BOXES:
-                labelled.append([b])
-        for i, label in enumerate(self.box_labels):
-            if i < len(labelled):
-                b, n = labelled[i][0], len(labelled[i])
-                label.text = b.category.split(".")[-1] + (f" ×{n}" if n > 1 else "")
-                label.position = (float(b.center[0]), float(b.center[1]), float(b.center[2] + b.wlh[2] / 2 + 0.2))
-                label.visible = True
-            else:
-                label.visible = False
+        timed = [(label, time_label_spot(t, xy)) for layer in layers
+                 for label, t, xy in zip(layer.labels, TIME_LABELS_S, layer.label_spots) if xy is not None]
+        spots = [spot for _, spot in timed] + self._box_spots
+        keep = thin_labels(spots)
+        shown_timed = {id(label): spot for (label, spot), ok in zip(timed, keep) if ok}
+        for layer in layers:
+            for label in layer.labels:
+                spot = shown_timed.get(id(label))
+                if spot is not None:
+                    label.position = spot.position
+                label.visible = spot is not None
+        boxes = [spot for spot, ok in zip(self._box_spots, keep[len(timed):]) if ok][:LABELLED_BOXES]
+        for label, spot in zip(self.box_labels, boxes + [None] * (LABELLED_BOXES - len(boxes))):
+            if spot is not None:
+                label.text, label.position = spot.text, spot.position
+            label.visible = spot is not None
 
     def _show_frustum(self, view: FrameView, visible: bool) -> None:
         f = view.frame

@@ -20,6 +20,7 @@ from openemma.evaluation.records import Experiment, RunKey
 from openemma.evaluation.results_file import parse_records, read_records
 from openemma.planner.settings import RunSettings
 from openemma.render.drawing import COMPARE_LETTERS, COMPARE_PALETTE
+from openemma.render.violations import violations as pdm_violations
 
 from .controllers.detection import LatestDetection
 from .controllers.planning import Planning, RunJob
@@ -28,6 +29,7 @@ from .controllers.recording import Recording, RecordingOutlets
 from .controllers.scene_run import SceneRun
 from .controllers.services import TabServices
 from .frames import FrameView
+from .layers import PRESET_VIEWS as VIEWS
 from .layers import SceneLayers, pick_box
 from .guarded_inputs import guard_inputs
 from .camera_column import AdaptiveCameraColumn
@@ -61,14 +63,6 @@ from .untrusted import as_html, as_markdown
 
 log = logging.getLogger(__name__)
 
-VIEWS = {
-    "Chase": dict(position=(-18.0, -0.01, 14.0), look_at=(18.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
-    "Bird's-eye": dict(position=(18.0, 0.0, 75.0), look_at=(18.0, 0.0, 0.0), up=(1.0, 0.0, 0.0)),
-    # CAM_FRONT's viewpoint (x 1.7 m, z 1.5 m) raised 3.5 m and set back over the car's nose, so the road,
-    # the corridors and their time labels ahead spread out as on the image; the frustum image would fill
-    # it, so it is hidden there.
-    "Front": dict(position=(0.0, 0.0, 5.0), look_at=(30.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)),
-}
 
 
 class Session:
@@ -320,13 +314,14 @@ class Session:
         if i is None:
             return
         where = f"{as_markdown(view.frame.scene_name)} · keyframe {view.frame.index_in_scene}. "
+        pdm = state.shown.record.pdm if state.shown else None  # the box may be why the shown run failed a term
         self.layers.show_selected(boxes[i])
         if i < len(gt):
-            self.box_info.show(where + box_text(boxes[i], detected=False))
+            self.box_info.show(where + box_text(boxes[i], detected=False, pdm=pdm))
             return
         all_found = det.boxes
         index = next(k for k, b in enumerate(all_found) if b is boxes[i])
-        self.box_info.show(where + box_text(boxes[i], True, matched_gt(all_found, index, view.frame)))
+        self.box_info.show(where + box_text(boxes[i], True, matched_gt(all_found, index, view.frame), pdm=pdm))
 
     # --- keyframes -----------------------------------------------------------------------------------
     def request_keyframe(self, scene_name: str, index: int) -> None:
@@ -547,11 +542,13 @@ class Session:
             self.layers.show_frame(view, layers, boxes)
             self.layers.show_runs(pred_xy, cmp_xy, layers, samples)
             self.layers.show_collision(hit if layers.prediction else None)
+            self.layers.violations.show(rec.pdm if rec else None, view.frame.gt_boxes, layers.prediction)
             self.layers_panel.show_map_available(view.map is not None)
             self.image_panel.render(view, pred_xy, [(xy, c.rgb, c.letter, c.name) for xy, c in zip(cmp_xy, compared)],
                                     samples, boxes, xyxy if boxes else None,
                                     [lb.box.category.split(".")[-1] for lb in det.lifted] if boxes else None,
-                                    layers.box_min_visibility_pct, layers.box_range_m, hit)
+                                    layers.box_min_visibility_pct, layers.box_range_m, hit,
+                                    pdm_violations(rec.pdm) if rec else ())
             self.results.show(view, rec, compared, running, det.quality if det is not None else None,
                               self.app.detector.is_demo, changes)
             self.runs_panel.set_history(self.history(view.frame.sample_token), state.shown,
@@ -601,6 +598,8 @@ class Session:
         """Stop this tab's work (its page is gone); what it was in the middle of, for the next page to say."""
         interrupted = self.model.interrupted()
         self.closed = True
+        self.scene_run.cancel()  # mid-keyframe too: its planning stops at the next stage
+        self.recording.cancel()
         self.planning.close()
         self.timeline.stop()
         self.app.backbones.remove_listener(self._backbone_changed)

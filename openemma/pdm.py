@@ -302,7 +302,8 @@ class LaneMap:
 @dataclass(frozen=True)
 class Term:
     """One sub-score of a plan: its value (None: not computable, `why_absent` says why) and, for a
-    failing value, what set it: the 10 Hz step and time, the agent (instance token), a detail."""
+    failing value, what set it: the 10 Hz step and time, the agent (instance token), a detail, and where,
+    for drawing it (`openemma.render.violations`): the footprint, the agent's box, the stretch."""
     value: float | None
     why_absent: str = ""
     step: int | None = None
@@ -311,10 +312,41 @@ class Term:
     detail: str = ""
     human: float | None = None  # the logged trajectory's own value
     filtered: bool = False  # the human filter set it to 1
+    # where it happened, for drawing (the keyframe's ego frame, metres, radians; no score reads these):
+    ego_box: tuple[float, ...] | None = None  # the failing footprint: centre x, y, yaw, length, width (TTC: projected)
+    agent_box: tuple[float, ...] | None = None  # the agent then: centre x, y, yaw, length, width
+    stretch: tuple[int, int] | None = None  # first and last 10 Hz step of the stretch that failed (LK, DDC)
+    path_xy: tuple[tuple[float, float], ...] | None = None  # the footprint centre over that stretch
 
     def to_json(self) -> dict:
-        return {k: getattr(self, k) for k in ("value", "why_absent", "step", "t_s", "agent_token", "detail",
-                                              "human", "filtered")}
+        out = {k: getattr(self, k) for k in ("value", "why_absent", "step", "t_s", "agent_token", "detail",
+                                             "human", "filtered")}
+        for k in ("ego_box", "agent_box", "stretch", "path_xy"):
+            v = getattr(self, k)
+            out[k] = None if v is None else [list(p) for p in v] if k == "path_xy" else list(v)
+        return out
+
+
+def _mm(values) -> tuple[float, ...]:
+    """Floats rounded to the millimetre (milliradian), as a record stores a place."""
+    return tuple(round(float(v), 3) for v in values)
+
+
+def _box(r: Rectangles, row: int) -> tuple[float, ...]:
+    """One rectangle as a record stores it: centre x, y, yaw, length, width."""
+    return _mm((*r.center_xy[row], r.yaw[row], *r.length_width[row]))
+
+
+def _ego_box(fp: Rectangles, row: int) -> tuple[float, ...]:
+    return _box(fp, row)
+
+
+def _agent_box(agents: Agents, row: int) -> tuple[float, ...]:
+    return _box(agents.rectangles, row)
+
+
+def _path(states: EgoStates, first: int, last: int) -> tuple[tuple[float, float], ...]:
+    return tuple(_mm(p) for p in states.center_xy[first:last + 1])
 
 
 def _absent(why: str) -> Term:
@@ -560,7 +592,7 @@ def drivable_area_compliance(areas: _Areas, states: EgoStates) -> Term:
     if not len(bad):
         return Term(1.0)
     return Term(0.0, step=int(bad[0]), t_s=round(float(states.t_s[bad[0]]), 3),
-                detail="a corner leaves the drivable area")
+                detail="a corner leaves the drivable area", ego_box=_ego_box(states.footprints(), int(bad[0])))
 
 
 def driving_direction_compliance(areas: _Areas, states: EgoStates) -> Term:
@@ -575,8 +607,10 @@ def driving_direction_compliance(areas: _Areas, states: EgoStates) -> Term:
     value = 1.0 if m < DDC_COMPLY_M else 0.5 if m < DDC_VIOLATE_M else 0.0
     if value == 1.0:
         return Term(1.0)
+    first = max(0, worst - w)
     return Term(value, step=worst, t_s=round(float(states.t_s[worst]), 3),
-                detail=f"{m:.1f} m against the route's direction in 1 s")
+                detail=f"{m:.1f} m against the route's direction in 1 s", stretch=(first, worst),
+                path_xy=_path(states, first, worst))
 
 
 def along_polyline(points: np.ndarray, line: np.ndarray, tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -612,8 +646,13 @@ def lane_keeping(areas: _Areas, states: EgoStates, lanes: LaneMap, distance_m: n
     failed = np.flatnonzero(run >= need)
     if len(failed):
         step = int(steps[failed[0]])
+        end = failed[0]  # the stretch: the off steps in a row that reach the window, to where they end
+        while end + 1 < len(o) and o[end + 1]:
+            end += 1
+        first, last = int(steps[failed[0] - need + 1]), int(steps[end])
         return Term(0.0, step=step, t_s=round(float(states.t_s[step]), 3),
-                    detail=f"over {LK_DEVIATION_M} m from the centreline for {LK_WINDOW_S:g} s")
+                    detail=f"over {LK_DEVIATION_M} m from the centreline for {LK_WINDOW_S:g} s",
+                    stretch=(first, last), path_xy=_path(states, first, last))
     return Term(1.0)
 
 
@@ -718,7 +757,7 @@ def no_at_fault_collisions(states: EgoStates, agents: Agents, areas: _Areas | No
         return Term(1.0)
     ee, kk, kind = worst
     return Term(score, step=ee, t_s=round(float(states.t_s[ee]), 3), agent_token=agents.token(int(agents.track[kk])),
-                detail=f"{kind.replace('_', ' ')} collision")
+                detail=f"{kind.replace('_', ' ')} collision", ego_box=_ego_box(fp, ee), agent_box=_agent_box(agents, kk))
 
 
 def _projected(states: EgoStates) -> tuple[Rectangles, np.ndarray, np.ndarray] | None:
@@ -755,7 +794,8 @@ def time_to_collision(states: EgoStates, agents: Agents, areas: _Areas | None, h
                                            or areas.rear_axle_in_intersection[ti])
         if angle[i] < math.radians(AHEAD_DEG) or (loose and angle[i] <= math.radians(BEHIND_DEG)):
             return Term(0.0, step=ti, t_s=round(float(states.t_s[ti]), 3), agent_token=agents.token(track),
-                        detail=f"within {j[r[i]] * DT_S:.1f} s at constant velocity")
+                        detail=f"within {j[r[i]] * DT_S:.1f} s at constant velocity", ego_box=_ego_box(moved, r[i]),
+                        agent_box=_agent_box(agents, kk))
         ignored.add(track)
     return Term(1.0)
 

@@ -34,9 +34,13 @@ def test_a_page_reloaded_during_run_every_scene_hears_it_was_cancelled_and_keeps
         s = session(app)
         wait_until(lambda: s.view is not None, what="a keyframe")
         s.scene_panel.scope.value = "Every scene"
-        page.get_by_role("button", name="Run every scene").click()
-        wait_until(lambda: s.scene_run.busy and "keyframe 3 of" in s.state.busy_progress, timeout_s=120,
-                   what="a few keyframes planned")
+        s.start_scene_run()  # what the Run every scene button does (the click is not what this test is about)
+        try:
+            wait_until(lambda: s.scene_run.busy and "keyframe 3 of" in s.state.busy_progress, timeout_s=120,
+                       what="a few keyframes planned")
+        except AssertionError as exc:  # say where it was
+            raise AssertionError(f"{exc}; the tab: {s.state.busy} {s.state.busy_progress!r}, "
+                                 f"{s.run_status.content!r}, {[m[1:3] for m in s.messages.entries]}") from None
         page.reload()
         page.get_by_text("Cancelled when its page closed").first.wait_for(timeout=60_000)
         page.get_by_text("A page was closed during Run scene: it was cancelled at keyframe").first.wait_for(

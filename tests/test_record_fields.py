@@ -210,7 +210,7 @@ def test_dataset_text_is_escaped_where_it_is_shown():
     table = scene_table([row], None, ("stp3",), IFRAME)
     assert_escaped(table)
     rows = [line for line in table.splitlines() if line.startswith("| &lt;img")]
-    assert [len(re.findall(r"(?<!\\)\|", line)) for line in rows] == [5, 7]  # the name stays in its cell
+    assert [len(re.findall(r"(?<!\\)\|", line)) for line in rows] == [7, 7, 10]  # the name stays in its cell
 
 
 def test_an_upload_of_forged_lines_keeps_its_runs_and_counts_the_rest():

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 from openemma.backbones import Cancelled
 from openemma.evaluation.plan_records import plan_records
+from openemma.evaluation.records import Experiment, RunKey, RunRecord
 from openemma.planner import METHOD_SPECS, Planner
 from openemma.planner.settings import RunSettings
 
@@ -139,9 +140,16 @@ class Planning:
             self.services.report_run(f"running {backbone.name}…")
             planner = Planner(backbone, prompts, method, **settings.planner_options())
             # scored as openemma-eval scores (collision, and off-road where the keyframe has a map)
+            experiment = Experiment.of(backbone.name, method, prompts.hash, settings.identity())
+
+            def stored(sample_token: str) -> RunRecord | None:  # EC: this experiment's run at the keyframe before
+                run = self.model.lookup(RunKey(sample_token, experiment))
+                return run.record if run is not None else None
+
             (planned,) = plan_records(app.dataset, planner, [view.frame.sample_token], settings, maps=app.maps,
                                       detect=app.detect, views=[(view.frame, view.motion)], stage1=stage1,
-                                      previous_intent=prev_intent, cancel=cancel, on_stage=on_stage)
+                                      previous_intent=prev_intent, cancel=cancel, on_stage=on_stage,
+                                      previous_record=stored)
         finally:
             manager.lock.release()
         for note in planned.result.notes:

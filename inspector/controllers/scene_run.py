@@ -97,7 +97,8 @@ def table_conventions(method: str) -> tuple[str, ...]:
 
 
 def scene_row(name: str, n_keyframes: int, planned: PlannedKeyframes, conventions: tuple[str, ...]) -> SceneRow:
-    """One line of the scene table: Table 1's columns (`summary_rows`) of the runs, per convention."""
+    """One line of the scene table: Table 1's columns (`summary_rows`) of the runs, per convention, each row with
+    the runs' PDMS, EPDMS and PDM term means and the records each is over (`pdm_columns`, part of every row)."""
     records = [r.record for r in planned.runs.values()]
     by_convention = {r["convention"]: r for r in summary_rows(records) if r["convention"] in conventions}
     seconds = [rec.seconds for rec in records]

@@ -1,5 +1,6 @@
-"""The Selected box section: what a clicked box is (class, distance, speed, visibility, tokens) and, for a
-detection, its score and the ground-truth box it matches.
+"""The Selected box section: what a clicked box is (class, distance, speed, visibility, tokens), whether it
+is the reason the shown run failed a PDM term (NC, TTC: the agent that set it), and, for a detection, its
+score and the ground-truth box it matches.
 
 A detection's match is the detection quality's own (`openemma.detection.quality`): greedy by score
 against the ground truth the front camera can see, within 2 m, so the box named here is the one the
@@ -12,6 +13,7 @@ import viser
 
 from openemma.data import Box3D, Frame
 from openemma.detection.quality import gt_in_camera, match_detections
+from openemma.render.violations import box_reasons
 
 from ..untrusted import as_markdown
 
@@ -48,17 +50,25 @@ def box_lines(box: Box3D) -> list[str]:
     return lines
 
 
-def box_text(box: Box3D, detected: bool, match: tuple[Box3D, float] | None = None) -> str:
-    """The section's markdown for a ground-truth box or a detection (with its match)."""
+def reason_lines(box: Box3D, pdm: dict | None) -> list[str]:
+    """Markdown lines saying which PDM terms of the shown run (its record's `pdm`) this box set, by its
+    instance: e.g. '- ⚠ **NC 0: at-fault collision (stopped track) at 1.7 s with this box**'."""
+    reasons = box_reasons(pdm, box.instance_token)
+    return ["", "The shown run's PDM score:", *(f"- ⚠ **{as_markdown(r)}**" for r in reasons)] if reasons else []
+
+
+def box_text(box: Box3D, detected: bool, match: tuple[Box3D, float] | None = None, pdm: dict | None = None) -> str:
+    """The section's markdown for a ground-truth box or a detection (with its match); `pdm`, the shown run's
+    record's PDM terms, adds the terms the box (or the ground truth a detection matches) set."""
     if not detected:
-        return "\n".join(["Ground-truth box:", *box_lines(box)])
+        return "\n".join(["Ground-truth box:", *box_lines(box), *reason_lines(box, pdm)])
     lines = ["Detected box:", f"- **{as_markdown(box.category)}**, score {box.score:.2f}",
              f"- distance: {np.hypot(*box.center[:2]):.1f} m from the ego car"]
     if match is None:
         lines.append("\nMatches no ground-truth box (none of its class within 2 m that the camera sees).")
     else:
         gt, dist_m = match
-        lines += [f"\nMatched ground truth, {dist_m:.2f} m from it:", *box_lines(gt)]
+        lines += [f"\nMatched ground truth, {dist_m:.2f} m from it:", *box_lines(gt), *reason_lines(gt, pdm)]
     return "\n".join(lines)
 
 

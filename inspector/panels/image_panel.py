@@ -15,34 +15,35 @@ from openemma.render.drawing import (
     draw_front_overlays,
     shown_boxes,
 )
+from openemma.render.violations import draw_violations_front
 
 from ..frames import FrameView
 from .layers_panel import boxes_legend, map_legend, swatch
-
-LEGEND_NAME_CHARS = 30  # a compared run's name in the legend; the Runs tab shows it whole
-
 
 class ImagePanel:
     """An image element plus its overlay toggles; `render()` redraws from the latest inputs."""
 
     def __init__(self, gui: viser.GuiApi, on_change: Callable[[], None]):
-        self.image = gui.add_image(np.zeros((720, 1280, 3), np.uint8), format="jpeg", jpeg_quality=85)
-        self.caption = gui.add_html("")
         self.enabled = {"GT": True, "Prediction": True, "GT boxes": False, "Detections": True, "Map": False}
         self.toggles = {}
+        # above the image, at the top of its panel: the Results panel below takes half the column's height,
+        # and under the image (or the caption) the folder opened in a strip at the panel's edge at 1280x800
         with gui.add_folder("Overlays", expand_by_default=False):
             for name, on in self.enabled.items():
                 box = gui.add_checkbox(name, on)
                 box.on_update(lambda e, name=name: (self.enabled.__setitem__(name, e.target.value), on_change()))
                 self.toggles[name] = box
+        self.image = gui.add_image(np.zeros((720, 1280, 3), np.uint8), format="jpeg", jpeg_quality=85)
+        self.caption = gui.add_html("")
 
     def render(self, view: FrameView, pred_xy=None, compared=(), samples_xy=(), detections=(),
                detections_xyxy=None, detection_labels=None, min_visibility_pct: int = 0,
-               max_box_distance_m: float = 80.0, collision_box=None) -> None:
+               max_box_distance_m: float = 80.0, collision_box=None, violations=()) -> None:
         """Redraw; `compared` holds the compared runs as (xy or None, rgb, letter, name), each drawn in its
         colour under its letter and named in the legend; ground-truth boxes less than `min_visibility_pct` % visible, and boxes farther than
         `max_box_distance_m`, stay off the image (the Layers panel's box filters); `collision_box`, the
-        object the shown run first hits, in red where it is then."""
+        object the shown run first hits, in red where it is then; `violations`, the shown run's failed PDM
+        terms (openemma.render.violations), drawn where they happen."""
         on = self.enabled
         image = view.image_rgb.copy()
         f = view.frame
@@ -59,22 +60,25 @@ class ImagePanel:
             detection_labels=detection_labels, max_box_distance_m=max_box_distance_m,
             frame_map=view.map if on["Map"] else None,
             collision_box=collision_box if on["Prediction"] else None)
+        if on["Prediction"] and violations:
+            draw_violations_front(image, view.K_image, f.T_cam_ego, list(violations), f.gt_boxes)
         self.image.image = image
         note = f"<br><b style='color:#d33'>⚠ {html.escape(view.error)}</b>" if view.error else ""
         shown = (f"{len(gt_boxes)} of {len(f.gt_boxes)} ground-truth boxes at least {min_visibility_pct} % "
                  f"visible within {max_box_distance_m:.0f} m" + ("" if on["GT boxes"] else " (off under Overlays)"))
         self.caption.content = (
             f"<div style='font-size:0.8em;line-height:1.5'>CAM_FRONT · {html.escape(f.scene_name)} · keyframe "
-            f"{f.index_in_scene} · {shown}.<br>{trajectories_html(compared)}{boxes_legend()}"
+            f"{f.index_in_scene} · {shown}.<br>{trajectories_html(compared)}<br>{boxes_legend(image=True)}"
             f"{'<br>' + map_legend() if on['Map'] and view.map is not None else ''}{note}</div>")
 
 
 def trajectories_html(compared) -> str:
     """The legend of the corridors on the image: ground truth, the shown run, each compared run by letter
-    and name (one without a run on this keyframe says so), and the object hit."""
-    entries = [(GT_RGB, "ground truth"), (PRED_RGB, "prediction")]
+    and whole name (one without a run on this keyframe says so), and the object hit. An entry keeps its
+    swatch and first word together; a long run name wraps rather than being cut."""
+    entries = [(GT_RGB, "ground truth", ""), (PRED_RGB, "prediction", "")]
     for xy, rgb, letter, name in compared:
-        short = name if len(name) <= LEGEND_NAME_CHARS else name[:LEGEND_NAME_CHARS - 1] + "…"
-        entries.append((rgb, f"{letter} {short}" + ("" if xy is not None else " (no run here)")))
-    entries.append((COLLISION_RGB, "object hit"))
-    return "".join(f"<span style='white-space:nowrap'>{swatch(rgb)}{html.escape(name)}</span>" for rgb, name in entries)
+        entries.append((rgb, letter, f" {name}" + ("" if xy is not None else " (no run here)")))
+    entries.append((COLLISION_RGB, "object hit", ""))
+    return "".join(f"<span style='overflow-wrap:anywhere'><span style='white-space:nowrap'>{swatch(rgb)}"
+                   f"{html.escape(lead)}</span>{html.escape(rest)}</span> " for rgb, lead, rest in entries)

@@ -10,6 +10,7 @@ import viser
 from openemma.render.drawing import (
     COLLISION_RGB,
     COMPARE_RGB,
+    DETECTION_2D_PX,
     DETECTION_RGB,
     GT_RGB,
     MAP_CROSSING_RGB,
@@ -47,11 +48,21 @@ def swatch(rgb, dashed: bool = False, margin: str = "0 4px 0 8px") -> str:
             f"border-top:3px {style} rgb{tuple(rgb)}'></span>")
 
 
-def boxes_legend() -> str:
-    """Boxes: ground truth solid in category colours, detections dashed."""
+def rect_swatch(rgb, thickness_px: int = 1) -> str:
+    """A small outlined rectangle in `rgb`, as the image draws a 2D detection."""
+    return (f"<span style='display:inline-block;width:16px;height:10px;margin:0 4px 0 8px;vertical-align:middle;"
+            f"border:{thickness_px}px solid rgb{tuple(rgb)}'></span>")
+
+
+def boxes_legend(image: bool = False) -> str:
+    """Boxes: ground truth solid in category colours, detections dashed; on the image (`image`) also the
+    detector's 2D rectangles, thin and solid in the detections' cyan."""
     cats = "".join(f"<span style='color:rgb{category_rgb(c)}'>■</span>" for c in LEGEND_CATEGORIES)
-    return (f"{swatch((90, 90, 90))}ground-truth box (colour by category {cats})"
-            f"{swatch(DETECTION_RGB, dashed=True)}detected box")
+    entries = [f"{swatch((90, 90, 90))}ground-truth box (colour by category {cats})",
+               f"{swatch(DETECTION_RGB, dashed=True)}detected box"]
+    if image:
+        entries.append(f"{rect_swatch(DETECTION_RGB, DETECTION_2D_PX)}2D detection")
+    return "".join(f"<span style='white-space:nowrap'>{e}</span>" for e in entries)
 
 
 def fill_swatch(rgb, alpha: float) -> str:

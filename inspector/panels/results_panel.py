@@ -1,5 +1,6 @@
 """What the model thought and how well it did: stage outputs, parsed pairs, L2s, collision and off-road
-in words, speed/curvature plot.
+in words, NAVSIM's PDMS, EPDMS and sub-scores (`pdm_html`: each run's, "–" with its reason where a term is
+absent, the failed terms in words), speed/curvature plot.
 
 Everything here is drawn from a results record (`openemma.evaluation.records`), so a fresh run, a cached
 run and a run read from a results file look the same.
@@ -11,11 +12,13 @@ import numpy as np
 import viser
 from viser import uplot
 
+from openemma.evaluation.pdm_columns import SCORES, SHOWN_TERMS, term_value
 from openemma.evaluation.records import RunRecord
 from openemma.metrics import finite, format_m
 from openemma.planner import METHOD_SPECS, past_steps
 from openemma.render.composition import safety_text
 from openemma.render.drawing import COMPARE_LETTERS, COMPARE_PALETTE, PRED_RGB
+from openemma.render.violations import TERM_NAMES, violation_text, violations
 
 from ..messages import counted
 from ..run_store import convention_name, parse_text, run_conventions, run_scores
@@ -80,6 +83,89 @@ def y_range(series, pad: float) -> tuple[float, float]:
     lo, hi = float(values.min()), float(values.max())
     margin = max(pad, 0.1 * (hi - lo))
     return (lo - margin, hi + margin)
+
+
+PDM_FAILED_CSS = "#c62828"
+NO_PDM = ("no PDM terms: a run without the map expansion, or a record written before the PDM terms")
+
+
+def _pdm_term(rec: RunRecord, name: str) -> dict:
+    terms = (rec.pdm or {}).get("terms") if isinstance(rec.pdm, dict) else None
+    t = terms.get(name) if isinstance(terms, dict) else None
+    return t if isinstance(t, dict) else {}
+
+
+def _text(value) -> str:
+    return value if isinstance(value, str) else ""
+
+
+def pdm_cell(rec: RunRecord, name: str) -> str:
+    """One PDM cell as HTML: the value (PDMS, EPDMS and EP to 3 decimals, the others as they are: 0, 0.5,
+    1), red where a term failed and its detail on hover; '–' with the reason on hover where absent (never
+    0 or NaN); '1*' where the human filter set it (the logged drive fails it too)."""
+    value = term_value(rec, name)
+    if name in SCORES:
+        if value is None:
+            left = [k for k in ("NC", "DAC", "TTC", "EP", "HC", "DDC", "LK") if term_value(rec, k) is None]
+            why = ("not computable without " + ", ".join(left)) if left and rec.pdm else NO_PDM
+            return f"<td title='{as_html(why)}'>–</td>"
+        return f"<td><b>{value:.3f}</b></td>"
+    t = _pdm_term(rec, name)
+    if value is None:
+        why = _text(t.get("why_absent")) or (NO_PDM if not rec.pdm else "not computed")
+        return f"<td title='{as_html(f'{name}: {why}')}'>–</td>"
+    shown = f"{value:.3f}" if name == "EP" and value not in (0.0, 1.0) else f"{value:g}"
+    if t.get("filtered") is True:
+        return (f"<td title='{as_html(f'{name}: the human filter set it to 1 (the logged drive scores 0 too)')}'>"
+                f"{shown}*</td>")
+    if value < 1.0:
+        when = f" at {finite(t.get('t_s')):.1f} s" if finite(t.get("t_s")) is not None else ""
+        hover = f"{name} ({TERM_NAMES.get(name, name)}){when}: {_text(t.get('detail'))}"
+        return f"<td style='color:{PDM_FAILED_CSS}' title='{as_html(hover)}'><b>{shown}</b></td>"
+    return f"<td>{shown}</td>"
+
+
+def absent_reasons(rec: RunRecord) -> list[str]:
+    """'EC: no plan of the same run at the keyframe before', one line per reason, the terms that share it
+    together (TLC, never computable on nuScenes, left out)."""
+    if not rec.pdm:
+        return [NO_PDM]
+    by_reason: dict[str, list[str]] = {}
+    for name in SHOWN_TERMS:
+        if term_value(rec, name) is None:
+            why = _text(_pdm_term(rec, name).get("why_absent")) or "not computed"
+            by_reason.setdefault(why, []).append(name)
+    return [f"{', '.join(names)}: {why}" for why, names in by_reason.items()]
+
+
+def pdm_html(runs: list[tuple[str, str, RunRecord | None]]) -> str:
+    """NAVSIM's PDMS, EPDMS and each sub-score of each (name, colour, record), one row per run; below, in
+    words, the first run's failed terms (where and when), its absent terms and why, the human filter's work."""
+    rows = []
+    for name, colour, rec in runs:
+        if rec is None:
+            continue
+        rows.append(f"<tr><td style='color:{colour}'>■ {as_html(name)}</td>"
+                    + "".join(pdm_cell(rec, k) for k in (*SCORES, *SHOWN_TERMS)) + "</tr>")
+    if not rows:
+        return ""
+    head = ("<tr><th></th><th>PDMS</th><th>EPDMS</th>" + "".join(f"<th title='{as_html(TERM_NAMES[k])}'>{k}</th>"
+                                                                 for k in SHOWN_TERMS) + "</tr>")
+    first = next(rec for _, _, rec in runs if rec is not None)
+    notes = [f"<div style='color:{PDM_FAILED_CSS}'>✗ {as_html(violation_text(v))}</div>"
+             for v in violations(first.pdm)]
+    notes += [f"<div>– {as_html(line)}</div>" for line in absent_reasons(first)]
+    filtered = [k for k in (first.pdm or {}).get("human_filtered") or () if isinstance(k, str)]
+    if filtered:
+        notes.append(f"<div>* human filter: {as_html(', '.join(filtered))} set to 1 (the logged drive fails "
+                     "them too)</div>")
+    left_out = [k for k in (first.pdm or {}).get("left_out") or () if isinstance(k, str)]
+    if first.pdm:
+        notes.append(f"<div>EPDMS without {as_html(', '.join(left_out) or 'none')} (TLC: nuScenes has no traffic "
+                     "light states); hover a cell for its detail.</div>")
+    return (f"<div style='font-size:0.8em'><b>NAVSIM PDM score</b> (4 s at 10 Hz)</div>"
+            f"<table style='font-size:0.8em;border-collapse:collapse;width:100%'>{head}{''.join(rows)}</table>"
+            f"<div style='font-size:0.75em;color:#555'>{''.join(notes)}</div>")
 
 
 def status_colour(rec: RunRecord) -> str:
@@ -163,6 +249,22 @@ def detection_html(q: dict | None, demo_weights: bool = False) -> str:
             f"{f(q['mean_orientation_error_rad'], '{:.2f} rad')}{flip}{demo}</div>")
 
 
+def pdm_difference_cell(shown: RunRecord, other: RunRecord, name: str) -> str:
+    """A comparison row's PDMS or EPDMS: the run's value and, for a compared run, its change from the shown
+    run's (positive: better, green); '–' with the reason on hover where either has none."""
+    value = term_value(other, name)
+    if value is None:
+        return pdm_cell(other, name)
+    if other is shown:
+        return f"<td>{value:.3f}</td>"
+    base = term_value(shown, name)
+    if base is None:
+        return f"<td title='{as_html('the shown run has no ' + name.upper())}'>{value:.3f}</td>"
+    d = value - base
+    colour = "" if abs(d) < 0.0005 else " style='color:#1a7f37'" if d > 0 else " style='color:#c62828'"
+    return f"<td{colour}>{value:.3f} ({round(d, 3) + 0.0:+.3f})</td>"
+
+
 def failure_text(rec: RunRecord, convention: str | None = None) -> str:
     """'FAILED' (more than 10 m off at 1 s in `convention`, by default the run's own), 'ok', or '–' when
     nothing was scored."""
@@ -185,11 +287,12 @@ def differences_html(rec: RunRecord | None, compared: list[Compared]) -> str:
     shown = run_scores(rec, conv)
     rows = [f"<tr><td style='color:{PRED_CSS}'>■ shown</td>"
             + "".join(f"<td>{format_m(shown.get(h))}</td>" for h in ("1s", "2s", "3s"))
+            + "".join(pdm_difference_cell(rec, rec, k) for k in SCORES)
             + f"<td>{failure_text(rec, conv)}</td><td>{as_html(parse_text(rec))}</td></tr>"]
     for c in compared:
         head = f"<td style='color:{css(c.rgb)}'>■ {as_html(c.letter)}</td>"
         if c.record is None:
-            rows.append(f"<tr>{head}<td colspan=5><i>no run on this keyframe</i></td></tr>")
+            rows.append(f"<tr>{head}<td colspan=7><i>no run on this keyframe</i></td></tr>")
             continue
         other = run_scores(c.record, conv)
         cells = []
@@ -199,14 +302,16 @@ def differences_html(rec: RunRecord | None, compared: list[Compared]) -> str:
             colour = "" if d is None or abs(d) < 0.005 else " style='color:#1a7f37'" if d < 0 else \
                 " style='color:#c62828'"
             cells.append(f"<td{colour}>{format_m(d, signed=True)}</td>")
+        cells += [pdm_difference_cell(rec, c.record, k) for k in SCORES]
         rows.append(f"<tr>{head}{''.join(cells)}<td>{failure_text(c.record, conv)}</td>"
                     f"<td>{as_html(parse_text(c.record))}</td></tr>")
-    head = "<tr><th></th><th>ΔL2 1 s</th><th>Δ 2 s</th><th>Δ 3 s</th><th>&gt;10 m @1 s</th><th>parse</th></tr>"
+    head = ("<tr><th></th><th>ΔL2 1 s</th><th>Δ 2 s</th><th>Δ 3 s</th><th>PDMS</th><th>EPDMS</th>"
+            "<th>&gt;10 m @1 s</th><th>parse</th></tr>")
     names = "".join(f"<div><span style='color:{css(c.rgb)}'>■ {as_html(c.letter)}</span> {as_html(c.name)}</div>"
                     for c in compared)
     return (f"<div style='font-size:0.8em'>{names}<b>Differences to the shown run</b> "
             f"({as_html(convention_name(conv))} convention, the shown run's; m; negative: "
-            f"closer to the ground truth)</div><table style='font-size:0.8em;width:100%'>{head}{''.join(rows)}</table>")
+            f"closer to the ground truth; PDMS and EPDMS with their change, higher is better)</div><table style='font-size:0.8em;width:100%'>{head}{''.join(rows)}</table>")
 
 
 def scene_changes_html(scene: list[tuple[Compared, list[tuple[int, float | None, float | None]]]]) -> str:
@@ -313,6 +418,7 @@ class ResultsPanel:
         self.header = gui.add_html("<i>No run yet.</i>")
         self.metrics = gui.add_html("")
         self.safety = gui.add_html("")
+        self.pdm = gui.add_html("")
         self.spread = gui.add_html("")
         self.detection = gui.add_html("")
         self.speed_plot = self._plot("Speed (m/s)")
@@ -368,6 +474,7 @@ class ResultsPanel:
         runs = [("prediction", PRED_CSS, rec), *((c.letter, css(c.rgb), c.record) for c in compared)]
         self.metrics.content = metrics_html(runs)
         self.safety.content = safety_html(view, runs)
+        self.pdm.content = pdm_html(runs)
         self.comparison.visible = self.side_by_side.visible = self.full_texts.visible = bool(compared)
         if compared:
             self.differences.content = differences_html(rec, compared)

@@ -16,6 +16,7 @@ from collections.abc import Callable
 import viser
 
 from openemma.data import SceneInfo
+from openemma.evaluation.pdm_columns import SHOWN_TERMS, mean_cell
 from openemma.metrics import finite, format_m
 
 from ..run_store import OpenedResults
@@ -123,17 +124,30 @@ def _cell(text: str) -> str:
     return as_markdown(text).replace("|", "\\|").replace("\n", " ")
 
 
+def _pdm_row(r: SceneRow, conventions: tuple[str, ...]) -> dict:
+    """The PDM columns of a scene's line (`pdm_columns`: the same in every convention's row), {} with no runs."""
+    return next((r.by_convention[c] for c in conventions if c in r.by_convention), {})
+
+
+def _pdm(row: dict, name: str) -> str:
+    """'0.912 (40)': a scene's mean of a PDM column over the records that have it; '–' where none has."""
+    key = name if name in ("pdms", "epdms") else f"pdm_{name}"
+    return mean_cell(row.get(key), row.get(f"n_{key}"))
+
+
 def scene_table(rows: list[SceneRow], total: SceneRow | None, conventions: tuple[str, ...], variant: str) -> str:
-    """The table as markdown: the runs of each scene, then L2 1/2/3 s per convention (all text escaped)."""
+    """The table as markdown: the runs of each scene with their PDMS and EPDMS, then L2 1/2/3 s per convention,
+    then each PDM sub-score (all text escaped; '–' where no run of the scene has the score, never 0)."""
     lines = list(rows) + ([total] if total is not None else [])
     errors = any(r.n_errors for r in lines)
     out = [f"<small>{as_markdown(variant)}</small>", "",
-           "| Scene | Runs | Planned now | Time / keyframe |" + (" Errors |" if errors else ""),
-           "|---|---|---|---|" + ("---|" if errors else "")]
+           "| Scene | Runs | Planned now | Time / keyframe | PDMS | EPDMS |" + (" Errors |" if errors else ""),
+           "|---|---|---|---|---|---|" + ("---|" if errors else "")]
     for r in lines:
         secs = _duration(r.seconds_per_keyframe)
-        out.append(f"| {_cell(r.name)} | {r.n_runs}/{r.n_keyframes} | {r.n_planned} | {secs} |"
-                   + (f" {r.n_errors} |" if errors else ""))
+        pdm = _pdm_row(r, conventions)
+        out.append(f"| {_cell(r.name)} | {r.n_runs}/{r.n_keyframes} | {r.n_planned} | {secs} | {_pdm(pdm, 'pdms')} |"
+                   f" {_pdm(pdm, 'epdms')} |" + (f" {r.n_errors} |" if errors else ""))
     for i, conv in enumerate(conventions):
         own = " (the method's)" if i == 0 else ""
         out += ["", f"**L2 (m), {conv} convention{own}**", "",
@@ -142,6 +156,15 @@ def scene_table(rows: list[SceneRow], total: SceneRow | None, conventions: tuple
             row = r.by_convention.get(conv)
             l2 = " | ".join(format_m(row[k] if row else None) for k in ("l2_1s", "l2_2s", "l2_3s"))
             out.append(f"| {_cell(r.name)} | {l2} | {_rate(row)} | {row['n_unparsed'] if row else 0} |")
+    out += ["", "**NAVSIM PDM sub-scores** (mean over the runs that have each; how many in brackets)", "",
+            "| Scene | " + " | ".join(SHOWN_TERMS) + " |", "|---|" + "---|" * len(SHOWN_TERMS)]
+    for r in lines:
+        pdm = _pdm_row(r, conventions)
+        out.append(f"| {_cell(r.name)} | " + " | ".join(_pdm(pdm, k) for k in SHOWN_TERMS) + " |")
+    out += ["", ("<small>PDMS, EPDMS and sub-scores as openemma-eval's summary (docs/evaluation.md): '–' where no run "
+                 "of the scene has the score: no map expansion in the dataroot, plans or annotations short of the "
+                 "4 s horizon (a scene's last keyframes), EC without the run's plan at the keyframe before. Click "
+                 "a keyframe for each term's reason under Results.</small>")]
     out += ["", ("<small>As Table 1 (openemma-eval's summary): L2 over the keyframes scored and not failed; failed: "
             "L2 at 1 s over 10 m; unparsed: no usable answer, or a plan or ground truth shorter than 3 s (a scene's "
             "last keyframes). Time: the planning time of each run, reused runs as they were planned.</small>")]

@@ -1,4 +1,5 @@
-"""A bird's-eye view of one keyframe in its ego frame: the map, LiDAR, boxes and trajectories, as an image.
+"""A bird's-eye view of one keyframe in its ego frame: the map, LiDAR, boxes, trajectories and a run's PDM
+violations (`openemma.render.violations`: the footprint, agent or stretch that failed), as an image.
 
 The car points up the image; +y (left) is to the left. Used by the recorder and figures, where
 no browser is at hand.
@@ -27,6 +28,7 @@ from openemma.render.drawing import (
     path_with_origin,
     put_label,
 )
+from openemma.render.violations import draw_violations_bev
 
 AXIS_LABEL_RGB = (230, 230, 230)  # the distance marks: light text on put_label's black outline, readable on any ground
 
@@ -88,8 +90,9 @@ def draw_map(image, frame_map, w: BevWindow) -> None:
 
 def render_bev(points_ego: np.ndarray | None, boxes=(), past_xy=None, gt_future_xy=None, pred_xy=None,
                compare_xy=None, detections=(), window: BevWindow = BevWindow(), dark: bool = True,
-               frame_map=None) -> np.ndarray:
-    """HxWx3 uint8 RGB bird's-eye image (see module docstring); `frame_map` a `data.maps.FrameMap`."""
+               frame_map=None, violations=()) -> np.ndarray:
+    """HxWx3 uint8 RGB bird's-eye image (see module docstring); `frame_map` a `data.maps.FrameMap`;
+    `violations` (`render.violations.violations(record.pdm)`) drawn over the trajectories."""
     w = window
     img = np.full((w.height_px, w.width_px, 3), 18 if dark else 245, np.uint8)
     if frame_map is not None:
@@ -113,6 +116,8 @@ def render_bev(points_ego: np.ndarray | None, boxes=(), past_xy=None, gt_future_
         _poly(img, path, rgb, w, 3)
         for uv in np.round(w.to_px(np.asarray(xy, float).reshape(-1, 2))).astype(int):
             cv2.circle(img, tuple(uv), max(1, round(4 * m)), rgb, -1, cv2.LINE_AA)
+    if violations:
+        draw_violations_bev(img, list(violations), w)
     ego = np.array([[3.23, 0.87], [3.23, -0.87], [-0.85, -0.87], [-0.85, 0.87]])  # the ego car's footprint
     cv2.fillPoly(img, [np.round(w.to_px(ego)).astype(np.int32)], (235, 238, 242), cv2.LINE_AA)
     for x in ticks_m:  # last, so that no box or sweep covers them; light on the dark outline put_label draws

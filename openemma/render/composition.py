@@ -1,6 +1,7 @@
 """One keyframe as a paper figure or video frame: front camera with corridors and boxes, a
 bird's-eye panel with the map when there is one, and a strip with the intent, the L2s, collision and
-off-road in words, and an excerpt of the reasoning.
+off-road in words, PDMS, EPDMS and the PDM terms the run failed, and an excerpt of the reasoning. The failed
+terms are also drawn where they happen, on the image and the bird's-eye panel (`render.violations`).
 
 Drawn from a Frame, its EgoMotion and an optional results record, with no browser. Text uses
 matplotlib's bundled DejaVu Sans through PIL, so figures look the same on every machine. Everything
@@ -32,6 +33,7 @@ from openemma.render.drawing import (
     scale_intrinsics,
     shown_boxes,
 )
+from openemma.render.violations import draw_violations_front, pdm_line, violations
 
 BACKGROUND = (16, 18, 22)
 TEXT = (235, 235, 235)
@@ -169,6 +171,7 @@ def compose(frame, motion, record: RunRecord | None = None, compare: RunRecord |
     canvas[:] = BACKGROUND
     pred = np.asarray(record.trajectory_xy, float).reshape(-1, 2) if record else None
     cmp = np.asarray(compare.trajectory_xy, float).reshape(-1, 2) if compare else None
+    marks = violations(record.pdm) if record else []
 
     head = title or f"{frame.scene_name} · keyframe {frame.index_in_scene}"
     if record:
@@ -192,6 +195,7 @@ def compose(frame, motion, record: RunRecord | None = None, compare: RunRecord |
                         pred_xy=pred, compare_xy=cmp, gt_boxes=frame.gt_boxes if layout.gt_boxes else (),
                         detections=detections, min_visibility_pct=layout.min_visibility_pct,
                         frame_map=frame_map if layout.map_on_image else None)
+    draw_violations_front(cam, K_cam, frame.T_cam_ego, marks, frame.gt_boxes)
     canvas[:top_h, :cam_w] = cv2.resize(cam, (cam_w, top_h), interpolation=cv2.INTER_AREA if ui < 1 else
                                         cv2.INTER_CUBIC)
 
@@ -203,9 +207,15 @@ def compose(frame, motion, record: RunRecord | None = None, compare: RunRecord |
         bev = render_bev(points, shown_boxes(frame.gt_boxes, layout.min_visibility_pct), motion.past_xy,
                          motion.future_xy, pred, cmp, detections,
                          BevWindow(x_max_m=layout.bev_range_m, half_width_m=(layout.bev_range_m + 12) * bev_w / top_h / 2,
-                                   width_px=bev_w, height_px=top_h, mark_scale=ui), frame_map=frame_map)
+                                   width_px=bev_w, height_px=top_h, mark_scale=ui), frame_map=frame_map,
+                         violations=marks)
         canvas[:top_h, cam_w:] = bev
     return canvas
+
+
+def chars_per_line_of(width_px: int, pad_px: int, font_px: int) -> int:
+    """About how many characters of DejaVu Sans at `font_px` fit on a line of the strip."""
+    return int((width_px - 2 * pad_px) / (font_px * 0.55))
 
 
 def _strip(head: str, record: RunRecord | None, compare: RunRecord | None, W: int, max_h: int,
@@ -239,7 +249,13 @@ def _strip(head: str, record: RunRecord | None, compare: RunRecord | None, W: in
         unsafe = (record.collision or {}).get("first_step") or (record.off_road or {}).get("first_step")
         d.text((pad, y), safety_text(record), font=font(mid), fill=(255, 120, 120) if unsafe else TEXT)
         y += int(mid * 1.6)
-    chars_per_line = int((W - 2 * pad) / (mid * 0.55))
+        line = pdm_line(record.pdm)
+        if line:
+            failed_terms = bool(violations(record.pdm))
+            d.text((pad, y), line[:chars_per_line_of(W, pad, mid)], font=font(mid),
+                   fill=(255, 120, 120) if failed_terms else TEXT)
+            y += int(mid * 1.6)
+    chars_per_line = chars_per_line_of(W, pad, mid)
     line_h = int(mid * 1.35)
     lines_left = max(1, (max_h - y - pad // 2) // line_h)
     for line in textwrap.wrap(_excerpt(record, chars_per_line * lines_left), chars_per_line)[:lines_left]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cache
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -40,6 +41,7 @@ MAP_ROAD_DIVIDER_RGB: RGB = (250, 200, 40)
 MAP_FILL_ALPHA = {"drivable": 0.55, "crossing": 0.7}
 MAP_NEAR_M = 2.0  # map geometry nearer the camera than this is cut off (under the image's bottom edge anyway)
 DASH_PX = (9, 6)  # dash and gap of detected boxes in the image
+DETECTION_2D_PX = 1  # line width of the detector's 2D rectangles (solid, DETECTION_RGB)
 EGO_WIDTH_M = 1.73  # nuScenes' Renault Zoe
 NEAR_M = 0.5
 # Box edges as corner index pairs, in the devkit's Box.corners() order.
@@ -128,27 +130,49 @@ def _pixel_int(uv: np.ndarray) -> np.ndarray:
     return np.clip(np.round(uv), -1e5, 1e5).astype(np.int32)
 
 
+LABEL_GAP_PX = 3  # kept between two labels' outlines on the image, so neighbours never read as one word
+
+
+class PlacedLabel(NamedTuple):
+    text: str
+    org: tuple[int, int]  # the baseline origin put_label was given
+    scale: float
+    rect: tuple[int, int, int, int]  # label_rect of it
+
+
+def label_rect(text: str, org: tuple[int, int], scale: float = 0.55) -> tuple[int, int, int, int]:
+    """The pixels (x0, y0, x1, y1) that put_label's outlined text covers, from its baseline origin `org`."""
+    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 4)
+    x, y = org
+    return x - 2, y - h - 2, x + w + 2, y + base + 2
+
+
 @dataclass
 class LabelSet:
     """Labels collected while drawing and put on last, rank 0 first, skipping any that would overlap
-    one already placed (two boxes side by side would otherwise print "barrierbarrier")."""
+    (or come within LABEL_GAP_PX of) one already placed: two boxes side by side would otherwise print
+    "barrierbarrier". A label wholly off the image takes no room."""
     items: list = field(default_factory=list)
+    placed: list[PlacedLabel] = field(default_factory=list)  # the labels drawn, after `draw`
 
     def add(self, text: str, org: tuple[int, int], rgb: RGB, scale: float = 0.55, rank: int = 1) -> None:
         self.items.append((rank, len(self.items), text, org, rgb, scale))
 
     def draw(self, image: np.ndarray) -> list[str]:
         """Put the labels on `image`; returns the texts placed."""
-        taken, placed = [], []
-        for _, _, text, (x, y), rgb, scale in sorted(self.items, key=lambda item: item[:2]):
-            (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 4)
-            rect = (x - 2, y - h - 2, x + w + 2, y + base + 2)
-            if any(rect[0] < r[2] and r[0] < rect[2] and rect[1] < r[3] and r[1] < rect[3] for r in taken):
+        h_px, w_px = image.shape[:2]
+        g = LABEL_GAP_PX
+        self.placed = []
+        for _, _, text, org, rgb, scale in sorted(self.items, key=lambda item: item[:2]):
+            rect = label_rect(text, org, scale)
+            if rect[2] <= 0 or rect[3] <= 0 or rect[0] >= w_px or rect[1] >= h_px:
                 continue
-            put_label(image, text, (x, y), rgb, scale)
-            taken.append(rect)
-            placed.append(text)
-        return placed
+            if any(rect[0] < r[2] + g and r[0] < rect[2] + g and rect[1] < r[3] + g and r[1] < rect[3] + g
+                   for *_, r in self.placed):
+                continue
+            put_label(image, text, org, rgb, scale)
+            self.placed.append(PlacedLabel(text, org, scale, rect))
+        return [p.text for p in self.placed]
 
 
 def _put(image: np.ndarray, label_set: LabelSet | None, text: str, org: tuple[int, int], rgb: RGB,
@@ -319,7 +343,7 @@ def draw_front_overlays(image: np.ndarray, K: np.ndarray, T_cam_ego: np.ndarray,
                         gt_future_xy=None, pred_xy=None, compare_xy=None, compared=(), samples_xy=(),
                         gt_boxes=(), detections=(), detections_xyxy=None, detection_labels=None,
                         min_visibility_pct: int = 0, max_box_distance_m: float = 80.0, frame_map=None,
-                        collision_box=None) -> list[str]:
+                        collision_box=None, label_set: LabelSet | None = None) -> list[str]:
     """The paper-figure view: GT and predicted corridors, optional comparisons, boxes (in place).
 
     `compared` are other runs' (xy, rgb, label) drawn under the prediction, `compare_xy` one of them in
@@ -331,9 +355,9 @@ def draw_front_overlays(image: np.ndarray, K: np.ndarray, T_cam_ego: np.ndarray,
     `max_box_distance_m`; `detections_xyxy` are 2D detector boxes in pixels of `image`; `frame_map`
     (a FrameMap) goes under everything; `collision_box`, the object a run first hits at that step, in
     thick red. Corridors go over the boxes and labels over everything, none over another. Returns the
-    labels placed.
+    labels placed (`label_set`, when given, collects them and keeps where each went).
     """
-    labels = LabelSet()
+    labels = LabelSet() if label_set is None else label_set
     if frame_map is not None:
         draw_map(image, frame_map, T_cam_ego, K)
     gt_boxes = shown_boxes(gt_boxes, min_visibility_pct)
@@ -346,7 +370,7 @@ def draw_front_overlays(image: np.ndarray, K: np.ndarray, T_cam_ego: np.ndarray,
         draw_boxes_3d(image, [collision_box], T_cam_ego, K, rgb=COLLISION_RGB, thickness=3)
     if detections_xyxy is not None and len(detections_xyxy):
         draw_boxes_2d(image, detections_xyxy, [DETECTION_RGB] * len(detections_xyxy), detection_labels,
-                      thickness=1, label_set=labels)
+                      thickness=DETECTION_2D_PX, label_set=labels)
     if gt_future_xy is not None:
         draw_corridor(image, gt_future_xy, T_cam_ego, K, GT_RGB, label="GT", label_set=labels)
     for xy in samples_xy:
