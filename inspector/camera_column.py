@@ -28,6 +28,8 @@ from dataclasses import dataclass, replace
 
 import viser
 
+from .viser_compat import MANTINE_NOTIFICATIONS
+
 CONTROL_PANEL_PX = 24 * 16  # viser's "large" control_width: 24 em at 16 px
 GUTTER_PX = 8  # the splitter between the camera column and the 3D view
 CAMERA_PANEL_MAX_PX = 700
@@ -37,6 +39,9 @@ SETTLE_S = 60.0  # while loading, the widest width is taken as confirmed only th
 QUIET_S = 0.4  # act on a canvas size once no newer one has come for this long
 RESIZE_MIN_PX = 16  # a canvas change smaller than this (a scrollbar, rounding) is no resize
 CONFIRM_PX = 8  # a fitted width this close to the one set agrees with it
+COVER_MARGIN_PX, RAIL_PX = 16, 48  # a window over the main area: its margin; a minimized docked column
+# viser puts toasts at the top left, right of a docked panel: over a covering window's tab bar and header.
+TOASTS_AT_BOTTOM = f"<style>{MANTINE_NOTIFICATIONS}{{top:auto !important;bottom:1em !important}}</style>"
 
 
 def camera_panel_px(window_px: float) -> int:
@@ -95,8 +100,35 @@ class AdaptiveCameraColumn:
         self._latest_px = (0, 0)  # the canvas size of the newest message, not yet acted on
         self._timer: threading.Timer | None = None
         self._lock = threading.Lock()
+        self._covered_by: set[int] = set()  # ids of the windows over the main area (the column folded)
+        self._camera, self._gui = client.camera, client.gui
+        self._toasts_below: viser.GuiHtmlHandle | None = None  # made on the first cover
         self._set_width(self._fit.width_px)
         client.camera.on_update(self._canvas_changed)
+
+    def cover(self, window: viser.PanelHandle) -> None:
+        """Float `window` over the camera column and the 3D view (a float cannot cover docked panels, so the
+        column folds to its rail meanwhile; the control panel on the right stays)."""
+        cam = self._camera
+        full_px = cam.image_width + self.width_px + CONTROL_PANEL_PX
+        with self._lock:
+            self._covered_by.add(id(window))
+            if self._toasts_below is None:
+                self._toasts_below = self._gui.add_html("")
+        self._toasts_below.content = TOASTS_AT_BOTTOM
+        self.panel.minimize()
+        window.float(x=COVER_MARGIN_PX, y=COVER_MARGIN_PX,
+                     width=max(480, full_px - CONTROL_PANEL_PX - RAIL_PX - 2 * COVER_MARGIN_PX),
+                     height=max(400, cam.image_height - 2 * COVER_MARGIN_PX))
+
+    def uncover(self, window: viser.PanelHandle) -> None:
+        """`window` is closed: the column comes back once no window covers it."""
+        with self._lock:
+            self._covered_by.discard(id(window))
+            back = not self._covered_by
+        if back:
+            self._toasts_below.content = ""
+            self.panel.expand()
 
     @property
     def width_px(self) -> int:
@@ -121,8 +153,8 @@ class AdaptiveCameraColumn:
         """Act on the canvas size once messages pause for QUIET_S: while a panel's width animates, or
         the page still lays out, messages carry passing sizes that would mislead the estimate."""
         with self._lock:
-            if self._fit.user_sized or camera.image_width <= 0:
-                return
+            if self._fit.user_sized or camera.image_width <= 0 or self._covered_by:
+                return  # a folded column is no drag of the user's: its canvas sizes are not the layout's
             self._latest_px = (camera.image_width, camera.image_height)
             if self._timer is not None:
                 self._timer.cancel()

@@ -483,7 +483,8 @@ class Session:
         with self._imported_lock:
             if self.imported is None:
                 with self._tabs.add_tab("Imported runs", icon=viser.Icon.FILE_IMPORT) as tab:
-                    self.imported = ImportedPanel(self.client.gui, tab, self.imported_of)
+                    self.imported = ImportedPanel(self.client.gui, tab, self.imported_of, self.camera_column.cover,
+                                                  self.camera_column.uncover)
             self.imported.list(self.imported_runs())
 
     def imported_runs(self) -> list[Run]:

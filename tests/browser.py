@@ -133,3 +133,70 @@ def go_to_keyframe(page, app, index: int):
     wait_until(lambda: s.view is not None and s.view.frame.index_in_scene == index, what=f"keyframe {index}")
     assert s.wait_for_target(30.0) is not None  # drawn, not only loaded
     return s
+
+
+# --- state a test sets up itself (browser tests pass alone and in any order) ----------------------------------
+def open_tab(page, name: str) -> None:
+    """Select a tab of the control panel (selecting the selected tab keeps it) and wait until it is shown."""
+    tab = page.get_by_role("tab", name=name, exact=True)
+    tab.click()
+    page.wait_for_function("e => e.getAttribute('aria-selected') === 'true'", arg=tab.element_handle())
+
+
+def _xpath_literal(text: str) -> str:
+    return f"'{text}'" if "'" not in text else f'"{text}"'
+
+
+def folder_label(page, name: str):
+    """The clickable title of a viser folder: a Paper holding the name and the chevron (Folder.tsx), so that
+    neither a toast nor another panel's text of the same words matches."""
+    return page.locator(f"xpath=//div[contains(@class, 'mantine-Paper-root')][normalize-space() = "
+                        f"{_xpath_literal(name)}][*[local-name() = 'svg']]").first
+
+
+# the folder's title shows a chevron up while it is open; open means the Collapse below it finished growing
+_FOLDER_IS = """([e, open]) => {
+  const up = e.querySelector('svg').classList.contains('tabler-icon-chevron-up');
+  const c = e.nextElementSibling, h = c.getBoundingClientRect().height;
+  return open ? up && c.scrollHeight > 0 && h >= c.scrollHeight - 1 : !up && h < 1;
+}"""
+
+
+def open_folder(page, name: str) -> None:
+    """Open a viser folder unless it is open (a click on its title toggles it), and wait until it has opened."""
+    _set_folder(page, name, True)
+
+
+def close_folder(page, name: str) -> None:
+    """Close a viser folder unless it is closed, and wait until it has closed."""
+    _set_folder(page, name, False)
+
+
+def _set_folder(page, name: str, open_: bool) -> None:
+    label = folder_label(page, name)
+    label.wait_for(timeout=30_000)
+    handle = label.element_handle()
+    if label.evaluate("e => e.querySelector('svg').classList.contains('tabler-icon-chevron-up')") != open_:
+        label.click()
+    page.wait_for_function(_FOLDER_IS, arg=[handle, open_], timeout=30_000)
+
+
+def show_keyframe(s, scene_name: str, index: int):
+    """Move tab `s` to a keyframe from code (Timeline.set_position, as a results row does) and wait until it
+    is drawn; returns `s`."""
+    s.timeline.set_position(scene_name, index)
+    wait_until(lambda: s.view is not None and (s.view.frame.scene_name, s.view.frame.index_in_scene)
+               == (scene_name, index), what=f"{scene_name} keyframe {index}")
+    assert s.wait_for_target(30.0) is not None  # drawn, not only loaded
+    return s
+
+
+def use_backbone(app, s, key: str = "kinematic", **options) -> None:
+    """Load a backbone through the app's BackboneManager (as tab `s`, so no other-tab notice) unless it is
+    the one loaded, and wait until `s` plans with it."""
+    current = app.backbones.current
+    if current.key != key or current.options != options:
+        wait_until(lambda: app.backbones.loading is None, timeout_s=120, what="an earlier load to end")
+        app.backbones.load(key, by=s.client.client_id, **options)
+    label = app.backbones.current.label
+    wait_until(lambda: s.state.inputs.backbone == label, what=f"the tab to plan with {label}")

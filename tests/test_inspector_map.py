@@ -13,7 +13,7 @@ from openemma import safety
 from openemma.data.future_boxes import future_boxes
 from openemma.render.drawing import COLLISION_RGB
 
-from .browser import client, go_to_keyframe, open_page, serve_inspector, session, wait_until
+from .browser import client, go_to_keyframe, open_page, serve_inspector, session, show_keyframe, wait_until
 
 pytest.importorskip("playwright")
 
@@ -40,7 +40,7 @@ def covers(vertices: np.ndarray, faces: np.ndarray, xy) -> bool:
 
 
 def test_map_layers_lie_under_the_ego(page, app):
-    s = session(app)
+    s = show_keyframe(session(app), app.scenes[0].name, 0)  # the first keyframe, wherever another test left the tab
     assert s.view.map is not None
     layers = s.layers
     for node in (layers.map_drivable, layers.map_crossings, layers.map_lane_dividers, layers.map_road_dividers):

@@ -139,6 +139,7 @@ def run_here(page, s) -> Run:
 
 def test_the_lab_is_a_wide_editor_with_clickable_placeholders(page, app):
     s = session(app)
+    s.prompt_panel.set_prompts(PromptSet.default())  # the placeholder goes at the end of the default stage 2
     open_lab(page, "Edit")
     pick(page, "Prompt", "Stage 2 · trajectory")
     editor = page.locator(EDITOR).first

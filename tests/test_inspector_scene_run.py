@@ -9,20 +9,36 @@ import time
 import pytest
 
 from inspector.panels.scene_panel import (
+    BUTTON_LABELS,
     FAILED_COLORS,
     L2_BINS_M,
     RESULTS_FILE,
     THESE_SCENES,
+    THIS_SCENE,
     UNPARSED_COLORS,
 )
 from openemma.evaluation.summary import summary_rows
 from openemma.metrics import finite, format_m
 
-from .browser import serve_inspector, session, text_input, wait_until
+from .browser import (
+    open_folder,
+    open_tab,
+    serve_inspector,
+    session,
+    show_keyframe,
+    text_input,
+    use_backbone,
+    wait_until,
+)
 
 pytest.importorskip("playwright")
 
 SCRIPT = '<img src=x onerror="window.__pwned = 1">'
+# Which scene each test plans, so that none finds another's runs (runs are shared by the app) in any order:
+# the first scene with the kinematic baseline only by the first test (it starts from none), and with the API
+# backbone only by the failure test (it counts the requests); the strip test's scene is also one of the
+# several-scenes test's (either may plan it first); scene-0003 with the API backbone by none but the cancel test.
+PLANNED_SCENE, STRIP_SCENE, API_SCENE, CANCEL_SCENE = "scene-0001", "scene-0002", "scene-0001", "scene-0003"
 
 
 @pytest.fixture(scope="module")
@@ -56,6 +72,15 @@ def strip_colour(page, index: int) -> str:
     return page.get_by_role("button", name=str(index), exact=True).evaluate("e => getComputedStyle(e).backgroundColor")
 
 
+def pick_keyframes(page, s, scope: str) -> None:
+    """Pick what Run scene plans in the Scene tab's "Scene runs" folder (opened here when closed)."""
+    open_tab(page, "Scene")
+    open_folder(page, "Scene runs")
+    page.get_by_label("Keyframes", exact=True).click()
+    page.get_by_role("option", name=scope, exact=True).click()
+    wait_until(lambda: s.scene_run_button.label == BUTTON_LABELS[scope], what="the button's label")
+
+
 def run_scene(page, s, n_keyframes: int, timeout_s: float = 120) -> None:
     before = s.run_status.content
     page.get_by_role("button", name=s.scene_run_button.label, exact=True).click()
@@ -69,7 +94,10 @@ def scene_runs(app, s, scene_name: str):
 
 def test_run_scene_plans_every_keyframe_and_colours_the_strip(page, app):
     s = session(app)
-    scene = s.view.frame.scene_name
+    use_backbone(app, s, "kinematic")
+    scene = PLANNED_SCENE
+    show_keyframe(s, scene, 0)
+    pick_keyframes(page, s, THIS_SCENE)
     assert all(r is None for r in scene_runs(app, s, scene))
     run_scene(page, s, 40)
     runs = scene_runs(app, s, scene)
@@ -92,7 +120,6 @@ def test_run_scene_plans_every_keyframe_and_colours_the_strip(page, app):
         cells = " | ".join(format_m(r[k]) for k in ("l2_1s", "l2_2s", "l2_3s"))
         assert f"| {scene} | {cells} |" in s.scene_panel.table.content, conv
         assert f"| {r['n_unparsed']} |" in s.scene_panel.table.content
-    page.get_by_text("Scene runs").click()
     page.get_by_text(f"{format_m(rows['stp3']['l2_3s'])}").first.wait_for(timeout=30_000)
     # a second run reuses every run
     ids = [r.run_id for r in runs]
@@ -103,6 +130,10 @@ def test_run_scene_plans_every_keyframe_and_colours_the_strip(page, app):
 
 def test_a_click_on_the_strip_goes_to_that_keyframe(page, app):
     s = session(app)
+    use_backbone(app, s, "kinematic")
+    show_keyframe(s, STRIP_SCENE, 0)
+    pick_keyframes(page, s, THIS_SCENE)
+    run_scene(page, s, 40)  # each keyframe has a run (planned here, or by the several-scenes test)
     page.get_by_role("button", name="17", exact=True).click()
     wait_until(lambda: s.view.frame.index_in_scene == 17, what="keyframe 17")
     assert s.timeline.index == 17
@@ -116,9 +147,8 @@ def test_a_click_on_the_strip_goes_to_that_keyframe(page, app):
 
 def test_several_scenes_get_a_row_each_and_a_total(page, app):
     s = session(app)
-    page.get_by_label("Keyframes", exact=True).click()
-    page.get_by_role("option", name=THESE_SCENES).click()
-    wait_until(lambda: s.scene_run_button.label == "Run these scenes", what="the button's label")
+    use_backbone(app, s, "kinematic")
+    pick_keyframes(page, s, THESE_SCENES)
     text_input(page, "Scenes").fill("scene-0002, scene-0003")
     text_input(page, "Scenes").blur()
     wait_until(lambda: s.scene_panel.scenes_text.value == "scene-0002, scene-0003", what="the names")
@@ -144,7 +174,9 @@ def test_the_keyframes_of_an_opened_results_file(page, app, demo_root, results_r
     from openemma.cli.eval import EvalArgs, run
     run(EvalArgs(out=results_root / "eval", dataroot=demo_root, scenes=("scene-0004",), progress=False))
     s = session(app)
-    page.get_by_role("tab", name="Runs").click()
+    use_backbone(app, s, "kinematic")
+    open_tab(page, "Runs")
+    open_folder(page, "Results file (openemma-eval)")
     page.get_by_role("button", name="Refresh list").click()
     label = f"{results_root.name}/eval"
     wait_until(lambda: label in s.results_file.file.options, what="the results file in the list")
@@ -154,17 +186,15 @@ def test_the_keyframes_of_an_opened_results_file(page, app, demo_root, results_r
     page.get_by_role("button", name="Open results").click()
     wait_until(lambda: RESULTS_FILE in s.scene_panel.scope.options, what="the results file's keyframes offered")
     n = len(s.scene_panel.results.runs)
-    page.get_by_role("tab", name="Scene").click()
-    page.get_by_label("Keyframes", exact=True).click()
-    page.get_by_role("option", name=RESULTS_FILE).click()
-    wait_until(lambda: s.scene_run_button.label == "Run the results file's keyframes", what="the button's label")
+    pick_keyframes(page, s, RESULTS_FILE)
     run_scene(page, s, n)
     assert f"0 planned, {n} reused" in s.run_status.content
     assert f"| scene-0004 | {n}/{n} | 0 |" in s.scene_panel.table.content
 
 
 def _load_api_backbone(page, app, url: str, served_model: str) -> None:
-    page.get_by_role("tab", name="Model").click()
+    """Load the test server's model named `served_model` through the Model tab; back to the Scene tab."""
+    open_tab(page, "Model")
     page.get_by_label("Backbone").click()
     page.get_by_role("option", name="Any OpenAI-compatible server (vLLM, SGLang, Ollama)").click()
     page.get_by_label("Server").click()
@@ -174,8 +204,10 @@ def _load_api_backbone(page, app, url: str, served_model: str) -> None:
     s = session(app)
     wait_until(lambda: s.backbone_panel.served_model.value == served_model, what="the served model's name")
     page.get_by_role("button", name="Load backbone").click()
-    wait_until(lambda: app.backbones.current.key == "openai-compatible", timeout_s=60, what="the API backbone")
-    page.get_by_role("tab", name="Scene").click()
+    wait_until(lambda: app.backbones.current.key == "openai-compatible"
+               and app.backbones.current.options.get("model") == served_model, timeout_s=60, what="the API backbone")
+    wait_until(lambda: s.state.inputs.backbone == app.backbones.current.label, what="the tab to plan with it")
+    open_tab(page, "Scene")
 
 
 def test_failed_and_unparsed_keyframes_are_colour_coded_and_counted(page, app, chat):  # noqa: F811
@@ -193,13 +225,15 @@ def test_failed_and_unparsed_keyframes_are_colour_coded_and_counted(page, app, c
         pair = {1: None, 2: "[45.0, 0.0]"}.get(kind, "[5.0, 0.01]")
         return "I would rather not say." if pair is None else "Final answer: " + ", ".join([pair] * 10)
 
-    chat.reply = reply
-    _load_api_backbone(page, app, chat.url, SCRIPT)
-    page.get_by_label("Keyframes", exact=True).click()
-    page.get_by_role("option", name="This scene", exact=True).click()
-    wait_until(lambda: s.scene_run_button.label == "Run scene", what="the button's label")
-    scene = s.view.frame.scene_name
-    run_scene(page, s, 40, timeout_s=240)
+    default_reply, chat.reply = chat.reply, reply
+    try:
+        _load_api_backbone(page, app, chat.url, SCRIPT)
+        scene = API_SCENE
+        show_keyframe(s, scene, 0)
+        pick_keyframes(page, s, THIS_SCENE)
+        run_scene(page, s, 40, timeout_s=240)
+    finally:
+        chat.reply = default_reply
     runs = scene_runs(app, s, scene)
     assert all(r is not None for r in runs)
     unparsed = [i for i, r in enumerate(runs) if not r.record.trajectory_xy]
@@ -223,11 +257,13 @@ def test_cancel_stops_a_scene_run_and_r_meanwhile_starts_nothing(page, app, chat
     s = session(app)
     if app.backbones.current.key != "openai-compatible":  # alone or first: the served model, as the others use
         _load_api_backbone(page, app, chat.url, "served-model")
+    show_keyframe(s, app.scenes[0].name, 0)  # the switch below is a real one
+    pick_keyframes(page, s, THIS_SCENE)
     chat.delay_s = 30.0
     try:
         page.get_by_label("Scene", exact=True).click()  # a scene never run with this backbone
-        page.get_by_role("option", name="scene-0003").click()
-        wait_until(lambda: s.view.frame.scene_name == "scene-0003", what="the scene switch")
+        page.get_by_role("option", name=CANCEL_SCENE).click()
+        wait_until(lambda: s.view.frame.scene_name == CANCEL_SCENE, what="the scene switch")
         before = len(chat.requests)
         page.get_by_role("button", name="Run scene", exact=True).click()
         wait_until(lambda: len(chat.requests) > before, timeout_s=30, what="a request at the server")
@@ -238,7 +274,7 @@ def test_cancel_stops_a_scene_run_and_r_meanwhile_starts_nothing(page, app, chat
         page.get_by_role("button", name="Cancel").click()
         wait_until(lambda: not s.scene_run.busy, timeout_s=30, what="the scene run to stop")
         page.get_by_text("Scene run cancelled").first.wait_for(timeout=30_000)
-        assert all(r is None for r in scene_runs(app, s, "scene-0003"))
+        assert all(r is None for r in scene_runs(app, s, CANCEL_SCENE))
         assert "cancelled" in s.run_status.content and not s.run_button.disabled
     finally:
         chat.delay_s = 0.0

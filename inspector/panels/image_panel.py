@@ -48,6 +48,8 @@ class ImagePanel:
         image = view.image_rgb.copy()
         f = view.frame
         gt_boxes = shown_boxes(f.gt_boxes, min_visibility_pct, max_box_distance_m)
+        if on["Prediction"] and violations:  # under the overlays: the object hit stays drawn in its own red
+            draw_violations_front(image, view.K_image, f.T_cam_ego, list(violations), f.gt_boxes)
         draw_front_overlays(
             image, view.K_image, f.T_cam_ego,
             gt_future_xy=view.motion.future_xy if on["GT"] else None,
@@ -60,8 +62,6 @@ class ImagePanel:
             detection_labels=detection_labels, max_box_distance_m=max_box_distance_m,
             frame_map=view.map if on["Map"] else None,
             collision_box=collision_box if on["Prediction"] else None)
-        if on["Prediction"] and violations:
-            draw_violations_front(image, view.K_image, f.T_cam_ego, list(violations), f.gt_boxes)
         self.image.image = image
         note = f"<br><b style='color:#d33'>⚠ {html.escape(view.error)}</b>" if view.error else ""
         shown = (f"{len(gt_boxes)} of {len(f.gt_boxes)} ground-truth boxes at least {min_visibility_pct} % "

@@ -3,10 +3,11 @@ run of nuScenes' test split, say), shown from the file alone, since there is no 
 scene to draw them on. Opened with `--dataroot` of a dataset that holds the samples, the same
 records are the inspector's own runs instead (Runs tab, jump to the keyframe).
 
-The frames are listed worst first; for the picked one, every imported model that planned it is shown
-together, each in its own colour: scores, a bird's-eye plot of history, ground truth and predictions,
-speed and curvature over time, and per model its stages (prompt and answer), parse status,
-implausible values and parsed pairs.
+The frames are listed worst first; the picked one opens in a window over the main area (the camera
+column folds to its rail and the 3D view is covered, since neither has anything of this sample), where
+every imported model that planned it is shown together, each in its own colour: scores, a large
+bird's-eye plot of history, ground truth and predictions, speed and curvature over time, and per model
+its stages (prompt and answer), parse status, implausible values and parsed pairs.
 """
 from __future__ import annotations
 
@@ -40,6 +41,9 @@ from .results_panel import (
 )
 
 NONE = "(pick a frame)"
+NO_SENSORS = ("<div style='font-size:0.85em;padding:0 0.5em'>The opened dataset does not hold this sample: no "
+              "camera image, LiDAR or 3D view. It is shown from the results file alone (its history, ground truth, "
+              "predictions and texts).</div>")
 EVERY_MODEL = "every model"
 PALETTE = ("#1e8cff", "#eb3cc8", "#ff8c00", "#8a2be2", "#00a3a3", "#c62828", "#795548", "#607d8b")
 HISTORY, GROUND_TRUTH = "#8c8c8c", "#28c85a"
@@ -215,9 +219,11 @@ def frame_header(rec: RunRecord) -> str:
 
 
 class ImportedPanel:
-    def __init__(self, gui: viser.GuiApi, tab: viser.GuiTabHandle, runs_of: Callable[[str], list[Run]]):
-        """`runs_of(sample_token)`: every imported run of a sample, one per experiment."""
-        self.gui, self._tab, self._runs_of = gui, tab, runs_of
+    def __init__(self, gui: viser.GuiApi, tab: viser.GuiTabHandle, runs_of: Callable[[str], list[Run]],
+                 cover: Callable[[viser.PanelHandle], None], uncover: Callable[[viser.PanelHandle], None]):
+        """`runs_of(sample_token)`: every imported run of a sample, one per experiment; `cover(window)` floats
+        a window over the main area, `uncover(window)` gives the area back (AdaptiveCameraColumn)."""
+        self.gui, self._runs_of, self._cover, self._uncover = gui, runs_of, cover, uncover
         self._lock = threading.Lock()  # one rebuild of the frame view at a time
         self._runs: list[Run] = []
         self._listed: dict[str, Run] = {}
@@ -230,8 +236,15 @@ class ImportedPanel:
         self.model = gui.add_dropdown("List frames of", [EVERY_MODEL], initial_value=EVERY_MODEL)
         self.frames = gui.add_dropdown("Frames, worst first", [NONE], initial_value=NONE,
                                        hint="by L2 avg in each method's convention; unparsed frames first")
+        self.reopen = gui.add_button("Show the picked frame", icon=viser.Icon.WINDOW_MAXIMIZE, visible=False)
         self.model.on_update(lambda _: self._list_frames())
         self.frames.on_update(lambda _: self._picked())
+        self.reopen.on_click(lambda _: self.token is not None and self.show(self.token))
+        self.window = gui.add_panel(visible=False)
+        self._window_tab = self.window.add_tab("Imported frame", icon=viser.Icon.FILE_IMPORT)
+        with self._window_tab:
+            gui.add_html(NO_SENSORS)
+            gui.add_button("Close the frame", icon=viser.Icon.X, color="gray").on_click(lambda _: self.close())
 
     def list(self, runs: list[Run]) -> None:
         """Every imported run of this tab (one per RunKey); a frame on screen is redrawn with them."""
@@ -294,11 +307,25 @@ class ImportedPanel:
                 self._frame.remove()
             first = runs[0].record
             index = first.extra.get("frame_index")
-            with self._tab:
+            with self._window_tab:
                 self._frame = self.gui.add_folder(f"{first.scene_name} #{index}" if index is not None
                                                   else first.scene_name)
             with self._frame:
                 self._build(runs)
+            self._cover(self.window)
+            self.window.visible = True
+            self.reopen.visible = False
+
+    @property
+    def open(self) -> bool:
+        """Whether the frame window is on screen."""
+        return bool(self.window.visible)
+
+    def close(self) -> None:
+        """Close the frame window: the camera column and the 3D view come back (the pick is kept)."""
+        self.window.visible = False
+        self._uncover(self.window)
+        self.reopen.visible = self.token is not None
 
     def _build(self, runs: list[Run]) -> None:
         gui, first = self.gui, runs[0].record

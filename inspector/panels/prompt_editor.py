@@ -23,7 +23,7 @@ from ..messages import describe_failure
 from ..run_store import Run
 from ..untrusted import as_html
 from ..variants import Variant, VariantBook, VariantError, clean_name
-from ..viser_compat import MANTINE_NOTIFICATIONS, MANTINE_SCROLL_CONTENT, MANTINE_TEXTAREA
+from ..viser_compat import MANTINE_SCROLL_CONTENT, MANTINE_TEXTAREA
 from .inputs_panel import DETECTION_LABELS
 from .prompt_panel import TITLES, confirm_replace
 
@@ -32,12 +32,8 @@ STAGE_TITLES = {"scene_description": "Stage 1 · scene description", "critical_o
                 "driving_intent": "Stage 1 · driving intent", TRAJECTORY: "Stage 2 · trajectory"}
 PRE = ("<pre style='white-space:pre-wrap;user-select:text;font-size:0.8em;margin:0 0 0.6em 0;padding:0.4em;"
        "background:rgba(128,128,128,0.08);border-radius:4px'>{}</pre>")
-LAB_MARGIN_PX, RAIL_PX = 16, 48  # RAIL_PX: a minimized docked column
-MAIN_PANEL_PX = 24 * 16  # viser's "large" control panel
 # viser's text areas grow to 6 rows at most; the lab's editor takes the window's height instead. The rule
 # applies to the text areas of the scroll area that holds the marker, i.e. the lab's Edit tab alone.
-# viser puts toasts at the top left, right of a docked panel: over the lab's tab bar while the lab is open.
-TOASTS_AT_BOTTOM = f"<style>{MANTINE_NOTIFICATIONS}{{top:auto !important;bottom:1em !important}}</style>"
 TALL_EDITOR = (f"<style>{MANTINE_SCROLL_CONTENT}:has(.oe-lab-editor) {MANTINE_TEXTAREA}"
                "{min-height:max(12em, calc(100vh - 380px)) !important;font-family:monospace}</style>"
                "<span class='oe-lab-editor'></span>")
@@ -137,7 +133,6 @@ class PromptLab:
         self.opener = gui.add_button("Open the prompt lab", icon=viser.Icon.FLASK,
                                      hint="a wide editor, the diff, the prompts the shown run sent, named variants")
         self.opener.on_click(lambda _: self.set_open(True))
-        self.toasts_below = gui.add_html("")  # while the lab is open, toasts go to the bottom, off its tab bar
         self.panel = gui.add_panel(visible=False)
         with self.panel.add_tab("Edit", icon=viser.Icon.PENCIL):
             gui.add_markdown("<small>The same prompts as the Prompts tab. Placeholder buttons add the placeholder "
@@ -189,17 +184,11 @@ class PromptLab:
         camera column folds to its rail while the lab is open (the Run button's panel stays)."""
         column = self.s.camera_column
         if is_open:
-            cam = self.s.client.camera
-            window_px = cam.image_width + column.width_px + MAIN_PANEL_PX
-            column.panel.minimize()
-            self.panel.float(x=LAB_MARGIN_PX, y=LAB_MARGIN_PX,
-                             width=max(480, window_px - MAIN_PANEL_PX - RAIL_PX - 2 * LAB_MARGIN_PX),
-                             height=max(400, cam.image_height - 2 * LAB_MARGIN_PX))
+            column.cover(self.panel)
             self.refresh()
             self._list_saved()
         else:
-            column.panel.expand()
-        self.toasts_below.content = TOASTS_AT_BOTTOM if is_open else ""
+            column.uncover(self.panel)
         self.panel.visible = is_open
         self.opener.disabled = is_open
 
