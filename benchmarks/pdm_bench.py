@@ -6,9 +6,10 @@ the ego-status baseline's plans too (`baseline._score_pdm`). Each evaluation tim
 runs them, so the PDM time and the rest of the same evaluation are measured side by side in one run;
 the ratio is of the medians over the repeats (`pdm_vs_evaluation_ratio`: the records' PDM terms
 against the rest of the evaluation, the baseline's PDM terms counted in neither; target: under 0.25;
-`pdm_with_baseline_vs_evaluation_ratio` adds the baseline's). It then scores the records again, one at
-a time with `pdm_scores` and in groups with `pdm_scores_many`, with and without the per-keyframe
-input cache: all four must give the same scores.
+`pdm_with_baseline_vs_evaluation_ratio` adds the baseline's). It then scores the records again: each
+keyframe's inputs read on its own (`cached=False`, the per-keyframe path), one at a time with
+`pdm_scores` and in groups with `pdm_scores_many` (the group's keyframes of a scene read together, then
+kept): all four must give the same scores, and the records' own.
 
     python benchmarks/pdm_bench.py [--repeats 5 --limit 80 --group 8]
 """

@@ -141,6 +141,10 @@ class EgoStates:
         return self._footprints
 
     @cached_property
+    def _projection(self):
+        return _projection(self)
+
+    @cached_property
     def _footprints(self) -> Rectangles:
         return Rectangles(self.center_xy, self.heading, np.broadcast_to([EGO_LENGTH_M, EGO_WIDTH_M], (len(self), 2)))
 
@@ -196,6 +200,70 @@ class EgoStates:
             return None
         v0 = None if speed0_mps is None else [speed0_mps, 0.0]
         return cls._of_spline(t_s, xy, None, v0, t, center_ahead_m, 0)
+
+    @classmethod
+    def from_xy_many(cls, items: list[tuple], horizon_s: float = HORIZON_S) -> list[EgoStates]:
+        """`from_xy(xy, t_s, speed0_mps, center_ahead_m, timestamp_us=...)` of each item: the splines with
+        as many knots, steps and fixed ends solved together (the same values, for less)."""
+        out: list[EgoStates | None] = [None] * len(items)
+        jobs = []  # (item, knots_s, knots_xy, v_first, v_last, t, center_ahead_m, timestamp_us)
+        for r, (xy, t_s, speed0_mps, center_ahead_m, timestamp_us) in enumerate(items):
+            xy, t_s = np.asarray(xy, dtype=float).reshape(-1, 2), np.asarray(t_s, dtype=float).reshape(-1)
+            keep = t_s > 0
+            xy, t_s = xy[keep], t_s[keep]
+            if not len(t_s):
+                out[r] = cls.from_xy(xy, t_s, speed0_mps, center_ahead_m, horizon_s, timestamp_us)
+                continue
+            t = time_grid(0.0, min(horizon_s, float(t_s[-1]) + DT_S / 2))
+            v0 = None if speed0_mps is None else [speed0_mps, 0.0]
+            jobs.append((r, np.r_[0.0, t_s], np.vstack([[0.0, 0.0], xy]), v0, None, t, center_ahead_m, timestamp_us))
+        cls._of_splines(jobs, out)
+        return out
+
+    @classmethod
+    def history_many(cls, items: list[tuple], history_s: float = HISTORY_S) -> list[EgoStates | None]:
+        """`history(past_xy, past_t_s, speed0_mps, center_ahead_m)` of each item, solved together as
+        `from_xy_many`."""
+        out: list[EgoStates | None] = [None] * len(items)
+        jobs = []
+        for r, (past_xy, past_t_s, speed0_mps, center_ahead_m) in enumerate(items):
+            xy, t_s = np.asarray(past_xy, dtype=float).reshape(-1, 2), np.asarray(past_t_s, dtype=float).reshape(-1)
+            if len(t_s) < 2:
+                continue
+            start = max(-history_s, float(t_s[0]))
+            t = -time_grid(0.0, -start)[::-1][:-1]  # ..., -0.2, -0.1
+            if not len(t):
+                continue
+            v0 = None if speed0_mps is None else [speed0_mps, 0.0]
+            jobs.append((r, t_s, xy, None, v0, t, center_ahead_m, 0))
+        cls._of_splines(jobs, out)
+        return out
+
+    @classmethod
+    def _of_splines(cls, jobs: list[tuple], out: list) -> None:
+        """`_of_spline` of each job (item, knots_s, knots_xy, v_first, v_last, t, center_ahead_m,
+        timestamp_us) into out[item]: those alike in knots, steps and fixed ends as one batch, every
+        operation elementwise or along one spline (so each is what `_of_spline` gives it alone)."""
+        groups: dict[tuple, list[tuple]] = {}
+        for job in jobs:
+            _, knots_s, _, v_first, v_last, t, _, _ = job
+            groups.setdefault((len(knots_s), v_first is None, v_last is None, t.tobytes()), []).append(job)
+        for batch in groups.values():
+            t = batch[0][5]
+            v_first = None if batch[0][3] is None else np.array([j[3] for j in batch], dtype=float)
+            v_last = None if batch[0][4] is None else np.array([j[4] for j in batch], dtype=float)
+            p, v, a = _cubic_splines(np.stack([j[1] for j in batch]), np.stack([j[2] for j in batch]), t,
+                                     v_first, v_last)
+            speed = np.hypot(v[..., 0], v[..., 1])
+            moving = speed >= HEADING_HELD_MPS
+            raw = np.where(moving, np.arctan2(v[..., 1], v[..., 0]), 0.0)
+            held = np.maximum.accumulate(np.where(moving, np.arange(len(t)), -1), axis=1)
+            heading = np.where(held >= 0, np.take_along_axis(raw, np.maximum(held, 0), 1), 0.0)
+            c, s = np.cos(heading), np.sin(heading)
+            lon, lat = a[..., 0] * c + a[..., 1] * s, a[..., 1] * c - a[..., 0] * s
+            unwrapped = np.unwrap(heading, axis=1)
+            for b, job in enumerate(batch):
+                out[job[0]] = cls(t, p[b], unwrapped[b], speed[b], lon[b], lat[b], job[6], job[7])
 
     @classmethod
     def _of_spline(cls, knots_s, knots_xy, v_first, v_last, t: np.ndarray, center_ahead_m: float,
@@ -262,6 +330,46 @@ def cubic_spline(knots_s: np.ndarray, knots_xy: np.ndarray, t: np.ndarray, v_fir
     return p, v, a
 
 
+def _cubic_splines(knots_s: np.ndarray, knots_xy: np.ndarray, t: np.ndarray, v_first=None, v_last=None):
+    """`cubic_spline` of B splines at once: knots_s (B, n), knots_xy (B, n, 2), the same times t (m,),
+    v_first / v_last (B, 2) or None; (B, m, 2) positions, velocities and accelerations, each spline's
+    the values `cubic_spline` gives it (the same operations, element by element)."""
+    B, n = knots_s.shape
+    h = np.diff(knots_s, axis=1)
+    if n < 2:
+        z = np.zeros((B, len(t), 2))
+        return z + knots_xy[:, :1], z, z
+    slope = np.diff(knots_xy, axis=1) / h[:, :, None]
+    sub, diag, sup, rhs = np.zeros((B, n)), np.ones((B, n)), np.zeros((B, n)), np.zeros((B, n, 2))
+    sub[:, 1:-1], diag[:, 1:-1], sup[:, 1:-1] = h[:, :-1], 2 * (h[:, :-1] + h[:, 1:]), h[:, 1:]
+    rhs[:, 1:-1] = 6 * (slope[:, 1:] - slope[:, :-1])
+    if v_first is not None:
+        diag[:, 0], sup[:, 0], rhs[:, 0] = 2 * h[:, 0], h[:, 0], 6 * (slope[:, 0] - v_first)
+    if v_last is not None:
+        sub[:, -1], diag[:, -1], rhs[:, -1] = h[:, -1], 2 * h[:, -1], 6 * (v_last - slope[:, -1])
+    # the Thomas algorithm of `_tridiagonal_solve`, on every spline at once
+    c, M = np.zeros((B, n)), np.zeros_like(rhs)
+    c[:, 0], M[:, 0] = sup[:, 0] / diag[:, 0], rhs[:, 0] / diag[:, 0, None]
+    for i in range(1, n):
+        m = diag[:, i] - sub[:, i] * c[:, i - 1]
+        c[:, i] = sup[:, i] / m
+        M[:, i] = (rhs[:, i] - sub[:, i, None] * M[:, i - 1]) / m[:, None]
+    for i in range(n - 2, -1, -1):
+        M[:, i] -= c[:, i, None] * M[:, i + 1]
+    k = np.clip((knots_s[:, None, :] <= t[None, :, None]).sum(2) - 1, 0, n - 2)  # searchsorted, side="right"
+    hk = np.take_along_axis(h, k, 1)[..., None]
+    u = (np.take_along_axis(knots_s, k + 1, 1) - t)[..., None]  # to the right knot
+    w = (t - np.take_along_axis(knots_s, k, 1))[..., None]  # to the left knot
+    x_k, x_k1 = np.take_along_axis(knots_xy, k[..., None], 1), np.take_along_axis(knots_xy, k[..., None] + 1, 1)
+    M_k, M_k1 = np.take_along_axis(M, k[..., None], 1), np.take_along_axis(M, k[..., None] + 1, 1)
+    c0 = x_k / hk - M_k * hk / 6
+    c1 = x_k1 / hk - M_k1 * hk / 6
+    p = M_k * u ** 3 / (6 * hk) + M_k1 * w ** 3 / (6 * hk) + c0 * u + c1 * w
+    v = -M_k * u ** 2 / (2 * hk) + M_k1 * w ** 2 / (2 * hk) - c0 + c1
+    a = (M_k * u + M_k1 * w) / hk
+    return p, v, a
+
+
 # --------------------------------------------------------------------------- agents and map
 @dataclass(frozen=True)
 class Agents:
@@ -296,6 +404,11 @@ class LaneMap:
     @cached_property
     def centreline_tree(self) -> cKDTree:
         return cKDTree(self.centreline)
+
+    @cached_property
+    def centreline_arc_m(self) -> np.ndarray:
+        """The arc length at each vertex of the centreline."""
+        return _arc_lengths(self.centreline)
 
 
 # --------------------------------------------------------------------------- results
@@ -517,22 +630,36 @@ class _Areas:
 
 def points_in_polygons(tree: shapely.STRtree, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The tree's polygons near the points, and (points, those) whether each point is inside each
-    (`contains_xy`, NAVSIM's test: a point on the edge is outside), one vectorised call per polygon."""
+    (`contains_xy`, NAVSIM's test: a point on the edge is outside). Only the points in a polygon's
+    bounding box are tested against it (a point outside it is outside the polygon), all pairs in one
+    vectorised call."""
     if not len(xy):
         return np.zeros(0, int), np.zeros((0, 0), bool)
     candidates = tree.query(shapely.box(*xy.min(0), *xy.max(0)))
-    if len(candidates) > MANY_POLYGONS:  # a long or winding stretch of a city: point by point, in its boxes
-        point, polygon = tree.query(shapely.points(xy))
-        keep = shapely.contains_xy(tree.geometries[polygon], xy[point, 0], xy[point, 1])  # `within`, faster
-        point, polygon = point[keep], polygon[keep]
-        candidates, column = np.unique(polygon, return_inverse=True)
-        inside = np.zeros((len(xy), len(candidates)), dtype=bool)
-        inside[point, column.reshape(-1)] = True
-        return candidates, inside
+    point, column = _in_bounds(tree.geometries, candidates, xy)
+    keep = shapely.contains_xy(tree.geometries[candidates[column]], xy[point, 0], xy[point, 1])  # `within`, faster
+    point, column = point[keep], column[keep]
+    if len(candidates) > MANY_POLYGONS:  # a long or winding stretch of a city: only the polygons holding a point
+        candidates, column = np.unique(candidates[column], return_inverse=True)
     inside = np.zeros((len(xy), len(candidates)), dtype=bool)
-    for column, polygon in enumerate(tree.geometries[candidates]):
-        inside[:, column] = shapely.contains_xy(polygon, xy[:, 0], xy[:, 1])
+    inside[point, column.reshape(-1)] = True
     return candidates, inside
+
+
+def _in_bounds(geometries: np.ndarray, candidates: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(point, column) pairs whose point lies in the bounding box (edges included) of the polygon
+    geometries[candidates[column]], on arrays: no point geometries are made (thousands of objects per
+    batch, and the garbage collector's passes they set off, cost more than the test itself)."""
+    bounds = shapely.bounds(geometries[candidates]).reshape(-1, 4)  # min x, min y, max x, max y
+    order = np.argsort(xy[:, 0], kind="stable")
+    xs = xy[order, 0]
+    lo, hi = np.searchsorted(xs, bounds[:, 0], side="left"), np.searchsorted(xs, bounds[:, 2], side="right")
+    counts = np.maximum(hi - lo, 0)
+    column = np.repeat(np.arange(len(candidates)), counts)
+    point = order[np.repeat(lo - np.cumsum(np.r_[0, counts[:-1]]), counts) + np.arange(counts.sum())]
+    y = xy[point, 1]
+    keep = (y >= bounds[column, 1]) & (y <= bounds[column, 3])
+    return point[keep], column[keep]
 
 
 def _areas(states: EgoStates, lanes: LaneMap) -> _Areas:
@@ -621,6 +748,17 @@ def along_polyline(points: np.ndarray, line: np.ndarray, tree: cKDTree | None = 
     _, nearest = tree.query(points, k=min(4, len(line)))
     nearest = nearest.reshape(len(points), -1)
     seg = np.clip(np.concatenate([nearest - 1, nearest], axis=1), 0, len(line) - 2)  # (n, 8) segment indices
+    return _nearest_on_segments(points, line, seg, _arc_lengths(line))
+
+
+def _arc_lengths(line: np.ndarray) -> np.ndarray:
+    return np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))]
+
+
+def _nearest_on_segments(points: np.ndarray, line: np.ndarray, seg: np.ndarray, arc: np.ndarray):
+    """`along_polyline` of each point against its candidate segments `seg` (n, 8) of `line` (whose vertices'
+    arc lengths are `arc`): every point on its own, so that many polylines laid end to end are measured
+    in one pass."""
     a, b = line[seg], line[seg + 1]
     ab = b - a
     length2 = np.maximum(np.einsum("nkj,nkj->nk", ab, ab), 1e-12)
@@ -628,9 +766,35 @@ def along_polyline(points: np.ndarray, line: np.ndarray, tree: cKDTree | None = 
     gap = np.linalg.norm(points[:, None] - (a + u[..., None] * ab), axis=-1)
     best = np.argmin(gap, 1)
     rows = np.arange(len(points))
-    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))]
     s_best = seg[rows, best]
     return gap[rows, best], arc[s_best] + u[rows, best] * np.sqrt(length2[rows, best])
+
+
+def along_centrelines(parts: list[tuple[np.ndarray, LaneMap]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """`along_polyline` of each (points, map) against the map's route centreline, in one pass: each map's
+    nearest vertices from its own tree, then every point's segments on the centrelines laid end to end."""
+    out: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(parts)
+    lines, segs, arcs, rows, offset = [], [], [], [], 0
+    for r, (points, lanes) in enumerate(parts):
+        line = lanes.centreline
+        if len(line) < 4 or not len(points):  # fewer than 4 vertices to look at: on its own
+            out[r] = along_polyline(points, line, lanes.centreline_tree)
+            continue
+        _, nearest = lanes.centreline_tree.query(points, k=4)
+        segs.append(np.clip(np.concatenate([nearest - 1, nearest], axis=1), 0, len(line) - 2) + offset)
+        lines.append(line)
+        arcs.append(lanes.centreline_arc_m)
+        rows.append(r)
+        offset += len(line)
+    if rows:
+        points = np.concatenate([parts[r][0] for r in rows])
+        distance_m, arc_m = _nearest_on_segments(points, np.concatenate(lines), np.concatenate(segs),
+                                                 np.concatenate(arcs))
+        ends = np.cumsum([len(parts[r][0]) for r in rows])
+        starts = np.r_[0, ends[:-1]]
+        for r, lo, hi in zip(rows, starts, ends):
+            out[r] = (distance_m[lo:hi], arc_m[lo:hi])
+    return out
 
 
 def lane_keeping(areas: _Areas, states: EgoStates, lanes: LaneMap, distance_m: np.ndarray | None = None) -> Term:
@@ -686,10 +850,15 @@ def _touching(ego: Rectangles, agents: Agents, agent_step: np.ndarray):
     agent_step[e]: a distance test on arrays, then the separating-axis test on the pairs near enough."""
     if not len(agents.step) or not len(ego.yaw):
         return np.zeros(0, int), np.zeros(0, int)
-    # boxes that no footprint comes near at any step are dropped before pairing by step
-    lo_xy, hi_xy = ego.center_xy.min(0), ego.center_xy.max(0)
+    # boxes that no footprint meeting their step comes near are dropped before pairing by step: each
+    # box against the bounds of the footprint centres of its step (of its own keyframe, in a batch)
+    meets = np.flatnonzero(agent_step < agents.n_steps)
+    lo_xy, hi_xy = np.full((agents.n_steps, 2), np.inf), np.full((agents.n_steps, 2), -np.inf)
+    np.minimum.at(lo_xy, agent_step[meets], ego.center_xy[meets])
+    np.maximum.at(hi_xy, agent_step[meets], ego.center_xy[meets])
     reach_any = np.hypot(*agents.rectangles.length_width.T) / 2 + math.hypot(EGO_LENGTH_M, EGO_WIDTH_M) / 2
-    gap = np.maximum(0.0, np.maximum(lo_xy - agents.rectangles.center_xy, agents.rectangles.center_xy - hi_xy))
+    gap = np.maximum(0.0, np.maximum(lo_xy[agents.step] - agents.rectangles.center_xy,
+                                     agents.rectangles.center_xy - hi_xy[agents.step]))
     rows = np.flatnonzero(np.einsum("ij,ij->i", gap, gap) <= reach_any ** 2)
     if not len(rows):
         return np.zeros(0, int), np.zeros(0, int)
@@ -761,7 +930,12 @@ def no_at_fault_collisions(states: EgoStates, agents: Agents, areas: _Areas | No
 
 
 def _projected(states: EgoStates) -> tuple[Rectangles, np.ndarray, np.ndarray] | None:
-    """TTC's footprints: at each step t (as far as 0.9 s ahead is known) moved at its velocity j steps on."""
+    """TTC's footprints: at each step t (as far as 0.9 s ahead is known) moved at its velocity j steps on
+    (found once per trajectory: the collision pass and TTC both use them)."""
+    return states._projection
+
+
+def _projection(states: EgoStates) -> tuple[Rectangles, np.ndarray, np.ndarray] | None:
     last = len(states) - 1 - max(TTC_LOOKAHEAD_STEPS)
     if last < 0:
         return None
@@ -836,8 +1010,23 @@ def _collision_hits(pairs: list[tuple[EgoStates, Agents]]) -> tuple[Agents, list
 
 # --------------------------------------------------------------------------- the score
 @dataclass(frozen=True)
+class Judged:
+    """One trajectory's terms on its keyframe but EP, in the order they were found (`EP_PENDING` where
+    EP is still to be set: it needs the other trajectory's progress), and its raw progress along the
+    route's centreline (None without one)."""
+    terms: dict[str, Term]
+    progress_m: float | None = None
+
+
+EP_PENDING = Term(None, "EP is set against the other trajectory's progress")
+N_STATES = 1 + int(round(HORIZON_S / DT_S))  # the states of the 4 s horizon
+
+
+@dataclass(frozen=True)
 class Keyframe:
-    """What `score` needs of a keyframe besides the plan; None where absent, and why."""
+    """What `score` needs of a keyframe besides the plan; None where absent, and why. `logged_judged`: the
+    logged trajectory's own terms on this keyframe (`judge_logged`), where already found: they are the
+    same for every plan, so a keyframe's inputs may carry them."""
     logged: EgoStates | None
     agents: Agents | None
     lanes: LaneMap | None
@@ -845,6 +1034,7 @@ class Keyframe:
     why_no_agents: str = ""
     why_no_map: str = ""
     why_no_logged: str = ""
+    logged_judged: Judged | None = field(default=None, repr=False, compare=False)
 
 
 def score(plan: EgoStates, logged: EgoStates | None, agents: Agents | None, lanes: LaneMap | None,
@@ -859,98 +1049,126 @@ def score(plan: EgoStates, logged: EgoStates | None, agents: Agents | None, lane
     return score_many([plan], [keyframe], [previous])[0]
 
 
-def score_many(plans: list[EgoStates], keyframes: list[Keyframe],
-               previous: list[EgoStates | None] | None = None) -> list[PdmScores]:
-    """`score` of many plans, each on its keyframe (`previous[i]`: plan i's previous plan, for EC): every
-    trajectory's map areas, collisions and comfort in one pass, so that a planning group costs little
-    more than one plan. The values are `score`'s, plan by plan."""
-    n = 1 + int(round(HORIZON_S / DT_S))
-    previous = list(previous) if previous is not None else [None] * len(plans)
-    results: list[PdmScores | None] = [None] * len(plans)
-    jobs = []  # (plan index, [plan, logged?], keyframe with short parts dropped)
-    for i, (plan, kf) in enumerate(zip(plans, keyframes)):
-        if len(plan) < n:
-            results[i] = absent_scores(f"the plan reaches {max(0, len(plan) - 1) * DT_S:.1f} s, short of the "
-                                       f"{HORIZON_S:g} s horizon", plan)
-            continue
-        if kf.logged is not None and len(kf.logged) < n:
-            reach_s = (len(kf.logged) - 1) * DT_S
-            kf = replace(kf, logged=None, why_no_logged=f"the logged trajectory reaches {reach_s:.1f} s, short of "
-                                                        f"{HORIZON_S:g} s")
-        if kf.agents is not None and kf.agents.n_steps < n:
-            kf = replace(kf, agents=None, why_no_agents=f"the annotations reach {(kf.agents.n_steps - 1) * DT_S:.1f} s,"
-                                                        f" short of {HORIZON_S:g} s")
-        jobs.append((i, [plan.head(n)] + ([kf.logged.head(n)] if kf.logged is not None else []), kf))
-    flat = [(job, s) for job in jobs for s in job[1]]  # every trajectory, with its job
-    out: list[dict[str, Term]] = [{"TLC": _absent(TLC_ABSENT)} for _ in flat]
-    areas: list[_Areas | None] = [None] * len(flat)
-    mapped = [r for r, (job, _) in enumerate(flat) if job[2].lanes is not None]
-    for r, a in zip(mapped, _areas_many([(flat[r][1], flat[r][0][2].lanes) for r in mapped])):
+def _checked(kf: Keyframe) -> Keyframe:
+    """The keyframe with a logged trajectory or annotations short of the horizon dropped, and why."""
+    n = N_STATES
+    if kf.logged is not None and len(kf.logged) < n:
+        reach_s = (len(kf.logged) - 1) * DT_S
+        kf = replace(kf, logged=None, logged_judged=None,
+                     why_no_logged=f"the logged trajectory reaches {reach_s:.1f} s, short of {HORIZON_S:g} s")
+    if kf.agents is not None and kf.agents.n_steps < n:
+        kf = replace(kf, agents=None, why_no_agents=f"the annotations reach {(kf.agents.n_steps - 1) * DT_S:.1f} s,"
+                                                    f" short of {HORIZON_S:g} s")
+    return kf
+
+
+def judge_logged(keyframes: list[Keyframe]) -> list[Judged | None]:
+    """The logged trajectory's own terms on each keyframe (None where it has none to the horizon), all in
+    one pass: what EP and the human filter hold every plan on that keyframe against, found once."""
+    checked = [_checked(kf) for kf in keyframes]
+    rows = [i for i, kf in enumerate(checked) if kf.logged is not None]
+    out: list[Judged | None] = [None] * len(keyframes)
+    for i, judged in zip(rows, _judge_many([(checked[i].logged.head(N_STATES), checked[i]) for i in rows])):
+        out[i] = judged
+    return out
+
+
+def _judge_many(pairs: list[tuple[EgoStates, Keyframe]]) -> list[Judged]:
+    """Every term but EP of each (trajectory of N_STATES states, its checked keyframe): the map areas,
+    collisions and comfort of all of them in one pass (each trajectory is judged on its own)."""
+    n = N_STATES
+    out: list[dict[str, Term]] = [{"TLC": _absent(TLC_ABSENT)} for _ in pairs]
+    progress: list[float | None] = [None] * len(pairs)
+    areas: list[_Areas | None] = [None] * len(pairs)
+    mapped = [r for r, (_, kf) in enumerate(pairs) if kf.lanes is not None]
+    for r, a in zip(mapped, _areas_many([(pairs[r][0], pairs[r][1].lanes) for r in mapped])):
         areas[r] = a
-    annotated = [r for r, (job, _) in enumerate(flat) if job[2].agents is not None]
-    agents, hits = _collision_hits([(flat[r][1], flat[r][0][2].agents) for r in annotated])
+    annotated = [r for r, (_, kf) in enumerate(pairs) if kf.agents is not None]
+    agents, hits = _collision_hits([(pairs[r][0], pairs[r][1].agents) for r in annotated])
     for r, (nc_hits, ttc_hits) in zip(annotated, hits):
-        out[r]["NC"] = no_at_fault_collisions(flat[r][1], agents, areas[r], nc_hits)
-        out[r]["TTC"] = time_to_collision(flat[r][1], agents, areas[r], ttc_hits)
-    for r, (job, s) in enumerate(flat):
-        kf = job[2]
+        out[r]["NC"] = no_at_fault_collisions(pairs[r][0], agents, areas[r], nc_hits)
+        out[r]["TTC"] = time_to_collision(pairs[r][0], agents, areas[r], ttc_hits)
+    on_line: list[int] = []  # trajectories measured along their route's centreline
+    for r, (s, kf) in enumerate(pairs):
         if kf.agents is None:
             why = kf.why_no_agents or "no annotated boxes over the plan's horizon"
             out[r]["NC"], out[r]["TTC"] = _absent(why), _absent(why)
         if kf.lanes is None:
             for name in ("DAC", "DDC", "EP", "LK"):
                 out[r][name] = _absent(kf.why_no_map or "no map")
-        else:
-            out[r]["DAC"] = drivable_area_compliance(areas[r], s)
-            out[r]["DDC"] = driving_direction_compliance(areas[r], s)
-    first = 0  # each job's first row in `flat`
-    for _, trajectories, kf in jobs:
-        rows = range(first, first + len(trajectories))
-        first += len(trajectories)
-        lanes = kf.lanes
-        if lanes is None:
             continue
-        if lanes.centreline is None:
-            for r in rows:
-                out[r]["EP"] = out[r]["LK"] = _absent("the logged ego drove on no lane of the map (no route)")
-            continue
-        centres = np.concatenate([areas[r].centre_world for r in rows])
-        distance_m, arc_m = along_polyline(centres, lanes.centreline, lanes.centreline_tree)
-        raw = [max(0.0, float(arc_m[(i + 1) * n - 1] - arc_m[i * n])) for i in range(len(trajectories))]
-        for i, (r, s) in enumerate(zip(rows, trajectories)):
-            out[r]["LK"] = lane_keeping(areas[r], s, lanes, distance_m[i * n:(i + 1) * n])
-        # EP: each trajectory's progress over the larger of the two, each times its own multipliers
-        if kf.logged is None:
-            out[rows[0]]["EP"] = _absent(kf.why_no_logged or "no logged trajectory to measure progress against")
+        out[r]["DAC"] = drivable_area_compliance(areas[r], s)
+        out[r]["DDC"] = driving_direction_compliance(areas[r], s)
+        if kf.lanes.centreline is None:
+            out[r]["EP"] = out[r]["LK"] = _absent("the logged ego drove on no lane of the map (no route)")
         else:
-            masked = [p * math.prod(out[r][m].value for m in ("NC", "DAC", "DDC") if out[r][m].value is not None)
-                      for p, r in zip(raw, rows)]
-            norm = max(masked)
-            for r, p in zip(rows, raw):
-                value = 1.0 if norm <= PROGRESS_MIN_M else min(1.0, max(0.0, p / norm))
-                out[r]["EP"] = Term(value, detail=f"{p:.1f} m of {norm:.1f} m" if value < 1 else "")
-    for terms, hc in zip(out, _history_comfort_many([(s, job[2].history) for job, s in flat])):
+            on_line.append(r)
+    measured = along_centrelines([(areas[r].centre_world, pairs[r][1].lanes) for r in on_line])
+    for r, (distance_m, arc_m) in zip(on_line, measured):
+        progress[r] = max(0.0, float(arc_m[n - 1] - arc_m[0]))
+        out[r]["LK"] = lane_keeping(areas[r], pairs[r][0], pairs[r][1].lanes, distance_m)
+        out[r]["EP"] = EP_PENDING
+    for terms, hc in zip(out, _history_comfort_many([(s, kf.history) for s, kf in pairs])):
         terms["HC"] = hc
-    with_previous = [job for job in jobs if previous[job[0]] is not None]
-    ec = dict(zip([job[0] for job in with_previous],
-                  _extended_comfort_many([(previous[job[0]], plans[job[0]]) for job in with_previous])))
-    first = 0
-    for i, trajectories, kf in jobs:
-        mine, human_terms = out[first], out[first + 1] if kf.logged is not None else None
-        first += len(trajectories)
+    return [Judged(terms, p) for terms, p in zip(out, progress)]
+
+
+def _progress_terms(mine: Judged, human: Judged) -> tuple[Term, Term]:
+    """EP of the plan and of the logged trajectory: each one's progress over the larger of the two, each
+    times its own multipliers."""
+    masked = [j.progress_m * math.prod(j.terms[m].value for m in ("NC", "DAC", "DDC") if j.terms[m].value is not None)
+              for j in (mine, human)]
+    norm = max(masked)
+    out = []
+    for p in (mine.progress_m, human.progress_m):
+        value = 1.0 if norm <= PROGRESS_MIN_M else min(1.0, max(0.0, p / norm))
+        out.append(Term(value, detail=f"{p:.1f} m of {norm:.1f} m" if value < 1 else ""))
+    return out[0], out[1]
+
+
+def score_many(plans: list[EgoStates], keyframes: list[Keyframe],
+               previous: list[EgoStates | None] | None = None) -> list[PdmScores]:
+    """`score` of many plans, each on its keyframe (`previous[i]`: plan i's previous plan, for EC): every
+    trajectory's map areas, collisions and comfort in one pass, so that a planning group costs little
+    more than one plan; a keyframe's logged trajectory is judged here unless it carries its judgement
+    (`Keyframe.logged_judged`). The values are `score`'s, plan by plan."""
+    n = N_STATES
+    previous = list(previous) if previous is not None else [None] * len(plans)
+    results: list[PdmScores | None] = [None] * len(plans)
+    jobs = []  # (plan index, keyframe with short parts dropped)
+    for i, (plan, kf) in enumerate(zip(plans, keyframes)):
+        if len(plan) < n:
+            results[i] = absent_scores(f"the plan reaches {max(0, len(plan) - 1) * DT_S:.1f} s, short of the "
+                                       f"{HORIZON_S:g} s horizon", plan)
+            continue
+        jobs.append((i, _checked(kf)))
+    unjudged = [kf for _, kf in jobs if kf.logged is not None and kf.logged_judged is None]
+    judged = _judge_many([(plans[i].head(n), kf) for i, kf in jobs] + [(kf.logged.head(n), kf) for kf in unjudged])
+    found = iter(judged[len(jobs):])
+    with_previous = [i for i, _ in jobs if previous[i] is not None]
+    ec = dict(zip(with_previous, _extended_comfort_many([(previous[i], plans[i]) for i in with_previous])))
+    for (i, kf), plan_judged in zip(jobs, judged):
+        human = None if kf.logged is None else kf.logged_judged if kf.logged_judged is not None else next(found)
+        mine = dict(plan_judged.terms)
+        human_terms = dict(human.terms) if human is not None else None
+        if mine.get("EP") is EP_PENDING:
+            if human is None:
+                mine["EP"] = _absent(kf.why_no_logged or "no logged trajectory to measure progress against")
+            else:
+                mine["EP"], human_terms["EP"] = _progress_terms(plan_judged, human)
         filtered = []
         if human_terms is not None:
             for name, term in list(mine.items()):
-                human = human_terms[name].value
+                value = human_terms[name].value
                 if term.value is None:
                     continue
                 # the logged ego breaks this rule too: not held against the plan. Not EP: NAVSIM scores the
                 # human alone, whose progress is its own norm (never 0); here it shares the plan's norm
-                if human == 0.0 and name != "EP":
-                    mine[name] = replace(term, value=1.0, human=human, filtered=True)
+                if value == 0.0 and name != "EP":
+                    mine[name] = replace(term, value=1.0, human=value, filtered=True)
                     filtered.append(name)
                 else:
-                    mine[name] = replace(term, human=human)
+                    mine[name] = replace(term, human=value)
         mine["EC"] = ec[i] if i in ec else _absent("no plan of the same run at the keyframe before")
         pdms, epdms, left_out = aggregate({k: t.value for k, t in mine.items()})
         results[i] = PdmScores({k: mine[k] for k in TERMS}, pdms, epdms, left_out, tuple(filtered),

@@ -57,6 +57,8 @@ def ready_to_run(app, s, scene: int, index: int):
     """Tab `s` on a keyframe with the kinematic baseline and the default prompts (Run on); returns `s`."""
     use_backbone(app, s, "kinematic")
     s.prompt_panel.set_prompts(PromptSet.default())
+    wait_until(lambda: s.state.busy == "none", timeout_s=60, what="the tab to be idle (a recording or run of an "
+               "earlier test ending)")
     wait_until(lambda: not s.run_button.disabled, what="Run to be on")
     return show_keyframe(s, app.scenes[scene].name, index)
 
@@ -208,7 +210,7 @@ def test_play_with_planning_carries_the_intent_from_keyframe_to_keyframe(page, a
     open_folder(page, "Planner inputs")
     page.get_by_text("Plan while playing").click()
     try:
-        wait_until(lambda: s.inputs.plan_while_playing.value, what="the checkbox")
+        wait_until(lambda: s.state.inputs.plan_while_playing, what="the checkbox, in the tab's inputs")
         open_tab(page, "Scene")
         start = s.view.frame.index_in_scene
         page.get_by_role("button", name="Play").click()
@@ -216,8 +218,9 @@ def test_play_with_planning_carries_the_intent_from_keyframe_to_keyframe(page, a
         page.get_by_role("button", name="Pause").click()
         wait_until(lambda: not s.timeline.playing and s.job is None, what="the pause")
         tokens = app.dataset.sample_tokens(s.view.frame.scene_name)
-        histories = [app.runs.history(t) for t in tokens[start:start + 3]]
-        assert all(histories), f"played keyframes with no run: {[start + i for i, h in enumerate(histories) if not h]}"
+        histories = [s.history(t) for t in tokens[start:start + 3]]  # a run of an opened file is reused too
+        assert all(histories), (f"played keyframes with no run: {[start + i for i, h in enumerate(histories) if not h]}; "
+                                f"the tab said: {[m[1:3] for m in s.messages.entries][:4]}")
         chain = [max(history, key=lambda r: r.run_id).record for history in histories]
         assert chain[0].previous_intent is None
         for before, after in zip(chain, chain[1:]):
@@ -228,7 +231,7 @@ def test_play_with_planning_carries_the_intent_from_keyframe_to_keyframe(page, a
             open_tab(page, "Prompts")
             open_folder(page, "Planner inputs")
             page.get_by_text("Plan while playing").click()
-            wait_until(lambda: not s.inputs.plan_while_playing.value, what="the checkbox off")
+            wait_until(lambda: not s.state.inputs.plan_while_playing, what="the checkbox off, in the tab's inputs")
         open_tab(page, "Scene")
 
 

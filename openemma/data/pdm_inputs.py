@@ -16,6 +16,13 @@
   other lanes out of the last, and the road blocks the positions lie in (the demo's map has none).
 - `pdm_scores`: the entry point, one keyframe's plan scored against its logged trajectory;
   `pdm_scores_many`: a planning group's plans in one pass (the same values, for less).
+
+The inputs are the same for every plan on a keyframe, and much of them is per scene: the keyframes a
+group asks for that are not kept yet are read together, scene by scene (`_read_keyframes`: the boxes
+of all of them in one pass over the scene's annotations, the logged trajectories and histories as one
+batch of splines, and the logged trajectories judged in one `pdm.judge_logged` pass, so that every
+later plan on a keyframe, the baseline's among them, is judged alone). Each keyframe read on its own
+(`cached=False`, `_read_inputs`) gives the same scores, bit for bit (tests/test_pdm_scene_inputs.py).
 """
 from __future__ import annotations
 
@@ -23,7 +30,7 @@ import logging
 import threading
 import weakref
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -32,8 +39,8 @@ import shapely
 from openemma.data.dataset import LIDAR, Dataset
 from openemma.data.maps import MapLayer, ground_pose
 from openemma.geometry import invert
-from openemma.pdm import (DT_S, HORIZON_S, Agents, EgoStates, Keyframe, LaneMap, PdmScores, absent_scores,
-                          points_in_polygons, score_many, time_grid)
+from openemma.pdm import (DT_S, HORIZON_S, Agents, EgoStates, Judged, Keyframe, LaneMap, PdmScores, absent_scores,
+                          judge_logged, points_in_polygons, score_many, time_grid)
 from openemma.safety import CENTER_AHEAD_OF_LIDAR_M, Rectangles
 
 log = logging.getLogger(__name__)
@@ -102,6 +109,95 @@ def interpolated_boxes(ds: Dataset, sample_token: str, horizon_s: float = HORIZO
                   ix.instance_token[tracks], len(t_step))
 
 
+def interpolated_boxes_many(ds: Dataset, scene: str, indices: list[int], horizon_s: float = HORIZON_S
+                            ) -> list[Agents]:
+    """`interpolated_boxes` of the keyframes of one scene at positions `indices`, in one vectorised pass
+    over their annotations (each keyframe's read in its own ego frame, as `interpolated_boxes` reads
+    them; every later operation elementwise, or a lookup or stable sort within one keyframe's rows)."""
+    if not indices:
+        return []
+    T_world_ego, stamps = ds.scene_poses(scene)
+    ix = ds.index
+    parts = []  # per keyframe: (annotations, keyframe times, steps' times, `first` of each interval)
+    for index in indices:
+        t_kf = (stamps - stamps[index]) * 1e-6
+        later = np.flatnonzero(t_kf[index:] >= horizon_s - _SAME_STEP_S)
+        stop = index + (int(later[0]) + 1 if len(later) else len(t_kf) - index)
+        ann = ds.annotations(scene, range(index, stop), invert(T_world_ego[index]))
+        t_step = time_grid(0.0, min(horizon_s, float(t_kf[stop - 1]) + _SAME_STEP_S))
+        kf_t = t_kf[index:stop]
+        n_kf = len(kf_t)
+        seg_of_step = np.clip(np.searchsorted(kf_t, t_step + _SAME_STEP_S, side="right") - 1, 0, max(n_kf - 2, 0))
+        parts.append((ann, index, kf_t, t_step, np.searchsorted(seg_of_step, np.arange(n_kf + 1))))
+    sizes = np.array([len(p[0].rows) for p in parts])
+    batch = np.repeat(np.arange(len(parts)), sizes)
+    rows_ix = np.concatenate([p[0].rows for p in parts])
+    kf = np.concatenate([p[0].keyframe - p[1] for p in parts])
+    center_all = np.concatenate([p[0].center for p in parts])
+    yaw_all = np.concatenate([p[0].yaw for p in parts])
+    wlh_all = np.concatenate([p[0].wlh for p in parts])
+    category = np.concatenate([p[0].category for p in parts])
+    n_kf_of = np.array([len(p[2]) for p in parts])
+    kf_off = np.r_[0, np.cumsum(n_kf_of)[:-1]]  # each keyframe's first row in the laid-out times
+    first_off = kf_off + np.arange(len(parts))  # `first` has n_kf + 1 entries
+    steps_of = np.array([len(p[3]) for p in parts])
+    step_off = np.r_[0, np.cumsum(steps_of)[:-1]]
+    kf_t_all, t_step_all = np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts])
+    first_all = np.concatenate([p[4] for p in parts])
+    n_kf = n_kf_of[batch]
+    instance = np.asarray(ix.ann_instance[rows_ix], dtype=np.int64).reshape(-1)
+    # each box's row in its keyframe's next keyframe, by (keyframe asked, instance, keyframe) keys
+    width = int(n_kf_of.max()) + 1
+    key = (batch * (int(instance.max(initial=0)) + 1) + instance) * width + kf
+    order = np.argsort(key)
+    at = np.searchsorted(key[order], key + 1)
+    found = at < len(key)
+    nxt = np.where(found, order[np.minimum(at, len(key) - 1)], -1)
+    nxt = np.where(found & (key[np.maximum(nxt, 0)] == key + 1), nxt, -1)
+    has_prev = np.zeros(len(key), bool)
+    has_prev[nxt[nxt >= 0]] = True
+    seg = np.minimum(kf, np.maximum(n_kf - 2, 0))
+    late = (kf == n_kf - 1) & (n_kf > 1)  # boxes of the last keyframe: its nearest step only, if new there
+    at_seg = first_all[first_off[batch] + seg]
+    counts = np.where(late & has_prev, 0, first_all[first_off[batch] + seg + 1] - at_seg)
+    row = np.repeat(np.arange(len(key)), counts)
+    step = np.repeat(at_seg, counts) + np.arange(counts.sum()) - np.repeat(np.cumsum(np.r_[0, counts[:-1]]), counts)
+    b_row = batch[row]
+    near_own = np.abs(t_step_all[step_off[b_row] + step] - kf_t_all[kf_off[b_row] + kf[row]]) < _SAME_STEP_S
+    moving = (nxt[row] >= 0) & ~late[row]
+    keep = moving | near_own
+    row, step, moving, b_row = row[keep], step[keep], moving[keep], b_row[keep]
+    b = np.where(moving, nxt[row], row)
+    ta = kf_t_all[kf_off[b_row] + kf[row]]
+    tb = kf_t_all[kf_off[b_row] + np.minimum(kf[row] + 1, n_kf[row] - 1)]
+    t_here = t_step_all[step_off[b_row] + step]
+    alpha = np.where(moving, np.clip((t_here - ta) / np.where(moving, tb - ta, 1.0), 0.0, 1.0), 0.0)
+    ca, cb = center_all[row, :2], center_all[b, :2]
+    dyaw = np.angle(np.exp(1j * (yaw_all[b] - yaw_all[row])))
+    devkit_speed = np.linalg.norm(np.nan_to_num(np.asarray(ix.ann_velocity[rows_ix[row]], dtype=float)), axis=1) \
+        if len(row) else np.zeros(0)
+    speed = np.where(moving, np.linalg.norm(cb - ca, axis=1) / np.where(moving, tb - ta, 1.0), devkit_speed)
+    center, yaw = ca + alpha[:, None] * (cb - ca), yaw_all[row] + alpha * dyaw
+    order = np.argsort(b_row * (int(steps_of.max()) + 1) + step, kind="stable")  # by step within each keyframe
+    row, step, b_row, center, yaw, speed = row[order], step[order], b_row[order], center[order], yaw[order], speed[order]
+    tracks, track = np.unique(b_row * (int(instance.max(initial=0)) + 1) + instance[row], return_inverse=True)
+    track = track.reshape(-1)
+    track_batch = tracks // (int(instance.max(initial=0)) + 1)
+    tracks = tracks % (int(instance.max(initial=0)) + 1)
+    track_first = np.searchsorted(track_batch, np.arange(len(parts) + 1))
+    agent_category = np.array([c.startswith(AGENT_CATEGORIES) for c in ix.categories], dtype=bool)
+    is_agent = agent_category[category[row]]
+    lw = wlh_all[row][:, [1, 0]]
+    cut = np.searchsorted(b_row, np.arange(len(parts) + 1))
+    out = []
+    for q in range(len(parts)):
+        lo, hi = cut[q], cut[q + 1]
+        out.append(Agents(step[lo:hi], Rectangles(center[lo:hi], yaw[lo:hi], lw[lo:hi]),
+                          track[lo:hi] - track_first[q], speed[lo:hi], is_agent[lo:hi],
+                          ix.instance_token[tracks[track_first[q]:track_first[q + 1]]], int(steps_of[q])))
+    return out
+
+
 # --------------------------------------------------------------------------- the map's lanes
 class _LaneIndex:
     """One location's lanes and lane connectors, intersections and road blocks, decoded once."""
@@ -127,6 +223,7 @@ class _LaneIndex:
         self.blocks = np.array([g for g in blocks if not g.is_empty], dtype=object)
         self.block_tree = shapely.STRtree(self.blocks)
         self._centrelines: dict[int, np.ndarray] = {}
+        self._ends: dict[int, tuple | None] = {}
         self._routes: dict[tuple, tuple] = {}
         self._lock = threading.RLock()
 
@@ -141,6 +238,29 @@ class _LaneIndex:
                     poses = []
                 self._centrelines[row] = np.array([p[:2] for p in poses], dtype=float).reshape(-1, 2)
             return self._centrelines[row]
+
+    def ends(self, row: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The first and last point of `centreline(row)` (None where it has fewer than two), without
+        discretising the paths between: only a lane's direction is wanted of most neighbours."""
+        with self._lock:
+            if row in self._centrelines:
+                line = self._centrelines[row]
+                return (line[0], line[-1]) if len(line) > 1 else None
+            if row in self._ends:
+                return self._ends[row]
+            from nuscenes.map_expansion.arcline_path_utils import discretize_lane  # the devkit loads lazily
+
+            paths = self.nusc_map.arcline_path_3.get(self.tokens[row], [])
+            try:  # the devkit's own discretisation of the first and the last path: the same end points
+                first, last = (discretize_lane(paths[:1], CENTRELINE_STEP_M),
+                               discretize_lane(paths[-1:], CENTRELINE_STEP_M))
+            except (KeyError, ValueError, AssertionError):
+                first = last = []
+            # every path gives two points or more: a lane with a path has a centreline of two or more
+            ends = (np.array(first[0][:2], dtype=float), np.array(last[-1][:2], dtype=float)) \
+                if first and last else None
+            self._ends[row] = ends
+            return ends
 
     def route_parts(self, route: tuple[int, ...], blocks: tuple[int, ...]):
         """(on-route mask, chained centreline or None, road-block area) of a route: consecutive keyframes
@@ -252,8 +372,8 @@ def _same_way_neighbours(index: _LaneIndex, route: list[int], on_route: np.ndarr
     for rr, cc in zip(np.asarray(route)[r].tolist(), c.tolist()):
         if on_route[cc]:
             continue
-        a, b = index.centreline(rr), index.centreline(cc)
-        if len(a) > 1 and len(b) > 1 and float(np.dot(a[-1] - a[0], b[-1] - b[0])) > 0:
+        a, b = index.ends(rr), index.ends(cc)
+        if a is not None and b is not None and float(np.dot(a[1] - a[0], b[1] - b[0])) > 0:
             on_route[cc] = True
 
 
@@ -290,6 +410,11 @@ class _Inputs:
     why_agents: str
     lanes: LaneMap | None
     why_map: str
+    logged_judged: Judged | None = None  # the logged trajectory's own terms (`pdm.judge_logged`), where found
+
+    def keyframe(self, logged: EgoStates | None = None, why_no_logged: str = "") -> Keyframe:
+        return Keyframe(logged, self.agents, self.lanes, self.history, why_no_agents=self.why_agents,
+                        why_no_map=self.why_map, why_no_logged=why_no_logged)
 
 
 class _Cache:
@@ -340,6 +465,8 @@ def _start(ds: Dataset, token: str, scene: str, i: int):
 
 
 def _read_inputs(ds: Dataset, token: str, scene: str, i: int, maps: MapLayer | None, counts: dict) -> _Inputs:
+    """One keyframe's inputs, read on their own (the path `cached=False` takes, and the reference the
+    per-scene reading `_read_scene` must equal)."""
     motion, stamp, v0, k0, ahead_m = _start(ds, token, scene, i)
     gt = np.asarray(motion.future_xy, dtype=float).reshape(-1, 2)
     logged = EgoStates.from_xy(gt, motion.future_t_s[:len(gt)], v0, ahead_m, timestamp_us=stamp) if len(gt) else None
@@ -358,23 +485,74 @@ def _read_inputs(ds: Dataset, token: str, scene: str, i: int, maps: MapLayer | N
                    why_agents, lanes, why_map)
 
 
-def _inputs(ds: Dataset, token: str, scene: str, i: int, maps: MapLayer | None, cached: bool = True) -> _Inputs:
-    """The keyframe's inputs, read once per dataset and map layer (`cached=False`: read afresh, kept nowhere)."""
+def _read_keyframes(ds: Dataset, scene: str, indices: list[int], maps: MapLayer | None, counts: dict
+                    ) -> list[_Inputs]:
+    """The inputs of some keyframes of one scene (positions `indices`), read together, their logged
+    trajectories judged in one pass: equal to each one's `_read_inputs`, judged with its first plan."""
+    tokens = ds.sample_tokens(scene)
+    starts = [_start(ds, tokens[i], scene, i) for i in indices]
+    gts = [np.asarray(motion.future_xy, dtype=float).reshape(-1, 2) for motion, *_ in starts]
+    splined = [r for r, gt in enumerate(gts) if len(gt)]
+    logged = dict(zip(splined, EgoStates.from_xy_many([
+        (gts[r], starts[r][0].future_t_s[:len(gts[r])], starts[r][2], starts[r][4], starts[r][1]) for r in splined])))
+    past = [r for r, (motion, *_) in enumerate(starts) if motion.n_past]
+    history = dict(zip(past, EgoStates.history_many([
+        (starts[r][0].past_xy, starts[r][0].past_t_s, starts[r][2], starts[r][4]) for r in past])))
+    if scene not in counts:
+        counts[scene] = _scene_annotation_count(ds, scene)
+    inputs, boxed = [], []  # boxed: the keyframes whose boxes are interpolated, below
+    for r, (i, (motion, stamp, v0, k0, ahead_m)) in enumerate(zip(indices, starts)):
+        agents, why_agents = None, ""
+        if counts[scene] == 0:
+            why_agents = "the scene has no annotations (a test split)"
+        elif motion.n_future == 0:
+            why_agents = "no annotated keyframe after this one"
+        else:
+            boxed.append(r)
+        lanes, why_map = lane_map(ds, maps, tokens[i])
+        inputs.append(_Inputs(stamp, v0, k0, ahead_m, gts[r], np.asarray(motion.future_t_s, dtype=float),
+                              logged.get(r), history.get(r), agents, why_agents, lanes, why_map))
+    for r, agents in zip(boxed, interpolated_boxes_many(ds, scene, [indices[r] for r in boxed])):
+        inputs[r] = replace(inputs[r], agents=agents)
+    judged = judge_logged([x.keyframe(x.logged) for x in inputs])
+    return [replace(x, logged_judged=j) for x, j in zip(inputs, judged)]
+
+
+def _inputs_many(ds: Dataset, wanted: list[tuple[str, str, int]], maps: MapLayer | None, cached: bool = True
+                 ) -> list[_Inputs]:
+    """The inputs of each (token, scene, position) keyframe: kept ones from the cache, the others read
+    together scene by scene and kept (`cached=False`: each read afresh on its own, kept nowhere; the
+    scores are the same)."""
     if not cached:
-        return _read_inputs(ds, token, scene, i, maps, {})
+        return [_read_inputs(ds, token, scene, i, maps, {}) for token, scene, i in wanted]
     cache = _cache(ds)
-    key = (token, id(maps), maps)  # the layer itself kept in the key: its id is not reused while cached
+    found: dict[str, _Inputs] = {}
     with cache.lock:
-        hit = cache.keyframes.get(key)
-        if hit is not None:
-            cache.keyframes.move_to_end(key)
-            return hit
-    value = _read_inputs(ds, token, scene, i, maps, cache.annotation_counts)
-    with cache.lock:
-        cache.keyframes[key] = value
-        while len(cache.keyframes) > KEYFRAME_CACHE:
-            cache.keyframes.popitem(last=False)
-    return value
+        for token, _, _ in wanted:
+            key = (token, id(maps), maps)  # the layer itself kept in the key: its id is not reused while cached
+            hit = cache.keyframes.get(key)
+            if hit is not None:
+                cache.keyframes.move_to_end(key)
+                found[token] = hit
+    missing: dict[str, dict[int, str]] = {}
+    for token, scene, i in wanted:
+        if token not in found:
+            missing.setdefault(scene, {})[i] = token
+    for scene, by_index in missing.items():
+        indices = sorted(by_index)
+        values = _read_keyframes(ds, scene, indices, maps, cache.annotation_counts)
+        with cache.lock:
+            for i, value in zip(indices, values):
+                found[by_index[i]] = value
+                cache.keyframes[(by_index[i], id(maps), maps)] = value
+            while len(cache.keyframes) > KEYFRAME_CACHE:
+                cache.keyframes.popitem(last=False)
+    return [found[token] for token, _, _ in wanted]
+
+
+def _inputs(ds: Dataset, token: str, scene: str, i: int, maps: MapLayer | None, cached: bool = True) -> _Inputs:
+    """One keyframe's `_inputs_many`."""
+    return _inputs_many(ds, [(token, scene, i)], maps, cached)[0]
 
 
 def pdm_scores(ds: Dataset, frame_or_token, plan, gt_future_xy=None, maps: MapLayer | None = None, *,
@@ -393,16 +571,19 @@ def pdm_scores_many(ds: Dataset, requests, maps: MapLayer | None = None, *,
     """`pdm_scores` of a group of (frame or token, plan, gt_future_xy or None) requests of one run, scored
     in one pass (`openemma.pdm.score_many`). EC: a request whose keyframe directly follows the request
     before it in the group (same scene) takes that plan as its previous; else `previous[i]` (None: no EC).
-    Each keyframe's inputs (boxes at 10 Hz, its route's lanes, the logged trajectory and history) are read
-    once per dataset and kept for the next plans on it (`cached=False`: read afresh; the scores are the same)."""
+    Each keyframe's inputs (boxes at 10 Hz, its route's lanes, the logged trajectory and history, and that
+    trajectory's own terms) are read once per dataset, with the group's other keyframes of its scene, and
+    kept for the next plans on it (`cached=False`: each read afresh on its own; the scores are the same)."""
     previous = list(previous) if previous is not None else [None] * len(requests)
     plans, keyframes, prior, out, where = [], [], [], [None] * len(requests), []
-    before = None  # (scene, keyframe index, states) of the request before
-    for r, (frame_or_token, plan, gt_future_xy) in enumerate(requests):
+    wanted = []  # (token, scene, position in it) of each request
+    for frame_or_token, _, _ in requests:
         token = getattr(frame_or_token, "sample_token", frame_or_token)
         scene = ds.scene_of(token)
-        i = ds.sample_tokens(scene).index(token)
-        inputs = _inputs(ds, token, scene, i, maps, cached)
+        wanted.append((token, scene, ds.sample_tokens(scene).index(token)))
+    before = None  # (scene, keyframe index, states) of the request before
+    for r, ((_, plan, gt_future_xy), (token, scene, i), inputs) in enumerate(
+            zip(requests, wanted, _inputs_many(ds, wanted, maps, cached))):
         states, keyframe = _plan_on(inputs, plan, gt_future_xy, plan_kind)
         if states is None:
             out[r], before = keyframe, None
@@ -462,5 +643,7 @@ def _plan_on(inputs: _Inputs, plan, gt_future_xy, plan_kind):
                 t_gt = inputs.future_t_s[:len(gt)] if len(gt) <= len(inputs.future_t_s) \
                     else 0.5 * np.arange(1, len(gt) + 1)
                 logged = EgoStates.from_xy(gt, t_gt, inputs.speed0_mps, inputs.ahead_m, timestamp_us=inputs.stamp_us)
-    return states, Keyframe(logged, inputs.agents, inputs.lanes, inputs.history, why_no_agents=inputs.why_agents,
-                            why_no_map=inputs.why_map, why_no_logged=why_logged)
+    keyframe = inputs.keyframe(logged, why_logged)
+    if logged is inputs.logged and inputs.logged_judged is not None:  # the dataset's own: judged once
+        keyframe = replace(keyframe, logged_judged=inputs.logged_judged)
+    return states, keyframe
