@@ -4,6 +4,8 @@ reasoning side by side, the differences to the shown run, and over the scene whi
 or worse; the comparison follows the user to the next keyframe."""
 from __future__ import annotations
 
+import re
+
 import dataclasses
 import time
 from pathlib import Path
@@ -115,9 +117,9 @@ def test_four_runs_compared_with_the_shown_one_follow_from_keyframe_to_keyframe(
         wait_until(lambda: all(layer.line.visible for layer in s.layers.comparisons[:4])
                    and not s.layers.comparisons[4].line.visible, what="four compared trajectories in 3D")
         s.wait_for_redraw()  # the redraw that drew them has drawn every panel
-        caption = s.image_panel.caption.content
+        caption = re.sub("<[^>]+>", "", s.image_panel.caption.content)  # its text, as the page shows it
         for letter, run in zip("BCDE", s.compared):
-            assert f"{letter} {s.runs_panel.label_of(run)[:20]}" in caption  # its name, cut to fit
+            assert f"{letter} {s.runs_panel.label_of(run)}" in caption  # its whole name
         speeds = s.results.speed_plot.data
         for i, run in enumerate(s.compared):
             assert np.allclose(speeds[4 + i][11:21], [v for v, _ in run.record.pairs])

@@ -69,7 +69,7 @@ def test_a_lightemma_run_is_drawn_with_its_six_pairs_and_its_convention(app, bro
         wait_until(lambda: app.backbones.current.key == "openai-compatible", timeout_s=60, what="the API backbone")
 
         ours = run_here(page, s, "openemma")
-        assert "parsed: 10 of 10 pairs" in s.results.header.content
+        wait_until(lambda: "parsed: 10 of 10 pairs" in s.results.header.content, what="the run's header drawn")
         page.get_by_role("tab", name="Prompts").click()
         pick(page, "Method", "lightemma")
         wait_until(lambda: s.prompt_panel.method_name == "lightemma", what="the method")

@@ -57,7 +57,8 @@ def imported_panel(gui, record, view):
     from inspector.panels.imported_panel import ImportedPanel
     from inspector.run_store import Run
     tab = gui.add_tab_group().add_tab("Imported")
-    ImportedPanel(gui, tab, lambda token: [Run(1, record, "results.jsonl")]).show(record.sample_token)
+    ImportedPanel(gui, tab, lambda token: [Run(1, record, "results.jsonl")], lambda window: None,
+                  lambda window: None).show(record.sample_token)  # no camera column to cover here
 
 
 @pytest.fixture(scope="module")
