@@ -184,7 +184,7 @@ def test_the_keyframes_of_an_opened_results_file(page, app, demo_root, results_r
     page.get_by_role("option", name=label).click()
     wait_until(lambda: s.results_file.file.value == label, what="the pick")
     page.get_by_role("button", name="Open results").click()
-    wait_until(lambda: RESULTS_FILE in s.scene_panel.scope.options, what="the results file's keyframes offered")
+    wait_until(lambda: s.scene_panel.results is not None, what="the results file opened in the tab")
     n = len(s.scene_panel.results.runs)
     pick_keyframes(page, s, RESULTS_FILE)
     run_scene(page, s, n)
