@@ -55,6 +55,19 @@ CENTRELINE_REACH_M = 150.0  # of the route's centreline, the part this near the 
 _SAME_STEP_S = DT_S / 2  # a keyframe's boxes stand at the 10 Hz step nearest its time
 
 
+def _next_rows(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For keys numbered so that a box's next keyframe is key + 1: each row's row there (-1: none), and
+    whether a row is some row's next."""
+    order = np.argsort(key)
+    at = np.searchsorted(key[order], key + 1)
+    found = at < len(key)
+    nxt = np.where(found, order[np.minimum(at, len(key) - 1)], -1)
+    nxt = np.where(found & (key[np.maximum(nxt, 0)] == key + 1), nxt, -1)
+    has_prev = np.zeros(len(key), bool)
+    has_prev[nxt[nxt >= 0]] = True
+    return nxt, has_prev
+
+
 def interpolated_boxes(ds: Dataset, sample_token: str, horizon_s: float = HORIZON_S) -> Agents:
     """The annotated boxes of the next `horizon_s` at 10 Hz in this keyframe's ego frame (step 0 = it)."""
     scene = ds.scene_of(sample_token)
@@ -72,13 +85,7 @@ def interpolated_boxes(ds: Dataset, sample_token: str, horizon_s: float = HORIZO
     instance = np.asarray(ix.ann_instance[ann.rows], dtype=np.int64).reshape(-1)
     # each box's row in the next keyframe, by (instance, keyframe) keys
     key = instance * (n_kf + 1) + kf
-    order = np.argsort(key)
-    at = np.searchsorted(key[order], key + 1)
-    found = at < len(key)
-    nxt = np.where(found, order[np.minimum(at, len(key) - 1)], -1)
-    nxt = np.where(found & (key[np.maximum(nxt, 0)] == key + 1), nxt, -1)
-    has_prev = np.zeros(len(key), bool)
-    has_prev[nxt[nxt >= 0]] = True
+    nxt, has_prev = _next_rows(key)
     # the steps of each keyframe's interval (the last keyframe's steps belong to the interval before it)
     seg_of_step = np.clip(np.searchsorted(kf_t, t_step + _SAME_STEP_S, side="right") - 1, 0, max(n_kf - 2, 0))
     first = np.searchsorted(seg_of_step, np.arange(n_kf + 1))
@@ -149,13 +156,7 @@ def interpolated_boxes_many(ds: Dataset, scene: str, indices: list[int], horizon
     # each box's row in its keyframe's next keyframe, by (keyframe asked, instance, keyframe) keys
     width = int(n_kf_of.max()) + 1
     key = (batch * (int(instance.max(initial=0)) + 1) + instance) * width + kf
-    order = np.argsort(key)
-    at = np.searchsorted(key[order], key + 1)
-    found = at < len(key)
-    nxt = np.where(found, order[np.minimum(at, len(key) - 1)], -1)
-    nxt = np.where(found & (key[np.maximum(nxt, 0)] == key + 1), nxt, -1)
-    has_prev = np.zeros(len(key), bool)
-    has_prev[nxt[nxt >= 0]] = True
+    nxt, has_prev = _next_rows(key)
     seg = np.minimum(kf, np.maximum(n_kf - 2, 0))
     late = (kf == n_kf - 1) & (n_kf > 1)  # boxes of the last keyframe: its nearest step only, if new there
     at_seg = first_all[first_off[batch] + seg]
