@@ -85,3 +85,11 @@ def demo_root() -> Path:
     """The demo dataset in the test run's cache (above), built by the first process that asks."""
     from openemma.data import demo_dataroot
     return Path(demo_dataroot())
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    """The order's seed, even under -q (which hides pytest-randomly's header), so a failure that depends
+    on order can be rerun with `-p randomly --randomly-seed=N`."""
+    seed = getattr(config.option, "randomly_seed", None)
+    if seed is not None and config.pluginmanager.hasplugin("randomly"):
+        terminalreporter.write_line(f"test order: pytest-randomly seed {seed} (rerun with -p randomly --randomly-seed={seed})")

@@ -21,8 +21,9 @@ ALLOWED = {
     "evaluation": {"backbones", "data", "kinematics", "metrics", "parsing", "planner", "detection", "paths",
                    "safety"},
     "render": {"data", "geometry", "metrics", "evaluation"},
-    "cli": {"backbones", "data", "detection", "evaluation", "logs", "metrics", "paths", "planner", "prompts",
-            "render"},
+    "export": {"data", "evaluation", "geometry", "metrics", "render"},
+    "cli": {"backbones", "data", "detection", "evaluation", "export", "logs", "metrics", "paths", "planner",
+            "prompts", "render"},
 }
 LAZY_ONLY = {("data", "demo")}  # allowed inside a function only: `import openemma.data` never loads the generator
 UI = ("viser", "inspector")  # openemma is a library: no UI code

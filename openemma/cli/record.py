@@ -1,8 +1,10 @@
-"""`openemma-record`: demo videos and paper figures of a scene, with no browser.
+"""`openemma-record`: demo videos, paper figures and rerun / Foxglove files of a scene, with no browser.
 
     openemma-record --scene demo-braking --out demo.mp4                  # plans with the kinematic baseline
     openemma-record --scene scene-0103 --dataroot /data/nuscenes --results runs/qwen --out qwen.mp4
     openemma-record --scene demo-braking --keyframe 20 --out figure.png --width 3840 --height 2160
+    openemma-record --scene scene-0001 --out scene.rrd                   # rerun scene.rrd
+    openemma-record --results runs/ --dataroot /data/nuscenes --out runs.mcap   # every run, in Foxglove
 
 Each keyframe's run comes from a results file (`--results`), else from the inspector's stored
 runs (`--inspector-runs`), else the planner runs with `--backbone`. A keyframe with no stored run
@@ -19,7 +21,7 @@ import tyro
 
 from openemma.backbones import BackboneError, load_backbone
 from openemma.paths import inspector_runs_path
-from openemma.evaluation.compare import load_results
+from openemma.evaluation.compare import load_results, load_runs
 from openemma.render.composition import Layout, compose
 from openemma.data import Dataset, DatasetError, open_dataset
 from openemma.data.maps import MapLayer
@@ -33,12 +35,18 @@ from openemma.logs import configure_logging
 from openemma.render.video import VideoWriter
 
 
+OUTPUT_KINDS = ("mp4", "png", "rrd", "mcap")
+
+
 @dataclasses.dataclass
 class RecordArgs:
-    """Record a scene as an mp4 (H.264 where available), or one keyframe as a PNG figure."""
-    scene: str
+    """Record a scene as an mp4 (H.264 where available), one keyframe as a PNG figure, or a scene's (or a
+    results file's) keyframes and runs as a rerun .rrd or a Foxglove .mcap."""
+    scene: str | None = None
+    """The scene; .rrd and .mcap may leave it out to take the keyframes of --results."""
     out: Path = Path("demo.mp4")
-    """.mp4 for a video of the keyframes --from..--to, .png for a figure of --keyframe."""
+    """.mp4 for a video of the keyframes --from..--to, .png for a figure of --keyframe, .rrd (rerun) or .mcap
+    (Foxglove) for the keyframes --from..--to with every run of --results."""
     dataroot: Path | None = None
     """nuScenes dataroot; default: the bundled demo dataset."""
     version: str = "v1.0-mini"
@@ -68,6 +76,18 @@ class RecordArgs:
     no_bev: bool = False
     gt_boxes: bool = False
     """Draw every annotated box on the camera image."""
+    detected_boxes: bool = False
+    """.rrd and .mcap: add the detector's 3D boxes (the demo detector unless --detector-weights)."""
+    detector_weights: Path | None = None
+
+    @property
+    def kind(self) -> str:
+        """What --out asks for, from its suffix."""
+        kind = self.out.suffix.lower().lstrip(".")
+        if kind not in OUTPUT_KINDS:
+            raise ValueError(f"--out {self.out.name}: the file's suffix says what to write, one of "
+                             f"{', '.join('.' + k for k in OUTPUT_KINDS)}")
+        return kind
 
 
 def stored_runs(args: RecordArgs, ds: Dataset) -> dict[str, RunRecord]:
@@ -98,13 +118,24 @@ def records_for(ds: Dataset, tokens: list[str], runs: dict[str, RunRecord], plan
         yield frame, motion, record, frame_map
 
 
+def keyframe_range(args: RecordArgs, tokens: list[str]) -> list[str]:
+    """The scene's keyframes --from..--to (inclusive; --to past the end stops at the last)."""
+    last = len(tokens) - 1 if args.to_keyframe is None else min(args.to_keyframe, len(tokens) - 1)
+    chosen = tokens[args.from_keyframe:last + 1]
+    if not chosen:
+        raise ValueError(f"no keyframes between {args.from_keyframe} and {last} in {args.scene}")
+    return chosen
+
+
 def run(args: RecordArgs) -> Path:
+    if args.kind in ("rrd", "mcap"):
+        return export(args)
+    if args.scene is None:
+        raise ValueError(f"--scene: which scene to record as .{args.kind}")
     ds = open_dataset(args.dataroot, args.version)
     tokens = ds.sample_tokens(args.scene)
     runs = stored_runs(args, ds)
-    backbone_name = args.backbone or (None if runs else "kinematic")
-    backbone = load_backbone(backbone_name, **{k: v for k, v in (("model", args.model), ("base_url", args.base_url))
-                                               if v is not None}) if backbone_name else None
+    backbone = _backbone(args, planned_now=not runs)
     planner = Planner(backbone, PromptSet.load(args.prompts) if args.prompts else None, args.method) \
         if backbone else None
     layout = Layout(args.width, args.height, args.strip, bev=not args.no_bev, gt_boxes=args.gt_boxes)
@@ -120,10 +151,7 @@ def run(args: RecordArgs) -> Path:
             print(terminal_text(f"wrote {args.out} ({args.scene} keyframe {args.keyframe}, {args.width}x{args.height}, "
                                 f"{'a stored run' if tokens[args.keyframe] in runs else 'planned now' if record else 'no run'})"))
             return args.out
-        last = len(tokens) - 1 if args.to_keyframe is None else min(args.to_keyframe, len(tokens) - 1)
-        chosen = tokens[args.from_keyframe:last + 1]
-        if not chosen:
-            raise ValueError(f"no keyframes between {args.from_keyframe} and {last} in {args.scene}")
+        chosen = keyframe_range(args, tokens)
         with VideoWriter(args.out, args.fps, (args.width, args.height)) as video:
             for i, (frame, motion, record, frame_map) in enumerate(records_for(ds, chosen, runs, planner, maps)):
                 video.write(compose(frame, motion, record, layout=layout, frame_map=frame_map))
@@ -136,12 +164,74 @@ def run(args: RecordArgs) -> Path:
             backbone.close()
 
 
+def _backbone(args: RecordArgs, planned_now: bool):
+    """--backbone's model, else the kinematic baseline when no stored run is drawn, else None (plan nothing)."""
+    name = args.backbone or ("kinematic" if planned_now else None)
+    return load_backbone(name, **{k: v for k, v in (("model", args.model), ("base_url", args.base_url))
+                                  if v is not None}) if name else None
+
+
+def export_tokens(args: RecordArgs, ds: Dataset, runs: list) -> list[str]:
+    """The keyframes of an .rrd / .mcap: --scene's --from..--to, else every keyframe of the runs in the dataset,
+    in scene order."""
+    if args.scene is not None:
+        return keyframe_range(args, ds.sample_tokens(args.scene))
+    if not runs:
+        raise ValueError("--scene or --results: which keyframes to write")
+    wanted = {t for run in runs for t in run.records}
+    tokens = [t for scene in ds.scenes() for t in ds.sample_tokens(scene.name) if t in wanted]
+    if not tokens:
+        raise ValueError(f"none of the {len(wanted)} keyframes of --results is in the dataset at {ds.dataroot}")
+    return tokens
+
+
+def export(args: RecordArgs) -> Path:
+    """An .rrd or .mcap of the keyframes with every run of --results (or the inspector's, or planned now)."""
+    from openemma.export import export_runs, gather_scene
+    ds = open_dataset(args.dataroot, args.version)
+    if args.results is not None:
+        named = [(r.name, r.records.values()) for r in load_runs([args.results], args.select)]
+    elif args.inspector_runs:
+        records = stored_runs(args, ds)
+        by_experiment: dict = {}
+        for record in records.values():
+            by_experiment.setdefault(record.experiment.label, []).append(record)
+        named = list(by_experiment.items())
+    else:
+        named = []
+    runs = export_runs(named)
+    tokens = export_tokens(args, ds, runs)
+    backbone = _backbone(args, planned_now=not runs)
+    try:
+        if backbone is not None:
+            planner = Planner(backbone, PromptSet.load(args.prompts) if args.prompts else None, args.method)
+            planned = [p.record for p in plan_records(ds, planner, tokens, maps=MapLayer(ds))]
+            runs = export_runs([*((r.name, r.records.values()) for r in runs), (f"{backbone.name} · planned now", planned)])
+        detect = None
+        if args.detected_boxes:
+            from openemma.detection import detect_frame, load_detector
+            detector = load_detector(args.detector_weights)
+            detect = lambda frame: [lifted.box for lifted in detect_frame(detector, frame)[0]]  # noqa: E731
+        scene = gather_scene(ds, tokens, runs, detect)
+        if args.kind == "rrd":
+            from openemma.export.rerun_export import write_rrd as write
+        else:
+            from openemma.export.mcap_export import write_mcap as write
+        write(scene, args.out)
+    finally:
+        if backbone is not None:
+            backbone.close()
+    print(terminal_text(f"wrote {args.out} ({len(tokens)} keyframes, {len(runs)} run{'s' * (len(runs) != 1)}"
+                        f"{', detected boxes' if args.detected_boxes else ''})"))
+    return args.out
+
+
 def main() -> None:
     args = tyro.cli(RecordArgs)
     configure_logging("openemma-record", verbose=bool(os.environ.get("OPENEMMA_VERBOSE")))
     try:
         run(args)
-    except (DatasetError, BackboneError, PromptError, FileNotFoundError, ValueError) as exc:
+    except (DatasetError, BackboneError, PromptError, FileNotFoundError, ValueError, RuntimeError) as exc:
         sys.exit(terminal_text(f"openemma-record: {exc}"))
 
 
