@@ -29,6 +29,7 @@ from .controllers.recording import Recording, RecordingOutlets
 from .controllers.scene_run import SceneRun
 from .controllers.services import TabServices
 from .frames import FrameView
+from .grounding_layer import MissedBoxesLayer, boxes_by_token, run_marks
 from .layers import PRESET_VIEWS as VIEWS
 from .layers import SceneLayers, pick_box
 from .guarded_inputs import guard_inputs
@@ -49,6 +50,7 @@ from .panels.messages_panel import MessagesPanel
 from .panels.notes_panel import NotesPanel
 from .panels.prompt_editor import PromptLab
 from .panels.prompt_panel import PromptPanel, Stage1Editor
+from .panels.reasoning_panel import GroundingPanel
 from .panels.record_panel import RecordPanel
 from .panels.results_file_panel import ResultsFilePanel
 from .panels.results_panel import ResultsPanel
@@ -90,6 +92,7 @@ class Session:
         gui.main_panel.dock_right()
         gui.set_panel_label("OpenEMMA Inspector")
         self.layers = SceneLayers(client.scene)
+        self.missed_layer = MissedBoxesLayer(client.scene)  # the Grounding tab's missed boxes
 
         camera = gui.add_panel()
         with camera.add_tab("Front camera", icon=viser.Icon.CAMERA):
@@ -101,6 +104,8 @@ class Session:
         reasoning = gui.add_panel()
         with reasoning.add_tab("Results", icon=viser.Icon.BULB):
             self.results = ResultsPanel(gui)
+        with reasoning.add_tab("Grounding", icon=viser.Icon.LINK):
+            self.grounding = GroundingPanel(gui, self.select_box_token, lambda _: self.redraw())
         reasoning.dock_below(camera)
         self.camera_column = AdaptiveCameraColumn(client, camera, reasoning)
 
@@ -322,6 +327,18 @@ class Session:
         all_found = det.boxes
         index = next(k for k, b in enumerate(all_found) if b is boxes[i])
         self.box_info.show(where + box_text(boxes[i], True, matched_gt(all_found, index, view.frame), pdm=pdm))
+
+    def select_box_token(self, token: str) -> None:
+        """Select the ground-truth box a matched mention names (the Grounding tab's buttons), as a click on it
+        in the 3D view would, whatever the Layers panel's filters hide."""
+        state = self.model.state
+        view = state.view
+        box = next((b for b in view.frame.gt_boxes if b.token == token), None) if view is not None else None
+        if box is None:
+            return
+        where = f"{as_markdown(view.frame.scene_name)} · keyframe {view.frame.index_in_scene}. "
+        self.layers.show_selected(box)
+        self.box_info.show(where + box_text(box, detected=False, pdm=state.shown.record.pdm if state.shown else None))
 
     # --- keyframes -----------------------------------------------------------------------------------
     def request_keyframe(self, scene_name: str, index: int) -> None:
@@ -552,6 +569,10 @@ class Session:
                                     pdm_violations(rec.pdm) if rec else ())
             self.results.show(view, rec, compared, running, det.quality if det is not None else None,
                               self.app.detector.is_demo, changes)
+            marks = run_marks(rec)
+            self.grounding.show(marks, [(c.letter, run_marks(c.record)) for c in compared if c.record is not None])
+            self.missed_layer.show(boxes_by_token(view.frame.gt_boxes, marks.missed_tokens),
+                                   self.grounding.missed_shown)
             self.runs_panel.set_history(self.history(view.frame.sample_token), state.shown,
                                         [(c.rgb, c.letter, c.name) for c in compared])
             self.stage1_editor.fill(rec)

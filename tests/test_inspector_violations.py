@@ -2,7 +2,10 @@
 parked car (NC 0) and drifts off the centreline (LK 0) gets the car boxed in NC's colour where the plan meets
 it, the failing footprint and the stretch drawn, each labelled with its term and time; the Results panel says
 them in words; the Selected box section, for that car, says it is the reason; a keyframe without a run has
-no marks."""
+no marks. The reasoning tied to the scene (issue 27 item 4): a scene description that names a crossing pedestrian
+and a bus that is not there gets the pedestrian marked in the Grounding tab and the bus struck through; clicking
+the pedestrian's button outlines its box and names it in Selected box; the missed boxes layer draws the braking
+lead car the text left out."""
 from __future__ import annotations
 
 import numpy as np
@@ -10,7 +13,7 @@ import pytest
 
 from openemma.render.violations import violations
 
-from .browser import client, open_page, serve_inspector, show_keyframe, use_backbone, wait_until
+from .browser import client, open_page, open_tab, serve_inspector, show_keyframe, use_backbone, wait_until
 
 pytest.importorskip("playwright")
 
@@ -79,3 +82,37 @@ def test_the_violations_of_a_run_are_drawn_where_they_happen_and_the_box_says_it
     show_keyframe(s, SCENE, 0)
     wait_until(lambda: not (marks.agents.visible or marks.footprints.visible or marks.stretches.visible
                             or any(label.visible for label in marks.labels)), what="the marks hidden")
+
+
+GROUNDING_SCENE, BRAKING = "scene-0001", 10  # the lead car 22 m ahead, braking; two walkers cross on the right
+ANSWER = ("A pedestrian crosses the road on the right, about 35 m ahead. A bus waits on the left.\n"
+          "Final answer: " + ", ".join("[5.0, 0.0]" for _ in range(10)))
+
+
+def test_clicking_a_matched_mention_outlines_its_box(page, app, chat_server):
+    s = next(iter(app.sessions.values()))
+    chat_server.reply = lambda body: ANSWER
+    use_backbone(app, s, "openai-compatible", model="test-model", base_url=chat_server.url, max_retries=0)
+    show_keyframe(s, GROUNDING_SCENE, BRAKING)
+    page.get_by_role("button", name="Run", exact=True).click()
+    wait_until(lambda: s.shown is not None and s.shown.record.sample_token == s.view.frame.sample_token
+               and s.job is None, timeout_s=60, what="the run")
+    grounding = s.shown.record.extra["grounding"]
+    (walker,) = [m for m in grounding["mentions"] if m["kind"] == "pedestrian" and m["stage"] == "scene_description"]
+    box = next(b for b in s.view.frame.gt_boxes if b.token == walker["box_tokens"][0])
+
+    open_tab(page, "Grounding")
+    page.locator("mark", has_text="pedestrian").first.wait_for(timeout=30_000)
+    struck = page.locator("span[style*='line-through']", has_text="bus").first
+    struck.wait_for(timeout=30_000)
+    assert not s.layers.selected.visible
+    page.get_by_role("button", name="1 pedestrian").click()
+    wait_until(lambda: s.layers.selected.visible, what="the box outlined")
+    np.testing.assert_allclose(s.layers.selected.points.reshape(-1, 3).mean(axis=0), box.center, atol=1e-3)
+    page.get_by_text(box.token).first.wait_for(timeout=30_000)  # Selected box names it
+
+    assert not s.missed_layer.shown
+    page.get_by_label("Missed boxes layer").check()
+    wait_until(lambda: s.missed_layer.node.visible, what="the missed boxes layer")
+    (lead,) = s.missed_layer.shown
+    assert lead.category == "vehicle.car" and lead.token in {m["token"] for m in grounding["missed"]}

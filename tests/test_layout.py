@@ -22,8 +22,9 @@ ALLOWED = {
                    "safety"},
     "render": {"data", "geometry", "metrics", "evaluation"},
     "export": {"data", "evaluation", "geometry", "metrics", "render"},
+    "report": {"data", "evaluation", "metrics", "render"},
     "cli": {"backbones", "data", "detection", "evaluation", "export", "logs", "metrics", "paths", "planner",
-            "prompts", "render"},
+            "prompts", "render", "report"},
 }
 LAZY_ONLY = {("data", "demo")}  # allowed inside a function only: `import openemma.data` never loads the generator
 UI = ("viser", "inspector")  # openemma is a library: no UI code

@@ -8,6 +8,7 @@ from openemma.backbones import Cancelled, load_backbone
 from openemma.data import open_dataset
 from openemma.data.maps import MapLayer
 from openemma.data.pdm_inputs import pdm_scores
+from openemma.evaluation.grounding import record_grounding
 from openemma.evaluation.plan_records import plan_records
 from openemma.evaluation.records import plan_record
 from openemma.evaluation.runner import DeadlineExceeded
@@ -52,6 +53,8 @@ def test_a_batch_makes_the_records_that_planning_each_keyframe_and_scoring_it_ma
         before = plan_record(token, SCENE, motion, result, settings.identity(),
                              safety=sample_safety(ds, frame, result.trajectory_xy, motion.future_xy, maps),
                              pdm=pdm.to_json())
+        before.extra["grounding"] = record_grounding(ds, frame, motion, {k: v.output for k, v in result.stages.items()},
+                                                     planner.backbone.uses_images)
         assert untimed(p.record.to_json()) == untimed(before.to_json())
         previous = pdm.states
         assert p.result.intent == p.record.intent and p.record.settings == {"detections": "gt"}

@@ -17,6 +17,7 @@ import viser
 from openemma.evaluation.records import Experiment, RunRecord
 from openemma.planner import METHOD_SPECS
 from openemma.planner.methods import TRAJECTORY
+from openemma.planner.settings import RunSettings
 from openemma.prompts import PLACEHOLDER_HELP, PLACEHOLDERS, PromptError, PromptSet
 
 from ..messages import describe_failure
@@ -387,6 +388,7 @@ class PromptLab:
         inputs.temperature.value = float(settings.get("temperature", inputs.temperature.value))
         inputs.sample_stage1.value = bool(settings.get("sample_stage1", False))
         s.backbone_panel.temperature.value = float(settings.get("decoding_temperature", 0.0))
+        inputs.show_variant_choices(RunSettings.from_identity(settings))
         loaded = s.app.backbones.current.label
         note = "" if loaded == variant.backbone else (
             f" It was made with {variant.backbone}; {loaded} is loaded. Load {variant.backbone} in the Model tab "

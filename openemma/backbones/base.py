@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import abc
+import json
 import re
 import threading
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any, Literal, Mapping, Sequence, get_args
 
 import numpy as np
 
@@ -28,6 +29,93 @@ class Cancelled(Exception):
     """Raised when a caller's cancel event is set during generation or planning."""
 
 
+Constrain = Literal["off", "answer"]
+CONSTRAINS: tuple[Constrain, ...] = get_args(Constrain)
+ANSWER_MARKER = "Final answer:"  # what the prompts ask for and openemma.parsing reads the answer after
+
+
+@dataclass(frozen=True)
+class AnswerFormat:
+    """The answer a constrained final call must end with: the marker, then exactly `n_future` (speed m/s,
+    curvature 1/m) pairs inside the bounds, written as the prompts ask and openemma.parsing reads them.
+
+    Speeds are written with at most 2 decimals, curvatures with at most 4 (bounded text, so that a grammar
+    knows the answer's longest length and can leave room for it). `pair_brackets` "[]" writes `[5.0, 0.01]`,
+    "()" writes `(5.0, 0.01)` (LightEMMA's prompt asks for tuples)."""
+    n_future: int
+    max_speed_mps: int = 60  # speeds 0..max_speed_mps; an integer 1..99
+    max_abs_curvature_per_m: float = 0.5  # one decimal digit: 0.1..0.9
+    pair_brackets: str = "[]"
+    marker: str = ANSWER_MARKER
+
+    def __post_init__(self):
+        if int(self.n_future) < 1:
+            raise ValueError(f"n_future must be at least 1, got {self.n_future}")
+        if not (isinstance(self.max_speed_mps, int) and 1 <= self.max_speed_mps <= 99):
+            raise ValueError(f"max_speed_mps must be an integer 1..99, got {self.max_speed_mps!r}")
+        tenths = round(self.max_abs_curvature_per_m * 10)
+        if not (1 <= tenths <= 9 and abs(tenths / 10 - self.max_abs_curvature_per_m) < 1e-12):
+            raise ValueError(f"max_abs_curvature_per_m must be one of 0.1..0.9, got {self.max_abs_curvature_per_m!r}")
+        if self.pair_brackets not in ("[]", "()"):
+            raise ValueError(f"pair_brackets must be '[]' or '()', got {self.pair_brackets!r}")
+
+    def answer_text(self, pairs: Sequence[Sequence[float]]) -> str:
+        """The answer line for these pairs: `Final answer: [[5.0, 0.01], ...]`."""
+        o, c = self.pair_brackets
+        return f"{self.marker} [" + ", ".join(f"{o}{float(s)!r}, {float(k)!r}{c}" for s, k in pairs) + "]"
+
+    def answer_ebnf(self) -> str:
+        """An EBNF grammar (xgrammar's dialect) of the marker and exactly n_future bounded pairs."""
+        o, c = (f'"{b}"' for b in self.pair_brackets)
+        top, tenths = self.max_speed_mps, round(self.max_abs_curvature_per_m * 10)
+        below = ['[0-9]'] if top >= 10 else [f'[0-{top - 1}]']  # integers 0..top-1, no leading zeros
+        if top // 10 >= 2:
+            below.append(f'[1-{top // 10 - 1}][0-9]')
+        if top >= 10 and top % 10:
+            below.append(f'"{top // 10}"[0-{top % 10 - 1}]')
+        pairs = " ".join(["pair"] + ['", " pair'] * (self.n_future - 1))
+        return "\n".join([
+            f'answer ::= "{self.marker} [" {pairs} "]"',
+            f'pair ::= {o} speed ", " curvature {c}',
+            f'speed ::= ({" | ".join(below)}) ("." [0-9] [0-9]?)? | "{top}" (".0" "0"?)?',
+            f'curvature ::= "-"? ("0" ("." [0-{tenths - 1}] [0-9]{{0,3}})? | "0.{tenths}" "0"{{0,3}})',
+        ])
+
+    def max_answer_chars(self) -> int:
+        """The longest answer the grammar allows, in characters (one token writes at least one)."""
+        pair = 2 + len(str(self.max_speed_mps - 1)) + 3 + 2 + 7  # brackets, "59.99", ", ", "-0.4999"
+        return len(self.marker) + 2 + self.n_future * pair + 2 * (self.n_future - 1) + 1
+
+    def json_schema(self) -> dict:
+        """A JSON schema (OpenAI structured outputs, strict) of free reasoning and then the pairs."""
+        pair = {"type": "object", "additionalProperties": False, "required": ["speed_mps", "curvature_per_m"],
+                "properties": {
+                    "speed_mps": {"type": "number", "minimum": 0, "maximum": self.max_speed_mps},
+                    "curvature_per_m": {"type": "number", "minimum": -self.max_abs_curvature_per_m,
+                                        "maximum": self.max_abs_curvature_per_m}}}
+        return {"type": "object", "additionalProperties": False, "required": ["reasoning", "trajectory"],
+                "properties": {"reasoning": {"type": "string"},
+                               "trajectory": {"type": "array", "items": pair,
+                                              "minItems": self.n_future, "maxItems": self.n_future}}}
+
+    def response_format(self) -> dict:
+        """The `response_format` of an OpenAI-compatible chat request asking for `json_schema()`."""
+        return {"type": "json_schema",
+                "json_schema": {"name": f"trajectory_{self.n_future}", "strict": True, "schema": self.json_schema()}}
+
+    def text_from_json(self, content: str) -> str | None:
+        """A JSON answer of `json_schema()` as the text the parser reads (the reasoning, then the answer line),
+        or None when it is not such JSON (a cut answer): the caller keeps what the server sent."""
+        try:
+            data = json.loads(content)
+            pairs = [(float(p["speed_mps"]), float(p["curvature_per_m"])) for p in data["trajectory"]]
+            reasoning = data.get("reasoning", "")
+        except (ValueError, TypeError, KeyError, AttributeError):
+            return None
+        reasoning = reasoning.strip() if isinstance(reasoning, str) else ""
+        return (reasoning + "\n" if reasoning else "") + self.answer_text(pairs)
+
+
 @dataclass
 class GenerationRequest:
     """One conversation turn: system text, user text and images (HxWx3 uint8 arrays or PIL images).
@@ -35,6 +123,7 @@ class GenerationRequest:
     `context` carries structured data beside the text (the planner puts the stage name and the ego
     motion history there); model backends ignore it, the kinematic backbone reads it.
     `temperature` 0 means greedy decoding; `max_new_tokens` None means the backbone's default.
+    `answer_format`: the answer must end with these pairs (`--constrain answer`); None: free text.
     """
     user: str
     system: str = ""
@@ -42,6 +131,7 @@ class GenerationRequest:
     temperature: float = 0.0
     max_new_tokens: int | None = None
     context: Mapping[str, Any] = field(default_factory=dict)
+    answer_format: AnswerFormat | None = None
 
 
 @dataclass

@@ -15,6 +15,12 @@ An answer is read as it arrives, uncompressed (the request asks for identity enc
 `max_answer_bytes` of it (4 MiB; a chat completion is kilobytes) within `timeout_s` of sending the request:
 a server streaming an endless or huge body, or trickling it byte by byte, fails that request with an error
 naming the server instead of filling the memory of the evaluation or of the inspector that shares it.
+
+A request with an `answer_format` (`--constrain answer`) asks for OpenAI structured outputs: `response_format`
+with its strict JSON schema (free reasoning, then exactly n_future bounded pairs; vLLM and SGLang honour it too).
+The JSON answer is read back as the text the parser reads (`AnswerFormat.text_from_json`: the reasoning, then a
+`Final answer:` line), so its record looks like any other; a server that refuses the schema (HTTP 400 or 422)
+gets an error naming the option.
 """
 from __future__ import annotations
 
@@ -30,7 +36,16 @@ from typing import Sequence
 
 import openai
 
-from openemma.backbones.base import Backbone, BackboneError, Cancelled, Generation, GenerationRequest, check_cancel, to_pil
+from openemma.backbones.base import (
+    AnswerFormat,
+    Backbone,
+    BackboneError,
+    Cancelled,
+    Generation,
+    GenerationRequest,
+    check_cancel,
+    to_pil,
+)
 
 OPENAI_URL = "https://api.openai.com/v1"
 NO_KEY = "EMPTY"  # what local servers started without --api-key accept
@@ -182,7 +197,7 @@ class OpenAICompatibleBackbone(Backbone):
             pass
         return min(delay, self.max_backoff_s)
 
-    def _fail(self, exc: Exception, key: str) -> BackboneError:
+    def _fail(self, exc: Exception, key: str, constrained: bool = False) -> BackboneError:
         status = getattr(exc, "status_code", None)
         detail = str(getattr(exc, "message", exc))[:300]
         if isinstance(exc, openai.APIStatusError):  # str(exc) is often just "Error code: 400"
@@ -202,6 +217,10 @@ class OpenAICompatibleBackbone(Backbone):
                     f"Is the server (vLLM, SGLang, Ollama) running at that base_url?")
         elif isinstance(exc, (openai.RateLimitError, openai.InternalServerError)):
             text = f"the server at {self.url} answered HTTP {status} ({self.max_retries + 1} tries at most): {detail}"
+        elif constrained and isinstance(exc, (openai.BadRequestError, openai.UnprocessableEntityError)):
+            text = (f"the server at {self.url} refused a request with --constrain answer (structured outputs: "
+                    f"response_format json_schema, strict) with HTTP {status}: {detail}. If it does not support "
+                    f"structured outputs, plan with --constrain off (the inspector's Constrain: off)")
         elif isinstance(exc, openai.APIStatusError):  # refused outright: not retried
             text = f"the server at {self.url} answered HTTP {status}: {detail}"
         else:
@@ -214,9 +233,11 @@ class OpenAICompatibleBackbone(Backbone):
             text = text.replace(key, "***")
         return BackboneError(f"{self.name}: {text}")
 
-    def _answer(self, raw, key: str, seconds: float) -> Generation:
+    def _answer(self, raw, key: str, seconds: float, fmt: AnswerFormat | None = None) -> Generation:
         """The Generation in a raw response, or an error quoting the body when it is not a chat completion
-        (the client library would raise JSONDecodeError or hand back the body as a str)."""
+        (the client library would raise JSONDecodeError or hand back the body as a str). With `fmt`, a JSON
+        answer of its schema becomes the parser's text; JSON that is not (an answer cut at max_tokens) stays as
+        sent, for the parser to find no complete answer in."""
         http = raw.http_response
         try:
             resp = raw.parse()
@@ -226,6 +247,8 @@ class OpenAICompatibleBackbone(Backbone):
             text = choice.message.content or ""
             if not isinstance(text, str):
                 raise TypeError(text)
+            if fmt is not None:
+                text = fmt.text_from_json(text) or text
             return Generation(text, seconds, usage.prompt_tokens if usage else None,
                               usage.completion_tokens if usage else None, choice.finish_reason)
         except (ValueError, TypeError, AttributeError, IndexError, KeyError):
@@ -244,22 +267,24 @@ class OpenAICompatibleBackbone(Backbone):
                 check_cancel(cancel)
             try:
                 check_cancel(cancel)
+                constraint = {"response_format": request.answer_format.response_format()} \
+                    if request.answer_format is not None else {}
                 raw = client.chat.completions.with_raw_response.create(
                     model=self.model, messages=messages, temperature=float(request.temperature),
-                    max_tokens=int(request.max_new_tokens or self.max_new_tokens))
+                    max_tokens=int(request.max_new_tokens or self.max_new_tokens), **constraint)
                 break
             except (openai.RateLimitError, openai.InternalServerError, openai.APITimeoutError) as exc:
                 if attempt == self.max_retries:
-                    raise self._fail(exc, key) from None
+                    raise self._fail(exc, key, request.answer_format is not None) from None
                 if (cancel or threading.Event()).wait(self._delay(attempt, exc)):
                     raise Cancelled("cancelled") from None
             except openai.OpenAIError as exc:
-                raise self._fail(exc, key) from None
+                raise self._fail(exc, key, request.answer_format is not None) from None
             except AnswerRefused as exc:  # not retried: the server would send it again
                 raise self._error(str(exc), key) from None
             finally:
                 self._slots.release()
-        return self._answer(raw, key, time.perf_counter() - t0)
+        return self._answer(raw, key, time.perf_counter() - t0, request.answer_format)
 
     def generate(self, requests: Sequence[GenerationRequest],
                  cancel: threading.Event | None = None) -> list[Generation]:

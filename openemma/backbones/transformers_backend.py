@@ -8,6 +8,9 @@ A batch whose requests carry the same image (OpenEMMA's three stage-1 questions 
 runs the vision encoder once per distinct image, not once per request (`image_dedup`): as
 `mm_encoder_outputs`, transformers' own way in for precomputed image features (Qwen2-VL, Qwen2.5-VL,
 LLaVA-NeXT), or, for Mllama (Llama-3.2-Vision), through hooks on its vision model.
+
+A request with an `answer_format` (`--constrain answer`) runs with xgrammar as a logits processor
+(`constrained`): its grammars are compiled once per format and kept with the backbone.
 """
 from __future__ import annotations
 
@@ -24,11 +27,13 @@ import torch
 from transformers import (
     AutoModelForImageTextToText,
     AutoProcessor,
+    LogitsProcessorList,
     StoppingCriteria,
     StoppingCriteriaList,
 )
 
 from openemma.backbones.base import (
+    AnswerFormat,
     Backbone,
     BackboneError,
     Cancelled,
@@ -159,6 +164,7 @@ class TransformersBackbone(Backbone):
         tower = getattr(getattr(self.model, "model", None), "vision_model", None)
         self._images_once = RequestImagesOnce(tower) if tower is not None and \
             not takes_encoder_outputs(self.model) else None
+        self._grammars = None  # constrained.AnswerGrammars, made on the first constrained request
 
     def _special_token_strings(self) -> list[str]:
         """The tokenizer's special tokens and the processor's markers (image, video, ...), as text: a prompt that
@@ -189,8 +195,16 @@ class TransformersBackbone(Backbone):
         messages.append({"role": "user", "content": content})
         return messages
 
+    def _answer_constraint(self, fmt: AnswerFormat, max_new: int):
+        """A logits processor holding a batch's answers to `fmt` (the grammars compiled once, then kept)."""
+        if self._grammars is None:
+            from openemma.backbones.constrained import AnswerGrammars
+            vocab = self.model.get_output_embeddings().weight.shape[0]  # may exceed the tokenizer's (padding)
+            self._grammars = AnswerGrammars(self.processor.tokenizer, vocab, self._eos)
+        return self._grammars.processor(fmt, max_new)
+
     def _run(self, requests: Sequence[GenerationRequest], temperature: float, max_new: int,
-             cancel: threading.Event | None) -> list[Generation]:
+             cancel: threading.Event | None, fmt: AnswerFormat | None = None) -> list[Generation]:
         t0 = time.perf_counter()
         inputs = self.processor.apply_chat_template(
             [self._conversation(r) for r in requests], add_generation_prompt=True, tokenize=True,
@@ -207,6 +221,8 @@ class TransformersBackbone(Backbone):
             kwargs["temperature"] = temperature
         if cancel is not None:
             kwargs["stopping_criteria"] = StoppingCriteriaList([_CancelCriteria(cancel)])
+        if fmt is not None:
+            kwargs["logits_processor"] = LogitsProcessorList([self._answer_constraint(fmt, max_new)])
         once = self._images_once.batch([tuple(image_key(im) for im in r.images) for r in requests]) \
             if self._images_once is not None and encoded is None else contextlib.nullcontext()
         with torch.inference_mode(), once:
@@ -226,19 +242,21 @@ class TransformersBackbone(Backbone):
 
     def generate(self, requests: Sequence[GenerationRequest],
                  cancel: threading.Event | None = None) -> list[Generation]:
-        """Requests with the same sampling settings run as one left-padded batch (up to batch_size)."""
+        """Requests with the same sampling settings and answer format run as one left-padded batch (up to
+        batch_size)."""
         if getattr(self, "model", None) is None:
             raise BackboneError(f"{self.name} is closed")
-        groups: dict[tuple[float, int], list[int]] = {}
+        groups: dict[tuple[float, int, AnswerFormat | None], list[int]] = {}
         for i, r in enumerate(requests):
-            groups.setdefault((float(r.temperature), int(r.max_new_tokens or self.max_new_tokens)), []).append(i)
+            key = (float(r.temperature), int(r.max_new_tokens or self.max_new_tokens), r.answer_format)
+            groups.setdefault(key, []).append(i)
         out: list[Generation | None] = [None] * len(requests)
-        for (temperature, max_new), idx in groups.items():
+        for (temperature, max_new, fmt), idx in groups.items():
             for s in range(0, len(idx), self.batch_size):
                 chunk = idx[s:s + self.batch_size]
                 check_cancel(cancel)
                 try:
-                    gens = self._run([requests[i] for i in chunk], temperature, max_new, cancel)
+                    gens = self._run([requests[i] for i in chunk], temperature, max_new, cancel, fmt)
                 except (Cancelled, BackboneError):
                     raise
                 except torch.cuda.OutOfMemoryError as exc:

@@ -1,5 +1,6 @@
 """`openemma-eval`: Table 1 for any backbone over a nuScenes split (`run`, the default subcommand), and
-`openemma-eval compare A B ...`, and `openemma-eval import lightemma DIR` (published runs of other frameworks).
+`openemma-eval compare A B ...`, `openemma-eval import lightemma DIR` (published runs of other frameworks), and
+`openemma-eval report RESULTS... --out DIR` (a static report for a paper's readers).
 
     openemma-eval --out runs/kinematic                                     # the demo dataset
     openemma-eval --dataroot /data/nuscenes --version v1.0-trainval --split val \\
@@ -8,6 +9,7 @@
     openemma-eval ... --base-url http://node1:8000/v1 --base-url http://node2:8000/v1 --concurrency 16
     openemma-eval compare runs/kinematic runs/qwen2vl
     openemma-eval import lightemma ../shared/lightemma-runs --out runs/lightemma
+    openemma-eval report runs/kinematic runs/qwen2vl --dataroot /data/nuscenes --out report
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ from typing import Annotated, Literal, TypeVar
 
 import tyro
 
-from openemma.backbones import BACKBONES, BackboneError, load_backbone
+from openemma.backbones import BACKBONES, BackboneError, Constrain, load_backbone
 from openemma.data import DatasetError, open_dataset
 from openemma.data.maps import MapLayer
 from openemma.evaluation.baseline import baseline_records
@@ -42,7 +44,7 @@ from openemma.evaluation.terminal import terminal_text
 from openemma.logs import configure_logging
 from openemma.metrics import ConventionName
 from openemma.planner import METHOD_SPECS, Method, Planner
-from openemma.planner.settings import RunSettings
+from openemma.planner.settings import RunSettings, parse_ablation_flags
 from openemma.prompts import PromptError, PromptSet
 
 T = TypeVar("T")
@@ -107,6 +109,15 @@ class EvalArgs:
     """Temperature of the ordinary requests (0 = greedy decoding)."""
     carry_intent: bool = False
     """Feed each keyframe's intent to the next one of its scene ({previous_intent}); scenes run in order."""
+    ablate: Annotated[tuple[str, ...], tyro.conf.UseAppendAction] = ()
+    """Withhold an input (repeatable): image=blank|noise|other-scene (the camera images replaced by a grey
+    frame, seeded noise, or the front camera at a keyframe of another scene), history=none|constant (no past
+    speeds and curvatures, or the current one repeated). Part of the run's identity; `compare` sets it against
+    the plain run (reliance, docs/evaluation.md). A backbone that reads no image is not re-run for image=."""
+    constrain: Constrain = "off"
+    """answer: each method's final call must end with "Final answer:" and exactly n_future pairs in bounds (a
+    grammar for transformers models, xgrammar; a JSON schema for servers, response_format). Part of the run's
+    identity."""
     min_past: int | None = None
     """Keyframes of history a sample needs (default: what the method shows, 10 for openemma, 6 for lightemma)."""
     min_future: int | None = None
@@ -157,12 +168,22 @@ def say(text: object, file=None) -> None:
 def run(args: Flags[EvalArgs]) -> int:
     if args.backbone not in BACKBONES:
         raise UsageError(f"unknown backbone {args.backbone!r}; choose one of: {', '.join(BACKBONES)}")
+    ablations(args)  # a bad --ablate is refused before the folder is taken
     with folder_lock(args.out, args.wait, say):  # a second run on --out would plan and write every sample again
         return evaluate(args)
 
 
+def ablations(args: EvalArgs) -> dict[str, str]:
+    """The --ablate flags as RunSettings fields; UsageError (exit 2) naming what is offered for a bad one."""
+    try:
+        return parse_ablation_flags((args.ablate,) if isinstance(args.ablate, str) else args.ablate)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def evaluate(args: EvalArgs) -> int:
     """The evaluation of `run`, once it holds the output folder."""
+    ablated = ablations(args)
     ds = open_dataset(args.dataroot, args.version)
     prompts = PromptSet.load(args.prompts) if args.prompts else PromptSet.default()
     scenes = select_scenes(ds, args.split, args.scenes)
@@ -180,8 +201,16 @@ def evaluate(args: EvalArgs) -> int:
         for url in urls or (None,):  # one client per server, each with its own --concurrency
             backbones.append(load_backbone(args.backbone, **_backbone_options(args, url)))
         backbone = backbones[0]
+        if not backbone.uses_images and ablated.pop("image_ablation", "none") != "none":
+            # its plans cannot change: `compare` lists it as not affected; only a history ablation is left to run
+            say(f"{backbone.name} reads no image: --ablate image=... does not change its plans, so it is not run "
+                "(compare reports its image reliance as 0, not affected)"
+                + ("" if ablated else "; nothing to plan"))
+            if not ablated:
+                return 0
         run_settings = RunSettings(args.n_images, args.detections, args.n_samples, args.sample_temperature,
-                                   args.sample_stage1, args.carry_intent, args.decoding_temperature)
+                                   args.sample_stage1, args.carry_intent, args.decoding_temperature, **ablated,
+                                   constrain=args.constrain)
         planners = [Planner(b, prompts, args.method, retries=args.retries, **run_settings.planner_options())
                     for b in backbones]
         settings = run_settings.identity()
@@ -300,6 +329,34 @@ def import_main(args: Flags[ImportArgs]) -> int:
             f"({n_frames - n_written} already there)")
     say(f"wrote {args.out / RESULTS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}"
         + (f", {args.out / BASELINE_JSON}" if baseline is not None else ""))
+    return 0
+
+
+@dataclasses.dataclass
+class ReportArgs:
+    """Write a static report of results files: a folder that opens from the file system or any static host."""
+    paths: tyro.conf.Positional[tuple[Path, ...]]
+    """Results files or folders (every experiment in them is a model of the report)."""
+    out: Path = Path("report")
+    """The report's folder (index.html in it); an earlier report there is replaced."""
+    dataroot: Path | None = None
+    """The dataset of the runs, for camera images with every run's corridor; without it, plots and text only."""
+    version: str = "v1.0-mini"
+    select: str | None = None
+    """Only the experiments whose label contains this."""
+    title: str = "OpenEMMA results"
+
+
+@COMMANDS.command(name="report", help=ReportArgs.__doc__)
+def report_main(args: Flags[ReportArgs]) -> int:
+    from openemma.report import build_report
+    if not args.paths:
+        raise UsageError("report needs at least one results file or folder")
+    ds = open_dataset(args.dataroot, args.version) if args.dataroot is not None else None
+    stats = build_report(list(args.paths), args.out, ds, args.select, args.title)
+    say(f"wrote {stats.out / 'index.html'}: {stats.n_frames} frames of {stats.n_runs} model"
+        f"{'s' * (stats.n_runs != 1)}, {stats.n_images} camera images, {stats.n_bytes / 1e6:.1f} MB, "
+        f"in {stats.seconds:.1f} s")
     return 0
 
 

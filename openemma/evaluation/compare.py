@@ -12,12 +12,21 @@ without one on a side (unparsed, or failed over 10 m where the convention leaves
 its means) is counted on its own, not averaged. Frames are named "scene #index (token prefix)":
 the keyframe index the record stores (`frame_index`, as imports have it), else the frame's place
 among its scene's records in the file (time order for a run planned at --concurrency 1).
+
+Ablations: a run whose settings withhold an input (`ablate_image`, `ablate_history`: RunSettings'
+image_ablation and history_ablation) is paired with the run of the same backbone, method, prompts and
+other settings that withholds nothing (its plain run), frame by frame (`ablation_rows`). Per pair: the
+share of frames whose parsed plan changed, the mean change in L2 (3 s and avg, this convention) and in
+PDMS, the mean distance between the two plans at 3 s, and reliance = that distance over the plain run's
+mean L2 at 3 s on the same frames (docs/evaluation.md, Ablations). A plain run whose records were sent no
+image (the kinematic baseline) is listed as not affected by the image ablation, not re-run.
 """
 from __future__ import annotations
 
+import json
 import math
 from collections import Counter
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -25,7 +34,7 @@ from openemma.data import Dataset
 from openemma.data.maps import MapLayer
 from openemma.evaluation.baseline import (KINEMATIC_NAME, baseline_records, frame_score, gains,  # noqa: F401
                                          kinematic_score)  # kinematic_score: kept importable from here
-from openemma.evaluation.pdm_columns import SHOWN_TERMS, filter_text, gain_cell, mean_cell, pdm_columns
+from openemma.evaluation.pdm_columns import SHOWN_TERMS, filter_text, gain_cell, mean_cell, pdm_columns, term_value
 from openemma.evaluation.records import Experiment, RunRecord
 from openemma.evaluation.results_file import read_records, results_path
 from openemma.evaluation.safety_scores import SAFETY_CONVENTIONS, safety_columns
@@ -34,6 +43,11 @@ from openemma.metrics import (CONVENTIONS_BY_NAME, ConventionName, ScoreSummary,
 
 TIE_M = 0.05  # differences below 5 cm count as unchanged
 Baseline = Literal["kinematic"]
+ABLATION_KEYS = {"ablate_image": "image", "ablate_history": "history"}  # identity key -> input withheld
+RELIANCE_T_S = 3.0  # the plan change and the plain run's L2 of the reliance figures, at this time
+RELIANCE_STEP_S = 0.5  # the trajectories' step (keyframes at 2 Hz; index i is t = (i + 1) * 0.5 s)
+PLAN_SAME_TOL = 1e-6  # parsed values closer than this are the same plan
+NOT_RERUN = "reads no image: not affected, not re-run"
 
 
 def _experiments(path, select: str | None) -> tuple[Path, list[tuple[Experiment, list[RunRecord]]]]:
@@ -215,6 +229,154 @@ class RunRow:
 
 
 @dataclass
+class AblationRow:
+    """A plain run against one of its ablations (or, `note` set, an ablation that was not run, and why)."""
+    model: str  # the plain run's name
+    ablation: str  # "image=blank", "history=no-history"
+    kind: str  # the input withheld: image or history
+    n_paired: int = 0  # frames in both runs
+    n_changed: int = 0  # of those, the frames whose parsed plan differs (a plan on one side only counts)
+    n_answer_changed: int = 0  # the frames whose final answer's text differs (a plan or not)
+    l2_3s_change_m: float | None = None  # mean (ablated - plain) L2 at 3 s over the frames both scored
+    l2_avg_change_m: float | None = None
+    n_l2: int = 0
+    pdms_change: float | None = None  # mean (ablated - plain) PDMS over the frames both have it
+    n_pdms: int = 0
+    plan_change_3s_m: float | None = None  # mean distance between the two plans at 3 s
+    plain_l2_3s_m: float | None = None  # the plain run's mean L2 at 3 s, on the same frames
+    n_reliance: int = 0  # frames both plans and the ground truth reach 3 s
+    note: str = ""  # NOT_RERUN for a backbone that reads no image
+
+    @property
+    def changed_share(self) -> float | None:
+        return self.n_changed / self.n_paired if self.n_paired else (0.0 if self.note else None)
+
+    @property
+    def answer_changed_share(self) -> float | None:
+        return self.n_answer_changed / self.n_paired if self.n_paired else (0.0 if self.note else None)
+
+    @property
+    def reliance(self) -> float | None:
+        """The mean plan change at 3 s over the plain run's mean L2 at 3 s (0 for a backbone not affected)."""
+        if self.note:
+            return 0.0
+        if self.plan_change_3s_m is None or not self.plain_l2_3s_m:
+            return None
+        return self.plan_change_3s_m / self.plain_l2_3s_m
+
+
+def _plain_settings(settings: dict) -> dict:
+    return {k: v for k, v in settings.items() if k not in ABLATION_KEYS}
+
+
+def _experiment_of(run: Run) -> Experiment | None:
+    return next(iter(run.records.values())).experiment if run.records and run.plans_recorded else None
+
+
+def _point_at(xy, t_s: float):
+    i = round(t_s / RELIANCE_STEP_S) - 1
+    return (float(xy[i][0]), float(xy[i][1])) if len(xy) > i else None
+
+
+def _same_plan(a: RunRecord, b: RunRecord) -> bool:
+    if len(a.pairs) != len(b.pairs):
+        return False
+    return all(abs(float(x) - float(y)) <= PLAN_SAME_TOL for pa, pb in zip(a.pairs, b.pairs) for x, y in zip(pa, pb))
+
+
+def _answer(r: RunRecord) -> str:
+    stage = (r.stages or {}).get("trajectory")
+    return stage.output if stage is not None else ""
+
+
+def _mean_or_none(values: list[float]) -> float | None:
+    return sum(values) / len(values) if values else None
+
+
+def ablation_row(plain: Run, ablated: Run, ablation: str, kind: str) -> AblationRow:
+    """A plain run against one ablation of it, frame by frame (see the module's docstring)."""
+    row = AblationRow(plain.name, ablation, kind)
+    l2_3s, l2_avg, pdms, change, base = [], [], [], [], []
+    for token in set(plain.records) & set(ablated.records):
+        p, a = plain.records[token], ablated.records[token]
+        row.n_paired += 1
+        row.n_changed += not _same_plan(p, a)
+        row.n_answer_changed += _answer(p) != _answer(a)
+        sp, sa = plain.scores[token], ablated.scores[token]
+        if plain.value(token) is not None and ablated.value(token) is not None:
+            l2_avg.append(ablated.value(token) - plain.value(token))
+            if finite(sp.get("3s")) is not None and finite(sa.get("3s")) is not None:
+                l2_3s.append(finite(sa["3s"]) - finite(sp["3s"]))
+        vp, va = term_value(p, "pdms"), term_value(a, "pdms")
+        if vp is not None and va is not None:
+            pdms.append(va - vp)
+        xp, xa, gt = (_point_at(r, RELIANCE_T_S) for r in (p.trajectory_xy, a.trajectory_xy, p.gt_future_xy))
+        if xp is not None and xa is not None and gt is not None:
+            change.append(math.dist(xp, xa))
+            base.append(math.dist(xp, gt))
+    row.l2_3s_change_m, row.l2_avg_change_m, row.n_l2 = _mean_or_none(l2_3s), _mean_or_none(l2_avg), len(l2_avg)
+    row.pdms_change, row.n_pdms = _mean_or_none(pdms), len(pdms)
+    row.plan_change_3s_m, row.plain_l2_3s_m, row.n_reliance = _mean_or_none(change), _mean_or_none(base), len(change)
+    return row
+
+
+def ablation_rows(runs: list[Run]) -> list[AblationRow]:
+    """Every ablated run against its plain run (same backbone, method, prompts and other settings, nothing
+    withheld), in the runs' order, and for a plain run sent no image (the kinematic baseline) without an
+    image ablation: a row saying it is not affected and was not re-run. Empty when no run is an ablation."""
+    experiments = [(run, _experiment_of(run)) for run in runs]
+    plains = {(e.backbone, e.method, e.prompt_hash, json.dumps(e.settings, sort_keys=True)): run
+              for run, e in experiments if e is not None and not set(e.settings) & ABLATION_KEYS.keys()}
+    rows: list[AblationRow] = []
+    image_ablated: set[str] = set()
+    for run, e in experiments:
+        if e is None or not set(e.settings) & ABLATION_KEYS.keys():
+            continue
+        plain = plains.get((e.backbone, e.method, e.prompt_hash, json.dumps(_plain_settings(e.settings), sort_keys=True)))
+        if plain is None:
+            continue
+        withheld = [(kind, e.settings[key]) for key, kind in ABLATION_KEYS.items() if key in e.settings]
+        rows.append(ablation_row(plain, run, ", ".join(f"{k}={v}" for k, v in withheld),
+                                 withheld[0][0] if len(withheld) == 1 else "both"))
+        image_ablated.update(plain.name for k, _ in withheld if k == "image")
+    if not rows:
+        return []
+    for plain in plains.values():
+        if plain.name not in image_ablated and all(r.n_images == 0 for r in plain.records.values()):
+            rows.append(AblationRow(plain.name, "image (any)", "image", note=NOT_RERUN))
+    return rows
+
+
+def ablations_markdown(rows: list[AblationRow]) -> list[str]:
+    """The Ablations section of a comparison (no lines without ablations)."""
+    if not rows:
+        return []
+    lines = ["", "Ablations: each run against the same run with an input withheld, frame by frame "
+             "(docs/evaluation.md, Ablations):", "",
+             "| Model | Ablation | Frames paired | Plan changed | Answer changed | L2 3 s change (m) | L2 avg change (m) "
+             "| PDMS change | Plan change 3 s (m) | Plain L2 3 s (m) | Image reliance | History reliance |",
+             "|---" * 12 + "|"]
+    for r in rows:
+        reliance = "–" if r.reliance is None else f"{r.reliance:.2f}"
+        if r.note:
+            lines.append(f"| {terminal_text(r.model, keep_newlines=False)} | {r.ablation} | – | 0.0% | – | – | – | – "
+                         f"| – | – | {reliance} ({r.note}) | |")
+            continue
+        lines.append(
+            f"| {terminal_text(r.model, keep_newlines=False)} | {terminal_text(r.ablation, keep_newlines=False)} "
+            f"| {r.n_paired} | {_percent(r.changed_share)} | {_percent(r.answer_changed_share)} "
+            f"| {gain_cell(r.l2_3s_change_m)} | {gain_cell(r.l2_avg_change_m, r.n_l2)} "
+            f"| {gain_cell(r.pdms_change, r.n_pdms)} | {mean_cell(r.plan_change_3s_m, r.n_reliance)} "
+            f"| {mean_cell(r.plain_l2_3s_m)} | {reliance if r.kind == 'image' else ''} "
+            f"| {reliance if r.kind == 'history' else ''} |")
+    lines += ["", "Reliance: the mean distance between the plain plan and the ablated plan at 3 s over the plain "
+              "run's mean L2 at 3 s, on the frames where both plans and the ground truth reach 3 s; 0: the plans "
+              "ignore the input, 1: withholding it moves the plan as far as the plan's own error. Changes are "
+              "ablated minus plain (positive L2: worse without the input)."]
+    return lines
+
+
+@dataclass
 class Table:
     """Runs scored by the same rules, best first, and the reference run against each other run."""
     convention: ConventionName
@@ -222,6 +384,7 @@ class Table:
     n_frames: int  # distinct frames over all runs
     n_common: int | None  # with `common`: the frames every run parsed, the only ones scored
     comparisons: list[Comparison]
+    ablations: list[AblationRow] = field(default_factory=list)  # each ablated run against its plain run
 
     def markdown(self, top: int = 10) -> str:
         """The table, then each comparison; names from the files with their control characters escaped."""
@@ -270,6 +433,7 @@ class Table:
         lines += [f"| {terminal_text(r.name, keep_newlines=False)} | "
                   + " | ".join(mean_cell(r.pdm.get(f"pdm_{k}"), r.pdm.get(f"n_pdm_{k}")) for k in SHOWN_TERMS)
                   + f" | {filter_text(r.pdm)} |" for r in self.rows]
+        lines += ablations_markdown(self.ablations)
         return terminal_text("\n".join(lines + [""] + [c.markdown(top) for c in self.comparisons]))
 
 
@@ -305,4 +469,4 @@ def compare_all(runs: list[Run], common: bool = False, baseline: Baseline | None
                                                     finite(rows[i].summary.l2_avg) or 0.0))
     comparisons = [compare_runs(scored[0], scored[i]) for i in order if i != 0]
     return Table(runs[0].convention, [rows[i] for i in order], n_frames, len(shared) if common else None,
-                 comparisons)
+                 comparisons, ablation_rows([s for s in scored if s.plans_recorded]))

@@ -14,8 +14,9 @@ from pathlib import Path
 
 from openemma.data import Dataset
 from openemma.data.maps import MapLayer
+from openemma.evaluation.grounding import record_grounding
 from openemma.evaluation.pdm_columns import record_pdm
-from openemma.evaluation.records import Experiment, RunKey, RunRecord, plan_record
+from openemma.evaluation.records import Experiment, RunKey, RunRecord, json_safe, plan_record
 from openemma.evaluation.results_file import ResultsFile
 from openemma.evaluation.runner import plan_within
 from openemma.evaluation.safety_scores import group_safety
@@ -52,7 +53,9 @@ def plan_records(ds: Dataset, planner: Planner, sample_tokens: Sequence[str], se
     PDM terms (`pdm_columns.record_pdm`: the terms the map and annotations allow, the others absent with the
     reason); without `maps` none of these is checked. EC compares a plan with the same run's plan at the
     keyframe before: the group's where it planned that keyframe just before, else `previous_record(token)`
-    (the run's stored record of that keyframe, or None: EC absent). Whatever planning raises (Cancelled, DeadlineExceeded, a BackboneError)
+    (the run's stored record of that keyframe, or None: EC absent). Every record gets a `grounding` (in its
+    `extra`: `evaluation.grounding.record_grounding`, whether the reasoning names what is in view, or why that
+    was not computable). Whatever planning raises (Cancelled, DeadlineExceeded, a BackboneError)
     propagates and no record is returned: the caller records the whole group as failed.
     """
     settings = settings or RunSettings()
@@ -78,10 +81,15 @@ def plan_records(ds: Dataset, planner: Planner, sample_tokens: Sequence[str], se
     pdm = (record_pdm(ds, list(sample_tokens), [r.pairs for r in results], maps, previous_record)
            if maps is not None else [None] * len(items))
     identity = settings.identity()
-    return [PlannedSample(plan_record(token, item.frame.scene_name, item.motion, result, identity,
-                                      previous_intent=prev, safety=check, pdm=scores, **extra), result)
-            for token, (item, extra), result, prev, check, scores
-            in zip(sample_tokens, built, results, given, checks, pdm)]
+    planned = [PlannedSample(plan_record(token, item.frame.scene_name, item.motion, result, identity,
+                                         previous_intent=prev, safety=check, pdm=scores, **extra), result)
+               for token, (item, extra), result, prev, check, scores
+               in zip(sample_tokens, built, results, given, checks, pdm)]
+    for p, item in zip(planned, items):
+        p.record.extra["grounding"] = json_safe(record_grounding(
+            ds, item.frame, item.motion, {k: v.output for k, v in p.result.stages.items()},
+            planner.backbone.uses_images))
+    return planned
 
 
 def stored_intent_before(ds: Dataset, results: ResultsFile, experiment: Experiment, sample_token: str) -> str | None:

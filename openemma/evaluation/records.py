@@ -20,10 +20,12 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from openemma.backbones import CONSTRAINS
 from openemma.data import EgoMotion
 from openemma.metrics import ALL_CONVENTIONS, CONVENTIONS, Convention, l2_errors, score
 from openemma.parsing import STATUSES, Status
-from openemma.planner.settings import DETECTION_SOURCES
+from openemma.planner.settings import DETECTION_SOURCES, IMAGE_ABLATIONS
+from openemma.planner.values import HISTORY_ABLATIONS
 from openemma.planner.types import StageOutput
 
 
@@ -302,7 +304,9 @@ _PDM = _object({"terms": _object({}, "PDM terms by name", others=_PDM_TERM), "pd
 _DETECTION_COUNTS = ("n_pred", "n_gt", "n_tp")
 _DETECTION_RATES = ("precision", "recall", "mean_translation_error_m", "mean_scale_error", "mean_orientation_error_rad")
 _SETTINGS = {"n_images": _count, "detections": _one_of(DETECTION_SOURCES), "n_samples": _count,
-             "temperature": _number, "sample_stage1": _flag, "carry_intent": _flag, "decoding_temperature": _number}
+             "temperature": _number, "sample_stage1": _flag, "carry_intent": _flag, "decoding_temperature": _number,
+             "ablate_image": _one_of(IMAGE_ABLATIONS), "ablate_history": _one_of(HISTORY_ABLATIONS),
+             "constrain": _one_of(CONSTRAINS)}
 LATEST_UNIX_S = 253402300799  # 9999-12-31: what time.localtime can format
 INVALID_LISTED = 5  # mistyped fields a note names
 

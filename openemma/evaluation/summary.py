@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Iterable, Mapping
 
 from openemma.evaluation.baseline import BASELINE_BACKBONE, KINEMATIC_NAME, gains
+from openemma.evaluation.grounding import grounding_columns, grounding_table
 from openemma.evaluation.pdm_columns import SHOWN_TERMS, filter_text, gain_cell, mean_cell, pdm_columns
 from openemma.evaluation.records import Experiment, RunRecord, json_safe
 from openemma.evaluation.results_file import ERRORS, ErrorsFile
@@ -51,7 +52,8 @@ def summary_rows(records: list[RunRecord], errors: Iterable[dict] = (), exclude_
     and counted (`n_implausible`); `exclude_implausible` leaves them out of every mean instead.
     Each row has the collision and off-road rates at 1/2/3 s (`safety_columns`: in stp3 and uniad,
     NaN in the others and where no record has them) and NAVSIM's PDMS, EPDMS and term means, each with
-    the records it is over (`pdm_columns`, the same in every convention). `baseline` (the records of
+    the records it is over (`pdm_columns`, the same in every convention), and the reasoning's hallucination
+    and miss rates (`grounding.grounding_columns`, likewise). `baseline` (the records of
     `baseline.baseline_records`): its rows first (`is_baseline`), and each experiment's gain over it on
     the frames both score (`baseline.gains`: L2 avg in the row's convention, PDMS)."""
     failed = unresolved_errors(records, errors)
@@ -72,7 +74,8 @@ def summary_rows(records: list[RunRecord], errors: Iterable[dict] = (), exclude_
                    "n_implausible": 0, "implausible_excluded": exclude_implausible}
             if "ade" in CONVENTIONS_BY_NAME[conv].metrics:
                 row.update(ade=s.ade, fde=s.fde, miss_rate_2m=s.miss_rate_2m)
-            rows.append({**row, **safety_columns(baseline, conv), **pdm_columns(baseline)})
+            rows.append({**row, **safety_columns(baseline, conv), **pdm_columns(baseline),
+                         **grounding_columns(baseline)})
     for experiment, recs in sorted(groups.items()):
         n_implausible = sum(1 for r in recs if r.implausible)
         if exclude_implausible:
@@ -90,7 +93,7 @@ def summary_rows(records: list[RunRecord], errors: Iterable[dict] = (), exclude_
                    "implausible_excluded": exclude_implausible}
             if "ade" in CONVENTIONS_BY_NAME[conv].metrics:
                 row.update(ade=s.ade, fde=s.fde, miss_rate_2m=s.miss_rate_2m)
-            rows.append({**row, **safety_columns(recs, conv), **pdm_columns(recs),
+            rows.append({**row, **safety_columns(recs, conv), **pdm_columns(recs), **grounding_columns(recs),
                          **(gains(recs, baseline, conv) if baseline is not None else {})})
     return rows
 
@@ -199,6 +202,7 @@ def summary_markdown(rows: list[dict], errors: Mapping[Experiment, Mapping[str, 
         if conv in SAFETY_CONVENTIONS:
             out += _safety_table(rows, conv)
     out += _pdm_table(rows)
+    out += grounding_table(rows, lambda r: _experiment(r["backbone"], r["method"], r["prompt_hash"], r["settings"]))
     out.append("L2 is averaged over samples that were parsed, reach 3 s and did not fail; a sample fails when its "
                "L2 at 1 s exceeds 10 m; failure rate = failed / scored; unparsed samples (no or invalid answer, "
                "or shorter than 3 s) are counted on their own and enter no average. Errors: samples whose planning "

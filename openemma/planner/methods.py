@@ -38,6 +38,7 @@ class MethodSpec:
     n_future: int  # pairs predicted, dt_s apart
     n_past: int  # history pairs shown at most (fewer at a scene's start)
     convention: str  # an openemma.metrics convention name
+    answer_brackets: str = "[]"  # how its final prompt writes a pair ("[]": [v, k]; "()": (v, k)), kept when constrained
 
     @property
     def reasoning(self) -> tuple[StageSpec, ...]:
@@ -56,5 +57,5 @@ METHOD_SPECS: dict[Method, MethodSpec] = {s.name: s for s in (
     MethodSpec("lightemma", (StageSpec("scene_description", "lightemma_scene"),
                              StageSpec("driving_intent", "lightemma_intent"),
                              StageSpec(TRAJECTORY, "lightemma_waypoints")),
-               chained=True, n_future=6, n_past=6, convention="lightemma"),
+               chained=True, n_future=6, n_past=6, convention="lightemma", answer_brackets="()"),
 )}

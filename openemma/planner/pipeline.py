@@ -15,6 +15,11 @@ where an image marker with no image makes the processor or server refuse the req
 
 The kinematic backbone and any other backbone that ignores images are never handed the image,
 so planning with them does not decode it.
+
+With `constrain="answer"` every final (trajectory) request, retries and samples included, carries an
+`AnswerFormat`: the backbone makes the answer end with the marker and exactly n_future bounded pairs
+(a grammar for transformers models, a JSON schema for servers); the reasoning stages stay free text.
+The answer is parsed as any other, so its record looks the same.
 """
 from __future__ import annotations
 
@@ -25,7 +30,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from openemma.backbones import Backbone, BackboneError, GenerationRequest
-from openemma.backbones.base import check_cancel, remove_special_tokens
+from openemma.backbones.base import CONSTRAINS, AnswerFormat, check_cancel, remove_special_tokens
 from openemma.kinematics import METHODS as INTEGRATION_METHODS, integrate
 from openemma.parsing import MAX_OUTPUT_CHARS, ParseResult, parse_speed_curvature
 from openemma.planner.images import MAX_IMAGES, MULTI_IMAGE_LONG_SIDE_PX, MULTI_IMAGE_NOTE, cap_long_side
@@ -44,12 +49,13 @@ class Planner:
                  retries: int = 2, retry_temperature: float = 0.7, max_new_tokens: int | None = None,
                  n_future: int | None = None, dt_s: float = 0.5, integration: str = "paper", batch_stage1: bool = True,
                  n_images: int = 1, n_samples: int = 1, sample_temperature: float = 0.7, sample_stage1: bool = False,
-                 decoding_temperature: float = 0.0):
+                 decoding_temperature: float = 0.0, constrain: str = "off"):
         """n_future: pairs predicted (default: the method's, 10 or 6).
         n_images: keyframes sent as images (1 = the current one, up to 10 = the last 5 s).
         n_samples > 1: self-consistency: that many stage-2 answers at `sample_temperature` (and,
         with sample_stage1, that many stage-1 chains), the trajectory from their per-step median.
-        decoding_temperature: of the ordinary requests (0 = greedy decoding, the default)."""
+        decoding_temperature: of the ordinary requests (0 = greedy decoding, the default).
+        constrain: "answer" makes each final answer end with exactly n_future bounded pairs; "off" (default)."""
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
         if integration not in INTEGRATION_METHODS:
@@ -71,11 +77,16 @@ class Planner:
             raise ValueError(f"n_images must be 1..{MAX_IMAGES}, got {n_images}")
         if int(n_samples) < 1:
             raise ValueError(f"n_samples must be >= 1, got {n_samples}")
+        if constrain not in CONSTRAINS:
+            raise ValueError(f"unknown constrain {constrain!r}; choose one of {CONSTRAINS}")
+        self.constrain = constrain
         self.decoding_temperature = float(decoding_temperature)
         self.n_images = int(n_images)
         self.n_samples = int(n_samples)
         self.sample_temperature = float(sample_temperature)
         self.sample_stage1 = bool(sample_stage1) and self.n_samples > 1
+        self.answer_format = AnswerFormat(self.n_future, pair_brackets=self.spec.answer_brackets) \
+            if constrain == "answer" else None
 
     # --- requests -------------------------------------------------------------------------------
     def _history(self, motion) -> list[tuple[float, float]]:
@@ -83,7 +94,7 @@ class Planner:
         return history_pairs(motion)[-self.spec.n_past:]
 
     def _values(self, motion, prev_intent, detections) -> dict:
-        return {"history": history_text(self._history(motion)),
+        return {"history": history_text(self._history(motion), motion),
                 "detections": detections_text(detections, motion.speed_mps),
                 "n_future": self.n_future, "dt_s": f"{self.dt_s:g}", "horizon_s": f"{self.n_future * self.dt_s:g}",
                 "previous_intent": prev_intent or "none stated"}
@@ -114,6 +125,7 @@ class Planner:
             user=user, system=self.prompts.render("system", **values),
             images=images,
             temperature=temperature, max_new_tokens=self.max_new_tokens,
+            answer_format=self.answer_format if stage == TRAJECTORY else None,
             context={"stage": stage, "n_future": self.n_future, "dt_s": self.dt_s,
                      "past_speed_mps": speeds, "past_curvature_per_m": curvs})
 

@@ -1,9 +1,17 @@
-"""The texts that fill a prompt's placeholders: the motion history and the detected objects."""
+"""The texts that fill a prompt's placeholders: the motion history and the detected objects, and the
+motion a history ablation gives the planner instead of the measured one."""
 from __future__ import annotations
 
-from typing import Sequence
+import dataclasses
+from typing import Literal, Sequence, get_args
 
 import numpy as np
+
+from openemma.data.ego_motion import EgoMotion
+
+HistoryAblation = Literal["none", "no-history", "constant"]
+HISTORY_ABLATIONS: tuple[HistoryAblation, ...] = get_args(HistoryAblation)
+NO_HISTORY_TEXT = "not available"
 
 MAX_DETECTIONS_LISTED = 20
 
@@ -21,8 +29,12 @@ def history_pairs(motion) -> list[tuple[float, float]]:
     return [(round(v, 2), round(k, 4)) for v, k in zip(*past_steps(motion))]
 
 
-def history_text(pairs: Sequence[tuple[float, float]]) -> str:
+def history_text(pairs: Sequence[tuple[float, float]], motion=None) -> str:
+    """The {history} text; with no pairs, why: a scene's first keyframe, or (`motion` an AblatedMotion of
+    `no-history`) a run that withholds the history, which says only that it is not available."""
     if not pairs:
+        if getattr(motion, "history_ablation", "none") == "no-history":
+            return NO_HISTORY_TEXT
         return "not available (this is the first keyframe of the scene)"
     return "[" + ", ".join(f"[{v:.2f}, {k:.4f}]" for v, k in pairs) + "]"
 
@@ -61,3 +73,34 @@ def detections_text(detections, ego_speed_mps: float | None = None) -> str:
                 line += ", keeping its distance"
         lines.append(line)
     return "\n".join(lines)
+
+
+@dataclasses.dataclass
+class AblatedMotion(EgoMotion):
+    """An EgoMotion whose past the planner is told differently (the future, its ground truth, is the true
+    one): `history_ablation` says how, so the prompt's text can say the history is withheld."""
+    history_ablation: HistoryAblation = "none"
+
+
+def ablated_motion(motion: EgoMotion, ablation: HistoryAblation) -> EgoMotion:
+    """The motion the planner gets under a history ablation; the same object for `none`.
+
+    no-history: no past step at all (n_past 0, the past reduced to the point t = 0), so the prompt's
+    {history} says "not available" and a backbone reading the history from the request (the kinematic
+    baseline) has none; the current speed stays for the relative speeds of {detections}. constant: every
+    past step is the current one (the last measured speed and curvature, repeated as many times as there
+    are past steps), the past positions unchanged. The future is the true one, so the plan is scored as
+    the plain run's."""
+    if ablation not in HISTORY_ABLATIONS:
+        raise ValueError(f"history ablation must be one of {', '.join(HISTORY_ABLATIONS)}, not {str(ablation)[:40]!r}")
+    if ablation == "none":
+        return motion
+    fields = {f.name: getattr(motion, f.name) for f in dataclasses.fields(EgoMotion)}
+    if ablation == "no-history":
+        fields.update(n_past=0, **{name: np.asarray(fields[name])[-1:].copy() for name in
+                                   ("past_xy", "past_t_s", "past_heading_rad", "past_speed_mps", "past_curvature_per_m")})
+    else:
+        for name in ("past_speed_mps", "past_curvature_per_m"):
+            values = np.asarray(fields[name], float)
+            fields[name] = np.full_like(values, values[-1])
+    return AblatedMotion(**fields, history_ablation=ablation)
