@@ -23,8 +23,9 @@ ALLOWED = {
     "render": {"data", "geometry", "metrics", "evaluation"},
     "export": {"data", "evaluation", "geometry", "metrics", "render"},
     "report": {"data", "evaluation", "metrics", "render"},
+    "closed_loop": {"data", "demo", "evaluation", "geometry", "kinematics", "pdm", "planner", "render", "safety"},
     "cli": {"backbones", "data", "detection", "evaluation", "export", "logs", "metrics", "paths", "planner",
-            "prompts", "render", "report"},
+            "prompts", "render", "report", "closed_loop"},
 }
 LAZY_ONLY = {("data", "demo")}  # allowed inside a function only: `import openemma.data` never loads the generator
 UI = ("viser", "inspector")  # openemma is a library: no UI code

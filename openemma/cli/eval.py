@@ -1,6 +1,7 @@
 """`openemma-eval`: Table 1 for any backbone over a nuScenes split (`run`, the default subcommand), and
 `openemma-eval compare A B ...`, `openemma-eval import lightemma DIR` (published runs of other frameworks), and
-`openemma-eval report RESULTS... --out DIR` (a static report for a paper's readers).
+`openemma-eval report RESULTS... --out DIR` (a static report for a paper's readers), and `openemma-eval closed-loop`
+(the planner drives the demo world, docs/closed-loop.md).
 
     openemma-eval --out runs/kinematic                                     # the demo dataset
     openemma-eval --dataroot /data/nuscenes --version v1.0-trainval --split val \\
@@ -23,6 +24,7 @@ from typing import Annotated, Literal, TypeVar
 import tyro
 
 from openemma.backbones import BACKBONES, BackboneError, Constrain, load_backbone
+from openemma.cli.closed_loop import ClosedLoopArgs, closed_loop
 from openemma.data import DatasetError, open_dataset
 from openemma.data.maps import MapLayer
 from openemma.evaluation.baseline import baseline_records
@@ -330,6 +332,11 @@ def import_main(args: Flags[ImportArgs]) -> int:
     say(f"wrote {args.out / RESULTS}, {args.out / 'summary.json'}, {args.out / 'summary.md'}"
         + (f", {args.out / BASELINE_JSON}" if baseline is not None else ""))
     return 0
+
+
+@COMMANDS.command(name="closed-loop", help=ClosedLoopArgs.__doc__)
+def closed_loop_main(args: Flags[ClosedLoopArgs]) -> int:
+    return closed_loop(args)
 
 
 @dataclasses.dataclass
