@@ -3,6 +3,7 @@
     openemma-record --scene demo-braking --out demo.mp4                  # plans with the kinematic baseline
     openemma-record --scene scene-0103 --dataroot /data/nuscenes --results runs/qwen --out qwen.mp4
     openemma-record --scene demo-braking --keyframe 20 --out figure.png --width 3840 --height 2160
+    openemma-record --scene scene-0103 --dataroot /data/nuscenes --results runs/qwen --grounding --out marks.mp4
     openemma-record --scene scene-0001 --out scene.rrd                   # rerun scene.rrd
     openemma-record --results runs/ --dataroot /data/nuscenes --out runs.mcap   # every run, in Foxglove
 
@@ -76,6 +77,10 @@ class RecordArgs:
     no_bev: bool = False
     gt_boxes: bool = False
     """Draw every annotated box on the camera image."""
+    grounding: bool = False
+    """.mp4 and .png: the reasoning's grounding marks (docs/grounding.md): the boxes it names outlined with
+    their mention numbers, the boxes it should have named dashed in orange, and in the text strip the named
+    objects numbered and the ones not in view struck through."""
     detected_boxes: bool = False
     """.rrd and .mcap: add the detector's 3D boxes (the demo detector unless --detector-weights)."""
     detector_weights: Path | None = None
@@ -129,6 +134,8 @@ def keyframe_range(args: RecordArgs, tokens: list[str]) -> list[str]:
 
 def run(args: RecordArgs) -> Path:
     if args.kind in ("rrd", "mcap"):
+        if args.grounding:
+            raise ValueError(f"--grounding draws on .mp4 videos and .png figures, not on .{args.kind}")
         return export(args)
     if args.scene is None:
         raise ValueError(f"--scene: which scene to record as .{args.kind}")
@@ -138,7 +145,8 @@ def run(args: RecordArgs) -> Path:
     backbone = _backbone(args, planned_now=not runs)
     planner = Planner(backbone, PromptSet.load(args.prompts) if args.prompts else None, args.method) \
         if backbone else None
-    layout = Layout(args.width, args.height, args.strip, bev=not args.no_bev, gt_boxes=args.gt_boxes)
+    layout = Layout(args.width, args.height, args.strip, bev=not args.no_bev, gt_boxes=args.gt_boxes,
+                    grounding=args.grounding)
     maps = MapLayer(ds)
     try:
         if args.out.suffix.lower() == ".png":

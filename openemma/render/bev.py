@@ -1,5 +1,6 @@
 """A bird's-eye view of one keyframe in its ego frame: the map, LiDAR, boxes, trajectories and a run's PDM
-violations (`openemma.render.violations`: the footprint, agent or stretch that failed), as an image.
+violations (`openemma.render.violations`: the footprint, agent or stretch that failed) and the grounding
+marks (`drawing.BoxMarks`), as an image.
 
 The car points up the image; +y (left) is to the left. Used by the recorder and figures, where
 no browser is at hand.
@@ -17,14 +18,22 @@ from openemma.render.drawing import (
     COMPARE_RGB,
     DETECTION_RGB,
     GT_RGB,
+    HALO_RGB,
     MAP_CROSSING_RGB,
     MAP_DRIVABLE_RGB,
     MAP_FILL_ALPHA,
     MAP_LANE_DIVIDER_RGB,
     MAP_ROAD_DIVIDER_RGB,
+    MATCHED_RGB,
+    MISSED_DASH_PX,
+    MISSED_RGB,
     PAST_RGB,
     PRED_RGB,
+    SELECTED_RGB,
+    BoxMarks,
+    LabelSet,
     category_rgb,
+    draw_lines_px,
     path_with_origin,
     put_label,
 )
@@ -90,9 +99,10 @@ def draw_map(image, frame_map, w: BevWindow) -> None:
 
 def render_bev(points_ego: np.ndarray | None, boxes=(), past_xy=None, gt_future_xy=None, pred_xy=None,
                compare_xy=None, detections=(), window: BevWindow = BevWindow(), dark: bool = True,
-               frame_map=None, violations=()) -> np.ndarray:
+               frame_map=None, violations=(), box_marks: BoxMarks | None = None) -> np.ndarray:
     """HxWx3 uint8 RGB bird's-eye image (see module docstring); `frame_map` a `data.maps.FrameMap`;
-    `violations` (`render.violations.violations(record.pdm)`) drawn over the trajectories."""
+    `violations` (`render.violations.violations(record.pdm)`) drawn over the trajectories, and `box_marks`
+    (the grounding marks and the selected box) over them."""
     w = window
     img = np.full((w.height_px, w.width_px, 3), 18 if dark else 245, np.uint8)
     if frame_map is not None:
@@ -118,11 +128,50 @@ def render_bev(points_ego: np.ndarray | None, boxes=(), past_xy=None, gt_future_
             cv2.circle(img, tuple(uv), max(1, round(4 * m)), rgb, -1, cv2.LINE_AA)
     if violations:
         draw_violations_bev(img, list(violations), w)
+    if box_marks is not None:
+        draw_box_marks_bev(img, box_marks, w)
     ego = np.array([[3.23, 0.87], [3.23, -0.87], [-0.85, -0.87], [-0.85, 0.87]])  # the ego car's footprint
     cv2.fillPoly(img, [np.round(w.to_px(ego)).astype(np.int32)], (235, 238, 242), cv2.LINE_AA)
     for x in ticks_m:  # last, so that no box or sweep covers them; light on the dark outline put_label draws
         org = np.round(w.to_px([[x, w.half_width_m - 0.5]])[0] + np.array([2, -4]) * m).astype(int)
         put_label(img, f"{x:.0f} m", tuple(org), AXIS_LABEL_RGB, 0.55 * m)
+    return img
+
+
+MARK_MARGIN_M = 0.5  # a mark's outline stands this far outside the box's own, so both stay seen
+
+
+def _outline_px(box, w: BevWindow) -> np.ndarray:
+    """(4, 2) pixel corners of a box's footprint grown by MARK_MARGIN_M on every side, in drawing order."""
+    c, s = np.cos(box.yaw), np.sin(box.yaw)
+    half_l, half_w = box.wlh[1] / 2 + MARK_MARGIN_M, box.wlh[0] / 2 + MARK_MARGIN_M
+    local = np.array([[half_l, half_w], [half_l, -half_w], [-half_l, -half_w], [-half_l, half_w]])
+    return w.to_px(local @ np.array([[c, s], [-s, c]]) + np.asarray(box.center[:2], float))
+
+
+def _draw_outline(img: np.ndarray, box, w: BevWindow, rgb, thickness: float, dash_px=None) -> None:
+    corners = _outline_px(box, w)
+    dash = None if dash_px is None else tuple(max(1, round(d * w.mark_scale)) for d in dash_px)
+    draw_lines_px(img, corners, np.roll(corners, -1, axis=0), rgb, max(1, round(thickness * w.mark_scale)), dash)
+
+
+def draw_box_marks_bev(img: np.ndarray, marks: BoxMarks, w: BevWindow) -> np.ndarray:
+    """The grounding marks on the bird's-eye view (in place), each a footprint outline just outside its box:
+    missed boxes dashed in MISSED_RGB, matched ones solid in MATCHED_RGB with their numbers, the selected one
+    near black on a white halo."""
+    m = w.mark_scale
+    labels = LabelSet()  # two walkers side by side, both named "2", get one label
+    for box in marks.missed:
+        _draw_outline(img, box, w, MISSED_RGB, 3, MISSED_DASH_PX)
+    for box, label in marks.matched:
+        _draw_outline(img, box, w, MATCHED_RGB, 3)
+        corners = _outline_px(box, w)
+        org = np.round([corners[:, 0].max() + 3 * m, corners[:, 1].min() + 6 * m]).astype(int)
+        labels.add(label, (int(org[0]), int(org[1])), MATCHED_RGB, 0.6 * m)
+    if marks.selected is not None:
+        _draw_outline(img, marks.selected, w, HALO_RGB, 7)
+        _draw_outline(img, marks.selected, w, SELECTED_RGB, 3)
+    labels.draw(img)
     return img
 
 

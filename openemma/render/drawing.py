@@ -5,10 +5,12 @@ geometry through `T_cam_ego` and `K`, so a downscaled image only needs a scaled 
 (`scale_intrinsics`). Geometry behind the camera is clipped at a near plane, never wrapped.
 Ground-truth boxes are solid in the devkit's category colours; detected boxes are dashed in a cyan
 that no category uses, so the two never read as one. The map (a `data.maps.FrameMap`) is drawn first,
-translucent, so that boxes and corridors read on top of it.
+translucent, so that boxes and corridors read on top of it. The grounding marks (`BoxMarks`: the boxes a
+record's reasoning names, numbered, those it should have named, dashed, and a selected box) go over all.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from typing import NamedTuple
@@ -18,6 +20,8 @@ import numpy as np
 import shapely
 from nuscenes.utils.color_map import get_colormap
 
+from openemma.data import Box3D
+from openemma.evaluation.grounding import GROUNDED_STAGES, grounding_of
 from openemma.geometry import transform_points
 
 RGB = tuple[int, int, int]
@@ -183,7 +187,7 @@ def _put(image: np.ndarray, label_set: LabelSet | None, text: str, org: tuple[in
         label_set.add(text, org, rgb, scale, rank)
 
 
-def _draw_lines(image: np.ndarray, a_px: np.ndarray, b_px: np.ndarray, rgb: RGB, thickness: int,
+def draw_lines_px(image: np.ndarray, a_px: np.ndarray, b_px: np.ndarray, rgb: RGB, thickness: int,
                 dash_px: tuple[int, int] | None = None) -> None:
     """Pixel segments a -> b, solid or dashed (`dash_px`: dash and gap lengths)."""
     if dash_px is None:
@@ -270,8 +274,9 @@ def put_label(image: np.ndarray, text: str, org: tuple[int, int], rgb: RGB, scal
 
 def draw_boxes_3d(image: np.ndarray, boxes, T_cam_ego: np.ndarray, K: np.ndarray, rgb: RGB | None = None,
                   thickness: int = 2, max_distance_m: float = 80.0, labels: bool = False, dashed: bool = False,
-                  label_set: LabelSet | None = None) -> np.ndarray:
-    """Draw ego-frame Box3D wireframes (category colours unless `rgb`), clipped at the near plane."""
+                  label_set: LabelSet | None = None, dash_px: tuple[int, int] = DASH_PX) -> np.ndarray:
+    """Draw ego-frame Box3D wireframes (category colours unless `rgb`), clipped at the near plane; `dashed`
+    in `dash_px` (dash, gap) pieces."""
     K = np.asarray(K, float)
     for box in boxes:
         if np.hypot(box.center[0], box.center[1]) > max_distance_m:
@@ -281,12 +286,16 @@ def draw_boxes_3d(image: np.ndarray, boxes, T_cam_ego: np.ndarray, K: np.ndarray
             continue
         a, b = _clip_segments_near(corners_cam[BOX_EDGES[:, 0]], corners_cam[BOX_EDGES[:, 1]])
         color = rgb or category_rgb(box.category)
-        _draw_lines(image, _to_px(a, K), _to_px(b, K), color, thickness, DASH_PX if dashed else None)
+        draw_lines_px(image, _to_px(a, K), _to_px(b, K), color, thickness, dash_px if dashed else None)
         if labels:
-            front = corners_cam[corners_cam[:, 2] >= NEAR_M]
-            top = _pixel_int(_to_px(front, K)).min(axis=0)
-            _put(image, label_set, box.category.split(".")[-1], (int(top[0]), int(top[1]) - 4), color, 0.45)
+            _put(image, label_set, box.category.split(".")[-1], _label_org(corners_cam, K), color, 0.45)
     return image
+
+
+def _label_org(corners_cam: np.ndarray, K: np.ndarray) -> tuple[int, int]:
+    """Where a box's label goes: just above the top-left of its corners in front of the camera, in pixels."""
+    top = _pixel_int(_to_px(corners_cam[corners_cam[:, 2] >= NEAR_M], K)).min(axis=0)
+    return int(top[0]), int(top[1]) - 4
 
 
 def draw_boxes_2d(image: np.ndarray, boxes_xyxy: np.ndarray, rgbs: list[RGB], labels: list[str] | None = None,
@@ -343,7 +352,8 @@ def draw_front_overlays(image: np.ndarray, K: np.ndarray, T_cam_ego: np.ndarray,
                         gt_future_xy=None, pred_xy=None, compare_xy=None, compared=(), samples_xy=(),
                         gt_boxes=(), detections=(), detections_xyxy=None, detection_labels=None,
                         min_visibility_pct: int = 0, max_box_distance_m: float = 80.0, frame_map=None,
-                        collision_box=None, label_set: LabelSet | None = None) -> list[str]:
+                        collision_box=None, box_marks: BoxMarks | None = None,
+                        label_set: LabelSet | None = None) -> list[str]:
     """The paper-figure view: GT and predicted corridors, optional comparisons, boxes (in place).
 
     `compared` are other runs' (xy, rgb, label) drawn under the prediction, `compare_xy` one of them in
@@ -354,7 +364,8 @@ def draw_front_overlays(image: np.ndarray, K: np.ndarray, T_cam_ego: np.ndarray,
     ego-frame Box3D, ground truth kept when at least `min_visibility_pct` % visible; both kinds within
     `max_box_distance_m`; `detections_xyxy` are 2D detector boxes in pixels of `image`; `frame_map`
     (a FrameMap) goes under everything; `collision_box`, the object a run first hits at that step, in
-    thick red. Corridors go over the boxes and labels over everything, none over another. Returns the
+    thick red; `box_marks` (the grounding marks and the selected box, `BoxMarks`) over the corridors.
+    Corridors go over the boxes and labels over everything, none over another. Returns the
     labels placed (`label_set`, when given, collects them and keeps where each went).
     """
     labels = LabelSet() if label_set is None else label_set
@@ -384,4 +395,114 @@ def draw_front_overlays(image: np.ndarray, K: np.ndarray, T_cam_ego: np.ndarray,
                       label_set=labels)
     if pred_xy is not None:
         draw_corridor(image, pred_xy, T_cam_ego, K, PRED_RGB, label="pred", label_set=labels)
+    if box_marks is not None:
+        draw_box_marks(image, K, T_cam_ego, box_marks, labels)
     return labels.draw(image)
+
+
+# --- grounding marks: the boxes the reasoning names, misses, and the one selected --------------------
+MATCHED_RGB: RGB = (90, 235, 60)  # a box a mention of the reasoning names: lime, the text marks' green, not GT_RGB
+MISSED_RGB: RGB = (255, 140, 0)  # dashed: a box the text should have named (the inspector's missed-boxes layer)
+SELECTED_RGB: RGB = (15, 15, 15)  # the selected box, near black as in the 3D view ...
+HALO_RGB: RGB = (255, 255, 255)  # ... on a white halo, so that it reads on the road and on the sky
+MISSED_DASH_PX = (14, 7)  # longer than the detections' DASH_PX, so the two dashings never read as one
+MARK_LABEL_SCALE = 0.8  # a matched box's number, larger than the category labels: the text refers to it
+
+
+@dataclass(frozen=True)
+class MentionMark:
+    """One checked mention of a stage text (a record's `grounding`): its span in the stage's text, status
+    (matched | hallucinated | unverifiable), number among the matched (None: not matched) and its boxes."""
+    stage: str
+    start: int
+    end: int
+    status: str
+    number: int | None
+    box_tokens: tuple[str, ...]
+    kind: str
+
+
+MENTION_STATUSES = ("matched", "hallucinated", "unverifiable")
+
+
+def mention_marks(grounding: Mapping, texts: Mapping[str, str]) -> dict[str, list[MentionMark]]:
+    """Per grounded stage, the marks of the mentions whose span holds their words in `texts` (the record's
+    stage outputs; a record edited by hand may not), in text order and not overlapping; matched mentions
+    with a box numbered 1, 2, ... over the stages, as the inspector's Grounding tab numbers them."""
+    out: dict[str, list[MentionMark]] = {}
+    number = 0
+    mentions = [m for m in (grounding.get("mentions") or ()) if isinstance(m, dict)]
+    for stage in GROUNDED_STAGES:
+        text = texts.get(stage) or ""
+        spans = sorted((m["start"], m["end"], m) for m in mentions if m.get("stage") == stage
+                       and type(m.get("start")) is int and type(m.get("end")) is int
+                       and 0 <= m["start"] < m["end"] <= len(text) and text[m["start"]:m["end"]] == m.get("text"))
+        marks, end_of_last = [], -1
+        for start, end, m in spans:
+            if start < end_of_last:
+                continue
+            status = m.get("status") if m.get("status") in MENTION_STATUSES else "unverifiable"
+            tokens = tuple(t for t in (m.get("box_tokens") or ()) if isinstance(t, str))
+            numbered = status == "matched" and bool(tokens)
+            number += numbered
+            marks.append(MentionMark(stage, start, end, status, number if numbered else None, tokens,
+                                     str(m.get("kind") or "")))
+            end_of_last = end
+        if marks:
+            out[stage] = marks
+    return out
+
+
+@dataclass(frozen=True)
+class BoxMarks:
+    """What is drawn over a keyframe's boxes: each box a mention matched with its label (the mentions'
+    numbers, "1" or "1,3"), the boxes the text should have named (missed), and the selected box."""
+    matched: tuple[tuple[Box3D, str], ...] = ()
+    missed: tuple[Box3D, ...] = ()
+    selected: Box3D | None = None
+
+
+def box_marks(marks: Mapping[str, Sequence[MentionMark]], missed_tokens: Sequence[str], boxes: Sequence[Box3D],
+              selected: Box3D | None = None) -> BoxMarks:
+    """The BoxMarks of `mention_marks` and a grounding's missed tokens over the keyframe's boxes (a token of
+    no box there, e.g. a record of another dataset, is left out)."""
+    by_token = {b.token: b for b in boxes}
+    numbers: dict[str, list[int]] = {}
+    for stage_marks in marks.values():
+        for mk in stage_marks:
+            for token in mk.box_tokens if mk.number is not None else ():
+                numbers.setdefault(token, []).append(mk.number)
+    matched = tuple((by_token[t], ",".join(map(str, ns))) for t, ns in numbers.items() if t in by_token)
+    return BoxMarks(matched, tuple(by_token[t] for t in dict.fromkeys(missed_tokens) if t in by_token), selected)
+
+
+def record_box_marks(record, boxes: Sequence[Box3D], missed: bool = True,
+                     selected: Box3D | None = None) -> tuple[dict[str, list[MentionMark]], BoxMarks]:
+    """A record's mention marks and its BoxMarks (`missed`: with the boxes it should have named); none where
+    its grounding is not computable (or the record is None)."""
+    g = grounding_of(record) if record is not None else {}
+    if not g.get("computable"):
+        return {}, BoxMarks(selected=selected)
+    marks = mention_marks(g, {k: st.output for k, st in record.stages.items()})
+    missed_tokens = [m["token"] for m in g["missed"] if isinstance(m, dict) and isinstance(m.get("token"), str)]
+    return marks, box_marks(marks, missed_tokens if missed else (), boxes, selected)
+
+
+def draw_box_marks(image: np.ndarray, K: np.ndarray, T_cam_ego: np.ndarray, marks: BoxMarks,
+                   label_set: LabelSet | None = None, thickness: int = 2) -> np.ndarray:
+    """Missed boxes dashed in MISSED_RGB, matched ones solid in MATCHED_RGB with their numbers, the selected
+    one near black on a white halo, over whatever is drawn (in place); at any distance, since the text named
+    them or should have."""
+    K = np.asarray(K, float)
+    if marks.missed:
+        draw_boxes_3d(image, marks.missed, T_cam_ego, K, MISSED_RGB, thickness + 1, np.inf, dashed=True,
+                      dash_px=MISSED_DASH_PX)
+    for box, label in marks.matched:
+        draw_boxes_3d(image, [box], T_cam_ego, K, MATCHED_RGB, thickness, np.inf)
+        corners_cam = transform_points(T_cam_ego, box.corners())
+        if (corners_cam[:, 2] >= NEAR_M).any():
+            _put(image, label_set, label, _label_org(corners_cam, K), MATCHED_RGB, MARK_LABEL_SCALE, rank=0)
+    if marks.selected is not None:
+        draw_boxes_3d(image, [marks.selected], T_cam_ego, K, HALO_RGB, thickness + 6, np.inf)
+        draw_boxes_3d(image, [marks.selected], T_cam_ego, K, SELECTED_RGB, thickness + 1, np.inf)
+    return image
