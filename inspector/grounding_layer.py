@@ -14,7 +14,8 @@ import numpy as np
 import viser
 
 from openemma.data import Box3D
-from openemma.evaluation.grounding import GROUNDED_STAGES, grounding_of
+from openemma.evaluation.grounding import GROUNDED_STAGES, MentionMark, grounding_of, mention_marks
+from openemma.render.drawing import MISSED_RGB
 
 from .layers import box_segments, dashed
 from .untrusted import as_html, as_markdown
@@ -22,56 +23,12 @@ from .untrusted import as_html, as_markdown
 MATCHED_CSS = "#2e7d32"  # green: a mention matched to a box in view
 HALLUCINATED_CSS = "#c62828"  # red: no such object in view
 UNVERIFIABLE_CSS = "#757575"  # grey: nothing a box can confirm (traffic lights, signs)
-MISSED_RGB = (255, 140, 0)  # orange dashes: boxes the text should have named
 STATUS_CSS = {"matched": MATCHED_CSS, "hallucinated": HALLUCINATED_CSS, "unverifiable": UNVERIFIABLE_CSS}
 STATUS_TITLE = {"matched": "matched to a box in view", "hallucinated": "no such object in view",
                 "unverifiable": "not a box nuScenes annotates"}
 
 
-@dataclass(frozen=True)
-class Mark:
-    """One checked mention of a stage text: its span, status, number among the matched (None: not matched)
-    and the boxes it names."""
-    start: int
-    end: int
-    status: str
-    number: int | None
-    box_tokens: tuple[str, ...]
-    kind: str
-
-
-def stage_marks(grounding: Mapping, texts: Mapping[str, str]) -> dict[str, list[Mark]]:
-    """Per grounded stage, the marks of the mentions whose span holds their words in `texts` (the record's
-    stage outputs), in text order and not overlapping; matched mentions numbered 1, 2, ... over the stages."""
-    out: dict[str, list[Mark]] = {}
-    number = 0
-    for stage in GROUNDED_STAGES:
-        text, end_of_last, marks = texts.get(stage) or "", -1, []
-        spans = []
-        for m in grounding.get("mentions") or ():
-            if not isinstance(m, dict) or m.get("stage") != stage:
-                continue
-            start, end, words = m.get("start"), m.get("end"), m.get("text")
-            if type(start) is not int or type(end) is not int or not 0 <= start < end <= len(text) \
-                    or text[start:end] != words:
-                continue
-            spans.append((start, end, m))
-        for start, end, m in sorted(spans, key=lambda s: s[0]):
-            if start < end_of_last:
-                continue
-            status = m.get("status") if m.get("status") in STATUS_CSS else "unverifiable"
-            tokens = tuple(t for t in (m.get("box_tokens") or ()) if isinstance(t, str))
-            if status == "matched" and tokens:
-                number += 1
-            marks.append(Mark(start, end, status, number if status == "matched" and tokens else None, tokens,
-                              str(m.get("kind") or "")))
-            end_of_last = end
-        if marks:
-            out[stage] = marks
-    return out
-
-
-def marked_markdown(text: str, marks: Sequence[Mark]) -> str:
+def marked_markdown(text: str, marks: Sequence[MentionMark]) -> str:
     """A stage text as markdown with its mentions marked: matched in green with their number (the button that
     selects the box), hallucinated in red and struck through, unverifiable in grey; the text escaped."""
     out, pos = [], 0
@@ -91,7 +48,7 @@ def marked_markdown(text: str, marks: Sequence[Mark]) -> str:
     return "".join(out)
 
 
-def mention_choices(marks: Mapping[str, Sequence[Mark]]) -> dict[str, str]:
+def mention_choices(marks: Mapping[str, Sequence[MentionMark]]) -> dict[str, str]:
     """Button label -> the box token it selects, one per numbered mention: "1 car", "2 pedestrian"."""
     return {f"{mk.number} {mk.kind}": mk.box_tokens[0] for stage in marks.values() for mk in stage
             if mk.number is not None}
@@ -123,7 +80,7 @@ def run_marks(record) -> RunMarks:
         return RunMarks("<i>No run.</i>", {}, {}, ())
     g = grounding_of(record)
     texts = {k: st.output for k, st in record.stages.items()}
-    marks = stage_marks(g, texts) if g.get("computable") else {}
+    marks = mention_marks(g, texts) if g.get("computable") else {}
     md = {stage: marked_markdown(texts.get(stage) or "", marks.get(stage, ())) for stage in GROUNDED_STAGES
           if texts.get(stage)}
     missed = tuple(m["token"] for m in g.get("missed") or () if isinstance(m, dict) and isinstance(m.get("token"), str))

@@ -2,7 +2,8 @@
 text, the buttons that select a matched mention's box, and the missed boxes of the layer."""
 import pytest
 
-from inspector.grounding_layer import boxes_by_token, marked_markdown, run_marks, stage_marks
+from inspector.grounding_layer import boxes_by_token, marked_markdown, run_marks
+from openemma.evaluation.grounding import mention_marks
 from openemma.data import open_dataset
 from openemma.evaluation.grounding import record_grounding
 from openemma.evaluation.records import RunRecord
@@ -49,9 +50,9 @@ def test_a_span_that_does_not_hold_its_words_is_left_unmarked():
          "box_tokens": ["tok"]},
         {"stage": "scene_description", "start": 0, "end": 99, "text": "x", "status": "matched", "kind": "car",
          "box_tokens": ["tok"]}]}
-    marks = stage_marks(grounding, {"scene_description": "A car."})
+    marks = mention_marks(grounding, {"scene_description": "A car."})
     assert [(m.start, m.number) for m in marks["scene_description"]] == [(2, 1)]
-    assert stage_marks(grounding, {"scene_description": "A bus."}) == {}  # the text was edited since
+    assert mention_marks(grounding, {"scene_description": "A bus."}) == {}  # the text was edited since
     assert marked_markdown("A car.", marks["scene_description"]).startswith("A <mark")
 
 

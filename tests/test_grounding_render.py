@@ -3,7 +3,6 @@ boxes on the camera image and the bird's-eye view (pixels), `openemma-record --g
 hand-written answer, and each compared run's own marks in the inspector's Grounding tab."""
 from __future__ import annotations
 
-import dataclasses
 import os
 
 import numpy as np
@@ -21,9 +20,9 @@ from openemma.render.drawing import (
     SELECTED_RGB,
     BoxMarks,
     draw_front_overlays,
-    mention_marks,
     record_box_marks,
 )
+from openemma.evaluation.grounding import mention_marks
 
 SCENE, BRAKING = "scene-0001", 10  # the lead car 22 m ahead, braking; walkers crossing on the right
 ANSWER = {"scene_description": "A pedestrian crosses on the right, 35 m. A bus on the left.",
@@ -151,18 +150,13 @@ def test_figure_with_grounding_of_a_run_that_has_none_says_why(keyframe):
     assert not (near(marked[top], MATCHED_RGB) & ~near(plain[top], MATCHED_RGB)).any()
 
 
-def test_the_text_marks_follow_the_inspector_s_numbering(keyframe):
-    """drawing.mention_marks numbers as the Grounding tab does (its buttons and the figure's labels agree)."""
-    from inspector.grounding_layer import stage_marks
-
+def test_the_mentions_are_numbered_over_the_stages_in_text_order(keyframe):
+    """grounding.mention_marks, the one numbering of the Grounding tab's buttons and the figure's labels."""
     record = _record(keyframe, {"scene_description": "The lead car ahead brakes. Pedestrians cross on the right.",
                                 "critical_objects": "1. The car ahead, 22 m. 2. A bus on the left."})
-    g = record.extra["grounding"]
-    texts = {k: st.output for k, st in record.stages.items()}
-    ours, theirs = mention_marks(g, texts), stage_marks(g, texts)
-    assert [[dataclasses.astuple(m)[1:] for m in v] for v in ours.values()] == \
-        [[dataclasses.astuple(m) for m in v] for v in theirs.values()]
-    assert [m.number for v in ours.values() for m in v if m.number] == [1, 2, 3]
+    marks = mention_marks(record.extra["grounding"], {k: st.output for k, st in record.stages.items()})
+    assert [m.number for v in marks.values() for m in v if m.number] == [1, 2, 3]
+    assert [m.status for m in marks["critical_objects"]][-1] == "hallucinated"  # the bus
 
 
 def test_each_compared_run_keeps_its_own_marks(keyframe):

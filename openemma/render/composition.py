@@ -28,6 +28,7 @@ from openemma.evaluation.grounding import grounding_of
 from openemma.evaluation.records import RunRecord
 from openemma.evaluation.summary import sample_score
 from openemma.metrics import ALL_CONVENTIONS, CONVENTIONS, finite, format_m
+from openemma.evaluation.grounding import MentionMark
 from openemma.render.bev import BevWindow, render_bev
 from openemma.render.drawing import (
     COMPARE_RGB,
@@ -36,7 +37,6 @@ from openemma.render.drawing import (
     MISSED_RGB,
     PAST_RGB,
     PRED_RGB,
-    MentionMark,
     draw_front_overlays,
     record_box_marks,
     scale_intrinsics,
@@ -120,7 +120,7 @@ def _squeeze(pieces: list[tuple[str, str | None]]) -> list[tuple[str, str | None
 def _excerpt_pieces(record: RunRecord | None, marks: Mapping[str, Sequence[MentionMark]] | None = None
                     ) -> list[tuple[str, str | None]]:
     """The reasoning as (text, style) pieces: the scene, then the critical objects (stage 1), then stage 2's
-    own words, each stage's mentions styled by `marks` (`drawing.mention_marks`); a stage that says what an
+    own words, each stage's mentions styled by `marks` (`grounding.mention_marks`); a stage that says what an
     earlier one said (the kinematic baseline's) is left out."""
     if not record:
         return [("No stored run for this keyframe.", None)]

@@ -21,7 +21,7 @@ import shapely
 from nuscenes.utils.color_map import get_colormap
 
 from openemma.data import Box3D
-from openemma.evaluation.grounding import GROUNDED_STAGES, grounding_of
+from openemma.evaluation.grounding import MentionMark, grounding_of, mention_marks
 from openemma.geometry import transform_points
 
 RGB = tuple[int, int, int]
@@ -407,50 +407,6 @@ SELECTED_RGB: RGB = (15, 15, 15)  # the selected box, near black as in the 3D vi
 HALO_RGB: RGB = (255, 255, 255)  # ... on a white halo, so that it reads on the road and on the sky
 MISSED_DASH_PX = (14, 7)  # longer than the detections' DASH_PX, so the two dashings never read as one
 MARK_LABEL_SCALE = 0.8  # a matched box's number, larger than the category labels: the text refers to it
-
-
-@dataclass(frozen=True)
-class MentionMark:
-    """One checked mention of a stage text (a record's `grounding`): its span in the stage's text, status
-    (matched | hallucinated | unverifiable), number among the matched (None: not matched) and its boxes."""
-    stage: str
-    start: int
-    end: int
-    status: str
-    number: int | None
-    box_tokens: tuple[str, ...]
-    kind: str
-
-
-MENTION_STATUSES = ("matched", "hallucinated", "unverifiable")
-
-
-def mention_marks(grounding: Mapping, texts: Mapping[str, str]) -> dict[str, list[MentionMark]]:
-    """Per grounded stage, the marks of the mentions whose span holds their words in `texts` (the record's
-    stage outputs; a record edited by hand may not), in text order and not overlapping; matched mentions
-    with a box numbered 1, 2, ... over the stages, as the inspector's Grounding tab numbers them."""
-    out: dict[str, list[MentionMark]] = {}
-    number = 0
-    mentions = [m for m in (grounding.get("mentions") or ()) if isinstance(m, dict)]
-    for stage in GROUNDED_STAGES:
-        text = texts.get(stage) or ""
-        spans = sorted((m["start"], m["end"], m) for m in mentions if m.get("stage") == stage
-                       and type(m.get("start")) is int and type(m.get("end")) is int
-                       and 0 <= m["start"] < m["end"] <= len(text) and text[m["start"]:m["end"]] == m.get("text"))
-        marks, end_of_last = [], -1
-        for start, end, m in spans:
-            if start < end_of_last:
-                continue
-            status = m.get("status") if m.get("status") in MENTION_STATUSES else "unverifiable"
-            tokens = tuple(t for t in (m.get("box_tokens") or ()) if isinstance(t, str))
-            numbered = status == "matched" and bool(tokens)
-            number += numbered
-            marks.append(MentionMark(stage, start, end, status, number if numbered else None, tokens,
-                                     str(m.get("kind") or "")))
-            end_of_last = end
-        if marks:
-            out[stage] = marks
-    return out
 
 
 @dataclass(frozen=True)
