@@ -19,7 +19,7 @@ ALLOWED = {
     "detection": {"categories", "data", "geometry", "paths"},
     "planner": {"backbones", "data", "kinematics", "parsing", "prompts"},
     "evaluation": {"backbones", "data", "kinematics", "metrics", "parsing", "planner", "detection", "paths",
-                   "safety"},
+                   "prompts", "safety"},
     "render": {"data", "geometry", "metrics", "evaluation"},
     "export": {"data", "evaluation", "geometry", "metrics", "render"},
     "report": {"data", "evaluation", "metrics", "render"},

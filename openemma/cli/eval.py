@@ -18,18 +18,21 @@ import dataclasses
 import functools
 import os
 import sys
+import threading
 from pathlib import Path
 from typing import Annotated, Literal, TypeVar
 
 import tyro
 
 from openemma.backbones import BACKBONES, BackboneError, Constrain, load_backbone
+from openemma.backbones.registry import GENERIC
 from openemma.cli.closed_loop import ClosedLoopArgs, closed_loop
 from openemma.data import DatasetError, open_dataset
 from openemma.data.maps import MapLayer
 from openemma.evaluation.baseline import baseline_records
 from openemma.evaluation.compare import compare_all, load_runs
 from openemma.evaluation.plan_records import load_detect, plan_records, stored_intent_before
+from openemma.evaluation.ray_engine import RayPool, RayUnavailable, WorkerSpec
 from openemma.evaluation.records import Experiment, RunKey, RunRecord
 from openemma.evaluation.results_file import ERRORS, RESULTS, ErrorsFile, ResultsFile
 from openemma.evaluation.runner import FolderBusy, Group, ServerPool, WriteFailed, folder_lock, run_samples
@@ -139,6 +142,17 @@ class EvalArgs:
     baseline: Literal["kinematic", "none"] = "kinematic"
     """The ego-status baseline's row in the summary (each frame's last history pair held, on the same frames,
     with its PDM terms) and each run's gain over it in L2 and PDMS; none: no baseline."""
+    engine: Literal["local", "ray"] = "local"
+    """local: this process plans (one model, or --concurrency requests per server); ray: --workers Ray actors, each
+    holding its own backbone (docs/backbones.md). The same records and files either way."""
+    ray_address: str | None = None
+    """--engine ray: the cluster (auto: the one `ray start` made on this machine; host:6379: the head's, from a node
+    of the cluster); default: the one `ray start` made here, else a Ray instance started for this run."""
+    workers: int = 1
+    """--engine ray: actors, each with its own backbone (API backbones: --concurrency requests each)."""
+    gpus_per_worker: float | None = None
+    """--engine ray: GPUs each actor reserves (default: 1 for a transformers backbone where the cluster has
+    GPUs, else 0)."""
 
 
 class UsageError(ValueError):
@@ -164,6 +178,35 @@ def _backbone_options(args: EvalArgs, base_url: str | None) -> dict:
 def say(text: object, file=None) -> None:
     """Print a line that may hold text from files or servers (names, errors), its control characters escaped."""
     print(terminal_text(text), file=file or sys.stdout, flush=True)
+
+
+def _ray_pool(args: EvalArgs, urls: tuple[str, ...], prompts: PromptSet) -> RayPool:
+    """--workers actors on the Ray cluster, each loading the backbone (an API backbone: actor i on the i-th
+    --base-url, round robin) with paths made absolute (an actor does not run in this directory)."""
+    if args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, not {args.workers}")
+    model = args.model
+    if model is not None and Path(model).exists():
+        model = str(Path(model).resolve())
+    specs = []
+    for i in range(args.workers):
+        url = urls[i % len(urls)] if urls else None
+        opts = _backbone_options(args, url)
+        if model is not None and model != args.model:
+            opts["model"] = model
+            if args.backbone in GENERIC:  # named as the local engine names it: after --model as given
+                opts["name"] = args.model
+        specs.append(WorkerSpec(str(Path(args.dataroot).resolve()) if args.dataroot else None, args.version,
+                                args.backbone, opts, prompts, args.method, args.retries, args.collision != "none",
+                                str(Path(args.detector_weights).resolve()) if args.detector_weights else None,
+                                args.detections == "detector", args.sample_deadline, url))
+    backend = BACKBONES[args.backbone].backend
+    try:
+        return RayPool(specs, args.ray_address, gpus_per_worker=args.gpus_per_worker,
+                       wants_gpu=backend == "transformers",
+                       per_worker=args.concurrency if backend == "openai-compatible" else 1)
+    except RayUnavailable as exc:
+        raise UsageError(str(exc)) from None
 
 
 @COMMANDS.command(name="run", is_default=True, help=EvalArgs.__doc__)
@@ -198,11 +241,16 @@ def evaluate(args: EvalArgs) -> int:
     api = BACKBONES[args.backbone].backend == "openai-compatible"
     if len(urls) > 1 and not api:
         raise UsageError(f"several --base-url need an OpenAI-compatible backbone, not {args.backbone!r}")
-    backbones = []
+    backbones, ray_pool = [], None
     try:
-        for url in urls or (None,):  # one client per server, each with its own --concurrency
+        if args.engine == "ray":  # the actors load the backbones; the driver only plans the batches and writes
+            ray_pool = _ray_pool(args, urls, prompts)
+            backbone = ray_pool.describe()
+        elif args.workers != 1 or args.ray_address is not None or args.gpus_per_worker is not None:
+            raise UsageError("--workers, --ray-address and --gpus-per-worker need --engine ray")
+        for url in (urls or (None,)) if ray_pool is None else ():  # one client per server, each with its own --concurrency
             backbones.append(load_backbone(args.backbone, **_backbone_options(args, url)))
-        backbone = backbones[0]
+        backbone = backbones[0] if backbones else backbone
         if not backbone.uses_images and ablated.pop("image_ablation", "none") != "none":
             # its plans cannot change: `compare` lists it as not affected; only a history ablation is left to run
             say(f"{backbone.name} reads no image: --ablate image=... does not change its plans, so it is not run "
@@ -216,14 +264,15 @@ def evaluate(args: EvalArgs) -> int:
         planners = [Planner(b, prompts, args.method, retries=args.retries, **run_settings.planner_options())
                     for b in backbones]
         settings = run_settings.identity()
-        detect = load_detect(args.detector_weights) if args.detections == "detector" else None
+        detect = load_detect(args.detector_weights) if args.detections == "detector" and not ray_pool else None
         results, errors = ResultsFile(args.out / RESULTS), ErrorsFile(args.out / ERRORS)
         experiment = Experiment.of(backbone.name, args.method, prompts.hash, settings)
         say(f"{len(scenes)} scene{'s' * (len(scenes) != 1)}, {elig.n_keyframes} keyframe{'s' * (elig.n_keyframes != 1)}, "
             f"{len(elig.samples)} eligible "
             f"(>= {min_past} past and >= {min_future} future keyframes), planning {len(samples)} "
             f"with {backbone.name} / {args.method} / prompts {prompts.hash}"
-            + (f" on {len(urls)} servers" if len(urls) > 1 else ""))
+            + (f" on {len(urls)} servers" if len(urls) > 1 else "")
+            + (f" by {args.workers} Ray worker{'s' * (args.workers != 1)}" if ray_pool else ""))
 
         maps = MapLayer(ds) if args.collision != "none" else None  # None: no collision or off-road checks
 
@@ -240,18 +289,24 @@ def evaluate(args: EvalArgs) -> int:
         local = BACKBONES[args.backbone].backend == "transformers"
         group = args.batch_size or (1 if api else 8)
         workers = 1 if local else args.concurrency  # one model, one batch at a time
-        if api and urls:  # each sample whole to one server, --concurrency samples at most on each
+        stop = threading.Event()  # set by run_samples when it stops early
+        if ray_pool is not None:  # each batch whole to one actor; the driver's records of the keyframes before with it
+            plan = ray_pool.plan_group(ds, results, experiment, run_settings, maps, samples, stop)
+            workers = ray_pool.threads
+        elif api and urls:  # each sample whole to one server, --concurrency samples at most on each
             pool = ServerPool(urls, args.concurrency)
             plan, workers = pool.spread(lambda i, g: plan_group(g, planners[i])), pool.concurrency
         else:
             plan = functools.partial(plan_group, planner=planners[0])
         totals = run_samples(samples, plan, results, experiment, workers, group, args.progress,
-                             by_scene=args.carry_intent, errors=errors)
+                             by_scene=args.carry_intent, errors=errors, stop=stop)
         results.close()
         errors.close()
     finally:
         for b in backbones:
             b.close()
+        if ray_pool is not None:
+            ray_pool.close()
     baseline = baseline_records(results.records, ds, maps) if args.baseline != "none" else None
     rows = write_summary(args.out, results.records, errors.records, args.implausible == "exclude", baseline)
     say(summary_markdown(rows, unresolved_errors(results.records, errors.records), args.conventions))

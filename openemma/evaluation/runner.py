@@ -177,12 +177,14 @@ class ServerPool:
     cache) to the server with the most free places, servers whose last sample failed last. When its server
     fails it (a BackboneError: refused, unreachable, HTTP 5xx after the retries, timed out) the sample is
     planned again on a server that has not failed it, and is an error only once every server has; a missed
-    sample deadline is not retried elsewhere. Records name the server that planned them (`server`).
+    sample deadline is not retried elsewhere. Records name the server that planned them (`server`) unless
+    `label_records` is off (the Ray engine's actors, whose records must equal the local engine's).
     """
 
-    def __init__(self, names: Sequence[str], per_server: int):
+    def __init__(self, names: Sequence[str], per_server: int, label_records: bool = True):
         self.names = list(names)
         self.per_server = max(1, int(per_server))
+        self.label_records = label_records
         self._busy = [0] * len(self.names)
         self._failed_last = [False] * len(self.names)
         self._changed = threading.Condition()
@@ -228,7 +230,7 @@ class ServerPool:
                     self._give_back(i, ok=False)
                     raise
                 self._give_back(i, ok=True)
-                for record in records:
+                for record in records if self.label_records else ():
                     record.extra["server"] = self.names[i]
                 return records
         return plan_group
@@ -238,7 +240,7 @@ def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple
                 results: ResultsFile, experiment: Experiment, concurrency: int = 1, group_size: int = 1,
                 progress: bool = True, max_consecutive_errors: int = 10,
                 on_record: Callable[[RunRecord], None] | None = None, by_scene: bool = False,
-                errors: ErrorsFile | None = None) -> RunTotals:
+                errors: ErrorsFile | None = None, stop: threading.Event | None = None) -> RunTotals:
     """Plan every sample not yet in `results`; write each record as soon as its group is done.
 
     `plan_group([(scene_name, sample_token), ...])` returns one results record per sample, in order:
@@ -247,7 +249,8 @@ def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple
     carried from keyframe to keyframe). An exception in a group is counted and reported for each of its
     samples, and written to `errors` (they are retried by the next run); after `max_consecutive_errors`
     in a row the run stops, since the backbone is then most likely unreachable. A write that fails stops
-    the run too: WriteFailed, raised once the samples in flight are done (and not written).
+    the run too: WriteFailed, raised once the samples in flight are done (and not written). `stop`: the event
+    the run sets when it stops early (a caller's `plan_group` that waits on another group watches it).
     """
     from tqdm.auto import tqdm
 
@@ -263,7 +266,8 @@ def run_samples(samples: list[tuple[str, str]], plan_group: Callable[[list[tuple
                 groups.append([item])
     else:
         groups = [todo[i:i + max(1, group_size)] for i in range(0, len(todo), max(1, group_size))]
-    lock, stop = threading.Lock(), threading.Event()
+    lock = threading.Lock()
+    stop = stop if stop is not None else threading.Event()
     consecutive = [0]
     bar = tqdm(total=len(todo), disable=not progress, unit="sample", dynamic_ncols=True, desc="planning")
     t0 = time.perf_counter()
