@@ -4,9 +4,10 @@ Runs `openemma-eval` with the kinematic baseline on the demo dataset (which ship
 every record carries the PDM terms (`plan_records` -> `pdm_columns.record_pdm`) and the summary scores
 the ego-status baseline's plans too (`baseline._score_pdm`). Each evaluation times those two steps as it
 runs them, so the PDM time and the rest of the same evaluation are measured side by side in one run;
-the ratio is of the medians over the repeats (`pdm_vs_evaluation_ratio`: the records' PDM terms
+each ratio is the median over the repeats of each run's own (`pdm_vs_evaluation_ratio`: the records' PDM terms
 against the rest of the evaluation, the baseline's PDM terms counted in neither; target: under 0.25;
-`pdm_with_baseline_vs_evaluation_ratio` adds the baseline's). It then scores the records again: each
+`pdm_with_baseline_vs_evaluation_ratio` adds the baseline's; `pdm_vs_evaluation_cpu_ratio`, the first of
+this process's CPU time, steadier on a shared machine). It then scores the records again: each
 keyframe's inputs read on its own (`cached=False`, the per-keyframe path), one at a time with
 `pdm_scores` and in groups with `pdm_scores_many` (the group's keyframes of a scene read together, then
 kept): all four must give the same scores, and the records' own.
@@ -43,18 +44,20 @@ TIMED = {"records": (plan_records_module, "record_pdm"), "baseline": (baseline_m
 
 @contextlib.contextmanager
 def timed_steps():
-    """Seconds spent in each step of TIMED while the block runs (the steps themselves are unchanged)."""
-    spent = dict.fromkeys(TIMED, 0.0)
+    """Seconds spent in each step of TIMED while the block runs, of wall time and ("cpu " + step) of this
+    process's CPU time (the steps themselves are unchanged)."""
+    spent = dict.fromkeys([*TIMED, *(f"cpu {name}" for name in TIMED)], 0.0)
     originals = {name: getattr(module, attr) for name, (module, attr) in TIMED.items()}
 
     def timer(name, fn):
         @functools.wraps(fn)
         def wrapped(*args, **kwargs):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             try:
                 return fn(*args, **kwargs)
             finally:
                 spent[name] += time.perf_counter() - t0
+                spent[f"cpu {name}"] += time.process_time() - c0
         return wrapped
     for name, (module, attr) in TIMED.items():
         setattr(module, attr, timer(name, originals[name]))
@@ -70,13 +73,13 @@ def evaluation_s(root: Path, out: Path, limit: int) -> tuple[dict, list[dict]]:
     cached from before): in all, in the records' PDM terms, in the baseline's; and the records it wrote."""
     args = eval_cli.EvalArgs(out=out, dataroot=root, limit=limit, progress=False)
     with contextlib.redirect_stdout(io.StringIO()), timed_steps() as spent:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if eval_cli.run(args) != 0:
             raise SystemExit("evaluation reported errors")
-        seconds = time.perf_counter() - t0
+        seconds, cpu_s = time.perf_counter() - t0, time.process_time() - c0
     with open(out / "results.jsonl", encoding="utf-8") as f:
         records = [json.loads(line) for line in f if line.strip()]
-    return {"all": seconds / limit, **{k: v / limit for k, v in spent.items()}}, records
+    return {"all": seconds / limit, "cpu all": cpu_s / limit, **{k: v / limit for k, v in spent.items()}}, records
 
 
 def pdm_s(ds, maps, records: list[dict], group: int, cached: bool = True) -> tuple[float, list]:
@@ -121,6 +124,10 @@ def main() -> None:
     ratio = statistics.median(r["records"] / (r["all"] - r["records"] - r["baseline"]) for r in runs)
     with_baseline = statistics.median((r["records"] + r["baseline"]) / (r["all"] - r["records"] - r["baseline"])
                                       for r in runs)
+    # the same ratio of CPU time (this process's): steadier where other processes share the cores, though
+    # the rest's waits (files read and written) are not in it
+    cpu_ratio = statistics.median(r["cpu records"] / (r["cpu all"] - r["cpu records"] - r["cpu baseline"])
+                                  for r in runs)
     ds = open_dataset(root)
     maps = MapLayer(ds)
     fresh = pdm_s(ds, maps, records, args.group, cached=False)
@@ -137,12 +144,14 @@ def main() -> None:
           "as they ran")
     print(f"  per sample: evaluation {med['all'] * 1e3:.2f} ms = the records' PDM terms {med['records'] * 1e3:.2f} ms"
           f" + the baseline's PDM terms {med['baseline'] * 1e3:.2f} ms + the rest {rest_s * 1e3:.2f} ms")
-    print(f"  the records' PDM terms / the rest: {ratio:.3f} (target < 0.25); with the baseline's: {with_baseline:.3f}")
+    print(f"  the records' PDM terms / the rest: {ratio:.3f} (target < 0.25); with the baseline's: {with_baseline:.3f};"
+          f" of CPU time: {cpu_ratio:.3f}")
     print(f"  scored again outside the evaluation (ms per record): inputs read afresh {fresh[0] * 1e3:.2f}, one at "
           f"a time {one[0] * 1e3:.2f}, in groups of {args.group} {grouped[0] * 1e3:.2f} (inputs cached) -- the same "
           "scores all four ways, and the records'")
     print(f"  terms computed (of {len(grouped[1])}): " + ", ".join(f"{k} {n}" for k, n in computed.items()))
     print_result({"pdm_vs_evaluation_ratio": ratio, "pdm_with_baseline_vs_evaluation_ratio": with_baseline,
+                  "pdm_vs_evaluation_cpu_ratio": cpu_ratio,
                   "target_ratio_max": 0.25, "evaluation_s_per_sample": med["all"],
                   "pdm_s_per_sample": med["records"], "baseline_pdm_s_per_sample": med["baseline"],
                   "rest_s_per_sample": rest_s, "uncached_pdm_s_per_sample": fresh[0],

@@ -120,6 +120,9 @@ class EgoStates:
         return len(self.t_s)
 
     def head(self, n: int) -> EgoStates:
+        """The first n states (itself where it has no more: its arrays are never written)."""
+        if n >= len(self):
+            return self
         return replace(self, **{k: getattr(self, k)[:n] for k in _STATE_ARRAYS})
 
     def tail(self, start: int) -> EgoStates:
@@ -160,13 +163,13 @@ class EgoStates:
         end_s = min(horizon_s, len(p) * step_s)
         t = time_grid(0.0, end_s)
         knots = np.arange(len(p) + 1) * step_s
-        v = np.interp(t, knots, np.r_[speed0_mps, p[:, 0]])
-        k = np.interp(t, knots, np.r_[curvature0_per_m, p[:, 1]])
+        v = np.interp(t, knots, np.concatenate(([speed0_mps], p[:, 0])))
+        k = np.interp(t, knots, np.concatenate(([curvature0_per_m], p[:, 1])))
         yaw_rate = k * v
-        heading = np.r_[0.0, np.cumsum((yaw_rate[1:] + yaw_rate[:-1]) * DT_S / 2)]
+        heading = np.concatenate(([0.0], np.cumsum((yaw_rate[1:] + yaw_rate[:-1]) * DT_S / 2)))
         # kinematics' trapezoid turns and moves with the same rule, from these t = 0 rates
         xy = np.vstack([[0.0, 0.0], integrate(v[1:], k[1:], DT_S, "trapezoid", speed0_mps=v[0], curvature0_per_m=k[0])])
-        accel = np.gradient(v, DT_S) if len(t) > 1 else np.zeros(1)
+        accel = _gradient(v, DT_S) if len(t) > 1 else np.zeros(1)
         return cls(t, xy, heading, v, accel, v * yaw_rate, center_ahead_m, timestamp_us)
 
     @classmethod
@@ -184,7 +187,8 @@ class EgoStates:
         # a last point a few ms short of a step still reaches it (keyframes are 0.5 s apart, give or take ms)
         t = time_grid(0.0, min(horizon_s, float(t_s[-1]) + DT_S / 2))
         v0 = None if speed0_mps is None else [speed0_mps, 0.0]
-        return cls._of_spline(np.r_[0.0, t_s], np.vstack([[0.0, 0.0], xy]), v0, None, t, center_ahead_m, timestamp_us)
+        return cls._of_spline(np.concatenate(([0.0], t_s)), np.vstack([[0.0, 0.0], xy]), v0, None, t, center_ahead_m,
+                              timestamp_us)
 
     @classmethod
     def history(cls, past_xy, past_t_s, speed0_mps: float, center_ahead_m: float = 0.0,
@@ -216,7 +220,8 @@ class EgoStates:
                 continue
             t = time_grid(0.0, min(horizon_s, float(t_s[-1]) + DT_S / 2))
             v0 = None if speed0_mps is None else [speed0_mps, 0.0]
-            jobs.append((r, np.r_[0.0, t_s], np.vstack([[0.0, 0.0], xy]), v0, None, t, center_ahead_m, timestamp_us))
+            jobs.append((r, np.concatenate(([0.0], t_s)), np.vstack([[0.0, 0.0], xy]), v0, None, t, center_ahead_m,
+                         timestamp_us))
         cls._of_splines(jobs, out)
         return out
 
@@ -280,6 +285,22 @@ class EgoStates:
 
 
 _STATE_ARRAYS = ("t_s", "xy", "heading", "speed_mps", "accel_lon_mps2", "accel_lat_mps2")
+
+
+def _gradient(f: np.ndarray, dx: float) -> np.ndarray:
+    """`np.gradient(f, dx)` of a series of two or more samples (the same operations: central differences
+    inside, one-sided at the ends), without its generic setup, which costs more than the sums here."""
+    out = np.empty_like(f)
+    out[1:-1] = (f[2:] - f[:-2]) / (2. * dx)
+    out[0] = (f[1] - f[0]) / dx
+    out[-1] = (f[-1] - f[-2]) / dx
+    return out
+
+
+def run_starts(counts) -> np.ndarray:
+    """Where each of consecutive runs of these lengths starts: 0, counts[0], counts[0] + counts[1], ..."""
+    ends = np.cumsum(counts)
+    return np.concatenate(([0], ends[:-1])).astype(ends.dtype, copy=False)
 
 
 def time_grid(start_s: float, end_s: float) -> np.ndarray:
@@ -431,6 +452,13 @@ class Term:
     stretch: tuple[int, int] | None = None  # first and last 10 Hz step of the stretch that failed (LK, DDC)
     path_xy: tuple[tuple[float, float], ...] | None = None  # the footprint centre over that stretch
 
+    def but(self, **changes) -> Term:
+        """`dataclasses.replace(self, **changes)` for fields that need no checks (9 terms a plan: its
+        generic path costs more than the rest of a plan's aggregation)."""
+        new = object.__new__(Term)
+        new.__dict__.update(self.__dict__, **changes)
+        return new
+
     def to_json(self) -> dict:
         out = {k: getattr(self, k) for k in ("value", "why_absent", "step", "t_s", "agent_token", "detail",
                                              "human", "filtered")}
@@ -554,8 +582,9 @@ def _history_comfort_many(pairs: list[tuple[EgoStates, EgoStates | None]]) -> li
             for i in rows:
                 out[i] = _absent("the trajectory is too short to judge its comfort")
             continue
-        series = comfort_series(*(np.stack([np.concatenate(([getattr(pairs[i][1], k)] if pairs[i][1] is not None
-                                                            else []) + [getattr(pairs[i][0], k)]) for i in rows])
+        # each row: its history (all or none of the group have one, of one length), then the trajectory
+        series = comfort_series(*(np.concatenate(([np.stack([getattr(pairs[i][1], k) for i in rows])] if parts else [])
+                                                 + [np.stack([getattr(pairs[i][0], k) for i in rows])], axis=1)
                                   for k in ("accel_lon_mps2", "accel_lat_mps2", "heading")))
         ok = {name: (series[name] > lo) & (series[name] < hi) for name, (lo, hi) in COMFORT_BOUNDS.items()}
         fine = np.logical_and.reduce(list(ok.values())).all(1)
@@ -619,13 +648,35 @@ def _extended_comfort_many(pairs: list[tuple[EgoStates, EgoStates]]) -> list[Ter
 # --------------------------------------------------------------------------- map terms
 @dataclass(frozen=True)
 class _Areas:
-    """Per step of one trajectory, where its footprint is (NAVSIM's ego areas), in world coordinates."""
+    """Per step of one trajectory, where its footprint is (NAVSIM's ego areas), in world coordinates.
+    `multiple_lanes` None: not found yet (`across_lanes` finds it from the corners, on first asking: only
+    NC's and TTC's hits read it, and most trajectories have none)."""
     off_road: np.ndarray  # (n,) a corner outside the drivable area
-    multiple_lanes: np.ndarray  # (n,) corners in more than one lane and no lane holding all four
+    multiple_lanes: np.ndarray | None  # (n,) corners in more than one lane and no lane holding all four
     oncoming: np.ndarray  # (n,) the centre in no on-route lane
     centre_in_intersection: np.ndarray
     rear_axle_in_intersection: np.ndarray
     centre_world: np.ndarray  # (n, 2)
+    corners_world: np.ndarray | None = field(default=None, repr=False, compare=False)  # (n, 4, 2)
+    lane_tree: shapely.STRtree | None = field(default=None, repr=False, compare=False)
+
+    @cached_property
+    def across_lanes(self) -> np.ndarray:
+        """`multiple_lanes`, found here where the pass left it to be found."""
+        if self.multiple_lanes is not None:
+            return self.multiple_lanes
+        return _multiple_lanes(self.lane_tree, self.corners_world)
+
+
+def _multiple_lanes(tree: shapely.STRtree, corners_world: np.ndarray) -> np.ndarray:
+    """Per footprint ((n, 4, 2) corners): corners in more than one of the tree's lanes, none holding all four
+    (each footprint on its own: a point's lanes are the same whatever else is tested with it)."""
+    n = len(corners_world)
+    if not n:
+        return np.zeros(0, dtype=bool)
+    _, inside = points_in_polygons(tree, corners_world.reshape(-1, 2))
+    corners_in = inside.reshape(n, 4, -1)
+    return (corners_in.any(1).sum(1) > 1) & ~corners_in.all(1).any(1)
 
 
 def points_in_polygons(tree: shapely.STRtree, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -656,7 +707,7 @@ def _in_bounds(geometries: np.ndarray, candidates: np.ndarray, xy: np.ndarray) -
     lo, hi = np.searchsorted(xs, bounds[:, 0], side="left"), np.searchsorted(xs, bounds[:, 2], side="right")
     counts = np.maximum(hi - lo, 0)
     column = np.repeat(np.arange(len(candidates)), counts)
-    point = order[np.repeat(lo - np.cumsum(np.r_[0, counts[:-1]]), counts) + np.arange(counts.sum())]
+    point = order[np.repeat(lo - run_starts(counts), counts) + np.arange(counts.sum())]
     y = xy[point, 1]
     keep = (y >= bounds[column, 1]) & (y <= bounds[column, 3])
     return point[keep], column[keep]
@@ -666,20 +717,21 @@ def _areas(states: EgoStates, lanes: LaneMap) -> _Areas:
     return _areas_many([(states, lanes)])[0]
 
 
-def _areas_many(pairs: list[tuple[EgoStates, LaneMap]]) -> list[_Areas]:
+def _areas_many(pairs: list[tuple[EgoStates, LaneMap]], lazy_lanes: bool = False) -> list[_Areas]:
     """`_areas` of (trajectory, its keyframe's map) pairs: those on one location's map in one pass (each
-    step is judged on its own)."""
+    step is judged on its own). `lazy_lanes`: `multiple_lanes` left to be found trajectory by trajectory
+    where asked (`_Areas.across_lanes`, the same values)."""
     out: list[_Areas | None] = [None] * len(pairs)
     groups: dict[tuple[int, int, int], list[int]] = {}
     for i, (_, lanes) in enumerate(pairs):
         groups.setdefault((id(lanes.drivable), id(lanes.lane_tree), id(lanes.intersections)), []).append(i)
     for rows in groups.values():
-        for i, areas in zip(rows, _areas_one_map([pairs[i] for i in rows])):
+        for i, areas in zip(rows, _areas_one_map([pairs[i] for i in rows], lazy_lanes)):
             out[i] = areas
     return out
 
 
-def _areas_one_map(pairs: list[tuple[EgoStates, LaneMap]]) -> list[_Areas]:
+def _areas_one_map(pairs: list[tuple[EgoStates, LaneMap]], lazy_lanes: bool = False) -> list[_Areas]:
     """`_areas_many` of trajectories whose maps share the drivable area, lanes and intersections (their
     keyframes' frames and routes may differ)."""
     sizes = [len(s) for s, _ in pairs]
@@ -687,30 +739,36 @@ def _areas_one_map(pairs: list[tuple[EgoStates, LaneMap]]) -> list[_Areas]:
     ends = np.cumsum(sizes)
     starts = ends - sizes
     fp = Rectangles.concatenate([s.footprints() for s, _ in pairs])
-    corners_ego = fp.corners()
     along = DISC_OFFSET_M * np.stack([np.cos(fp.yaw), np.sin(fp.yaw)], 1)
-    corners, centre, axle, discs = np.zeros((n, 4, 2)), np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((2, n, 2))
-    for (s, lanes), lo, hi in zip(pairs, starts, ends):
-        corners[lo:hi] = lanes.to_world(corners_ego[lo:hi].reshape(-1, 2)).reshape(-1, 4, 2)
-        centre[lo:hi], axle[lo:hi] = lanes.to_world(s.center_xy), lanes.to_world(s.xy)
-        for side, sign in enumerate((1, -1)):
-            discs[side, lo:hi] = lanes.to_world(fp.center_xy[lo:hi] + sign * along[lo:hi])
+    # each step's four corners, centre, rear axle and two disc centres (8 points), placed in the world by
+    # its keyframe's frame: one product per frame (a keyframe's plan and logged trajectory share one)
+    ego = np.concatenate([fp.corners(), fp.center_xy[:, None], np.concatenate([s.xy for s, _ in pairs])[:, None],
+                          (fp.center_xy + along)[:, None], (fp.center_xy - along)[:, None]], axis=1)
+    world = np.empty_like(ego)
+    frames: dict[int, tuple[LaneMap, list[int]]] = {}
+    for r, (_, lanes) in enumerate(pairs):
+        frames.setdefault(id(lanes), (lanes, []))[1].append(r)
+    for lanes, rows in frames.values():
+        at = np.concatenate([np.arange(starts[r], ends[r]) for r in rows])
+        world[at] = lanes.to_world(ego[at].reshape(-1, 2)).reshape(-1, 8, 2)
+    corners, centre, axle, discs = world[:, :4], world[:, 4], world[:, 5], world[:, 6:]
     drivable, first = pairs[0][1].drivable, pairs[0][1]
     # the two discs covering a footprint in the drivable area's interior: all four corners are inside
     # (as in `safety.off_road_steps`); only the other footprints' corners are tested
     inside_discs = shapely.contains_xy(drivable.interior, discs[..., 0].ravel(), discs[..., 1].ravel())
-    edge = np.flatnonzero(~inside_discs.reshape(2, n).all(0))
+    edge = np.flatnonzero(~inside_discs.reshape(n, 2).all(1))
     off = np.zeros(n, dtype=bool)
     if len(edge):
         c = corners[edge].reshape(-1, 2)
         off[edge] = ~shapely.intersects_xy(drivable.area, c[:, 0], c[:, 1]).reshape(-1, 4).all(1)
-    in_x = shapely.contains_xy(first.intersections, np.r_[centre[:, 0], axle[:, 0]], np.r_[centre[:, 1], axle[:, 1]])
-    candidates, inside = points_in_polygons(first.lane_tree, np.vstack([corners.reshape(-1, 2), centre]))
-    corners_in = inside[:4 * n].reshape(n, 4, -1)
-    multiple = (corners_in.any(1).sum(1) > 1) & ~corners_in.all(1).any(1)
+    in_x = shapely.contains_xy(first.intersections, np.concatenate([centre[:, 0], axle[:, 0]]),
+                               np.concatenate([centre[:, 1], axle[:, 1]]))
+    multiple = None if lazy_lanes else _multiple_lanes(first.lane_tree, corners)
+    candidates, inside = points_in_polygons(first.lane_tree, centre)
     on_route = np.repeat(np.stack([lanes.on_route[candidates] for _, lanes in pairs]), sizes, axis=0)
-    on = (inside[4 * n:] & on_route).any(1)
-    return [_Areas(off[lo:hi], multiple[lo:hi], ~on[lo:hi], in_x[lo:hi], in_x[n + lo:n + hi], centre[lo:hi])
+    on = (inside & on_route).any(1)
+    return [_Areas(off[lo:hi], None if multiple is None else multiple[lo:hi], ~on[lo:hi], in_x[lo:hi],
+                   in_x[n + lo:n + hi], centre[lo:hi], corners[lo:hi], first.lane_tree)
             for lo, hi in zip(starts, ends)]
 
 
@@ -723,21 +781,40 @@ def drivable_area_compliance(areas: _Areas, states: EgoStates) -> Term:
 
 
 def driving_direction_compliance(areas: _Areas, states: EgoStates) -> Term:
-    step_m = np.r_[0.0, np.linalg.norm(np.diff(areas.centre_world, axis=0), axis=1)]
-    step_m[~areas.oncoming | areas.centre_in_intersection] = 0.0
+    return _driving_direction_many([(areas, states)])[0]
+
+
+def _driving_direction_many(pairs: list[tuple[_Areas, EgoStates]]) -> list[Term]:
+    """DDC of each (areas, trajectory): trajectories of one length in one pass (each row on its own)."""
+    out: list[Term | None] = [None] * len(pairs)
+    groups: dict[int, list[int]] = {}
+    for r, (areas, _) in enumerate(pairs):
+        groups.setdefault(len(areas.centre_world), []).append(r)
     w = int(DDC_WINDOW_S / DT_S)
-    c = np.r_[0.0, np.cumsum(step_m)]
-    idx = np.arange(len(step_m))
-    window_m = c[idx + 1] - c[np.maximum(0, idx - w)]  # NAVSIM sums steps t - w .. t
-    worst = int(np.argmax(window_m)) if len(window_m) else 0
-    m = float(window_m[worst]) if len(window_m) else 0.0
-    value = 1.0 if m < DDC_COMPLY_M else 0.5 if m < DDC_VIOLATE_M else 0.0
-    if value == 1.0:
-        return Term(1.0)
-    first = max(0, worst - w)
-    return Term(value, step=worst, t_s=round(float(states.t_s[worst]), 3),
-                detail=f"{m:.1f} m against the route's direction in 1 s", stretch=(first, worst),
-                path_xy=_path(states, first, worst))
+    for n, rows in groups.items():
+        if n == 0:
+            for r in rows:
+                out[r] = Term(1.0)
+            continue
+        centre = np.stack([pairs[r][0].centre_world for r in rows])
+        step_m = np.concatenate([np.zeros((len(rows), 1)), np.linalg.norm(np.diff(centre, axis=1), axis=2)], axis=1)
+        step_m[np.stack([~pairs[r][0].oncoming | pairs[r][0].centre_in_intersection for r in rows])] = 0.0
+        c = np.concatenate([np.zeros((len(rows), 1)), np.cumsum(step_m, axis=1)], axis=1)
+        idx = np.arange(n)
+        window_m = c[:, idx + 1] - c[:, np.maximum(0, idx - w)]  # NAVSIM sums steps t - w .. t
+        worst_of = np.argmax(window_m, axis=1)
+        worst_m = window_m[np.arange(len(rows)), worst_of]
+        for r, worst, m in zip(rows, worst_of.tolist(), worst_m.tolist()):
+            value = 1.0 if m < DDC_COMPLY_M else 0.5 if m < DDC_VIOLATE_M else 0.0
+            if value == 1.0:
+                out[r] = Term(1.0)
+                continue
+            states = pairs[r][1]
+            first = max(0, worst - w)
+            out[r] = Term(value, step=worst, t_s=round(float(states.t_s[worst]), 3),
+                          detail=f"{m:.1f} m against the route's direction in 1 s", stretch=(first, worst),
+                          path_xy=_path(states, first, worst))
+    return out
 
 
 def along_polyline(points: np.ndarray, line: np.ndarray, tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -752,7 +829,7 @@ def along_polyline(points: np.ndarray, line: np.ndarray, tree: cKDTree | None = 
 
 
 def _arc_lengths(line: np.ndarray) -> np.ndarray:
-    return np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))]
+    return np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))))
 
 
 def _nearest_on_segments(points: np.ndarray, line: np.ndarray, seg: np.ndarray, arc: np.ndarray):
@@ -772,28 +849,32 @@ def _nearest_on_segments(points: np.ndarray, line: np.ndarray, seg: np.ndarray, 
 
 def along_centrelines(parts: list[tuple[np.ndarray, LaneMap]]) -> list[tuple[np.ndarray, np.ndarray]]:
     """`along_polyline` of each (points, map) against the map's route centreline, in one pass: each map's
-    nearest vertices from its own tree, then every point's segments on the centrelines laid end to end."""
+    nearest vertices from its own tree (one query for all the points on that map: a keyframe's plan and
+    logged trajectory share one), then every point's segments on the centrelines laid end to end."""
     out: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(parts)
-    lines, segs, arcs, rows, offset = [], [], [], [], 0
+    maps: dict[int, tuple[LaneMap, list[int]]] = {}
     for r, (points, lanes) in enumerate(parts):
         line = lanes.centreline
         if len(line) < 4 or not len(points):  # fewer than 4 vertices to look at: on its own
             out[r] = along_polyline(points, line, lanes.centreline_tree)
             continue
-        _, nearest = lanes.centreline_tree.query(points, k=4)
+        maps.setdefault(id(lanes), (lanes, []))[1].append(r)
+    if not maps:
+        return out
+    lines, segs, arcs, rows, offset = [], [], [], [], 0
+    for lanes, mine in maps.values():
+        line = lanes.centreline
+        _, nearest = lanes.centreline_tree.query(np.concatenate([parts[r][0] for r in mine]), k=4)
         segs.append(np.clip(np.concatenate([nearest - 1, nearest], axis=1), 0, len(line) - 2) + offset)
         lines.append(line)
         arcs.append(lanes.centreline_arc_m)
-        rows.append(r)
+        rows += mine
         offset += len(line)
-    if rows:
-        points = np.concatenate([parts[r][0] for r in rows])
-        distance_m, arc_m = _nearest_on_segments(points, np.concatenate(lines), np.concatenate(segs),
-                                                 np.concatenate(arcs))
-        ends = np.cumsum([len(parts[r][0]) for r in rows])
-        starts = np.r_[0, ends[:-1]]
-        for r, lo, hi in zip(rows, starts, ends):
-            out[r] = (distance_m[lo:hi], arc_m[lo:hi])
+    points = np.concatenate([parts[r][0] for r in rows])
+    distance_m, arc_m = _nearest_on_segments(points, np.concatenate(lines), np.concatenate(segs), np.concatenate(arcs))
+    ends = np.cumsum([len(parts[r][0]) for r in rows])
+    for r, lo, hi in zip(rows, ends - [len(parts[r][0]) for r in rows], ends):
+        out[r] = (distance_m[lo:hi], arc_m[lo:hi])
     return out
 
 
@@ -874,7 +955,7 @@ def _touching_near(ego: Rectangles, agents: Agents, agent_step: np.ndarray):
     lo, hi = starts[agent_step[e_rows]], starts[agent_step[e_rows] + 1]
     counts = hi - lo
     e = np.repeat(e_rows, counts)
-    k = np.repeat(lo - np.cumsum(np.r_[0, counts[:-1]]), counts) + np.arange(counts.sum())
+    k = np.repeat(lo - run_starts(counts), counts) + np.arange(counts.sum())
     reach = (np.hypot(*agents.rectangles.length_width[k].T) + math.hypot(EGO_LENGTH_M, EGO_WIDTH_M)) / 2
     d = agents.rectangles.center_xy[k] - ego.center_xy[e]
     near = np.einsum("ij,ij->i", d, d) <= reach ** 2
@@ -913,7 +994,7 @@ def no_at_fault_collisions(states: EgoStates, agents: Agents, areas: _Areas | No
             kind = "front"
         else:
             kind = "lateral"
-        across = areas is not None and bool(areas.multiple_lanes[ee] or areas.off_road[ee])
+        across = areas is not None and bool(areas.across_lanes[ee] or areas.off_road[ee])
         if kind in ("stopped_track", "front") or (kind == "lateral" and across):
             value = 0.0 if agents.is_agent[kk] else STATIC_OBJECT_NC
             if value < score:
@@ -945,10 +1026,11 @@ def _projection(states: EgoStates) -> tuple[Rectangles, np.ndarray, np.ndarray] 
     return Rectangles(fp.center_xy[t] + vel[t] * (j * DT_S)[:, None], fp.yaw[t], fp.length_width[t]), t, j
 
 
-def time_to_collision(states: EgoStates, agents: Agents, areas: _Areas | None, hits=None) -> Term:
+def time_to_collision(states: EgoStates, agents: Agents, areas: _Areas | None, hits=None, projected=None) -> Term:
     """TTC: the footprint at step t moved at its velocity j steps ahead against the agents of step t + j;
-    `hits`, the (projected row, agent row) pairs that touch, where already found."""
-    projected = _projected(states)
+    `hits`, the (projected row, agent row) pairs that touch, and `projected`, the projections
+    (`_projected`), where already found."""
+    projected = projected if projected is not None else _projected(states)
     if projected is None:
         return _absent("the trajectory is shorter than TTC's 0.9 s look-ahead")
     moved, t, j = projected
@@ -964,7 +1046,7 @@ def time_to_collision(states: EgoStates, agents: Agents, areas: _Areas | None, h
         track = int(agents.track[kk])
         if track in ignored or abs(states.speed_mps[ti]) < TTC_STOPPED_MPS:
             continue
-        loose = areas is not None and bool(areas.multiple_lanes[ti] or areas.off_road[ti]
+        loose = areas is not None and bool(areas.across_lanes[ti] or areas.off_road[ti]
                                            or areas.rear_axle_in_intersection[ti])
         if angle[i] < math.radians(AHEAD_DEG) or (loose and angle[i] <= math.radians(BEHIND_DEG)):
             return Term(0.0, step=ti, t_s=round(float(states.t_s[ti]), 3), agent_token=agents.token(track),
@@ -976,9 +1058,20 @@ def time_to_collision(states: EgoStates, agents: Agents, areas: _Areas | None, h
 
 def _collision_hits(pairs: list[tuple[EgoStates, Agents]]) -> tuple[Agents, list[tuple]]:
     """For (trajectory, its keyframe's agents) pairs, the (step, agent row) pairs whose footprints touch
-    (NC) and the (projected row, agent row) pairs of TTC's projections, all in one `_touching` pass: the
-    keyframes' agents laid end to end (their steps, rows and tracks offset, so that a footprint meets only
-    its own keyframe's boxes), returned with the hits, whose agent rows are that combination's."""
+    (NC) and the (projected row, agent row) pairs of TTC's projections (`_contacts` without the
+    projections)."""
+    agents, hits, _ = _contacts(pairs)
+    return agents, hits
+
+
+def _contacts(pairs: list[tuple[EgoStates, Agents]]) -> tuple[Agents, list[tuple], list]:
+    """For (trajectory, its keyframe's agents) pairs, the (step, agent row) pairs whose footprints touch
+    (NC), the (projected row, agent row) pairs of TTC's projections, and those projections (`_projected`'s
+    values, None where the trajectory is too short), all in one `_touching` pass: the keyframes' agents
+    laid end to end (their steps, rows and tracks offset, so that a footprint meets only its own
+    keyframe's boxes), returned with the hits, whose agent rows are that combination's. Every
+    trajectory's footprints, then every one's projections, are laid end to end too, and the projections
+    found for all at once (the same values, elementwise)."""
     sets = list({id(a): a for _, a in pairs}.values())
     step_off = dict(zip(map(id, sets), np.cumsum([0, *(a.n_steps for a in sets)]).tolist()))
     track_off = np.cumsum([0, *(len(a.tokens) for a in sets)]).tolist()
@@ -989,23 +1082,43 @@ def _collision_hits(pairs: list[tuple[EgoStates, Agents]]) -> tuple[Agents, list
                     np.concatenate([a.speed_mps for a in sets]) if sets else np.zeros(0),
                     np.concatenate([a.is_agent for a in sets]) if sets else np.zeros(0, bool),
                     [t for a in sets for t in a.tokens], total)
-    parts, steps, sizes = [], [], []
-    for s, own in pairs:
-        n = min(len(s), own.n_steps)
-        projected = _projected(s)
-        moved, t, j = projected if projected is not None else (Rectangles.empty(), np.zeros(0, int), np.zeros(0, int))
-        parts += [s.footprints().take(np.arange(n)), moved]
-        # a step past this keyframe's annotations meets nothing (rather than the next keyframe's boxes)
-        steps += [np.arange(n) + step_off[id(own)], np.where(t + j < own.n_steps, t + j + step_off[id(own)], total)]
-        sizes += [n, len(t)]
-    e, k = _touching(Rectangles.concatenate(parts), agents, np.concatenate(steps)) if parts \
-        else (np.zeros(0, int), np.zeros(0, int))
+    if not pairs:
+        return agents, [], []
+    fp = Rectangles.concatenate([s.footprints() for s, _ in pairs])
+    velocity = np.concatenate([s.velocity_xy for s, _ in pairs])
+    lengths = np.array([len(s) for s, _ in pairs])
+    first_row = run_starts(lengths)
+    known = np.minimum(lengths, [own.n_steps for _, own in pairs])  # steps met: those both know
+    offsets = np.array([step_off[id(own)] for _, own in pairs])
+    n_agent_steps = np.array([own.n_steps for _, own in pairs])
+    # the footprints of the steps both know, each pair's in turn
+    pair_fp = np.repeat(np.arange(len(pairs)), known)
+    local_fp = np.arange(len(pair_fp)) - np.repeat(run_starts(known), known)
+    rows_fp = first_row[pair_fp] + local_fp
+    # the projections: at each step t (as far as 0.9 s ahead is known), moved j steps on
+    n_t = np.maximum(lengths - max(TTC_LOOKAHEAD_STEPS), 0)
+    n_moved = n_t * len(TTC_LOOKAHEAD_STEPS)
+    pair_mv = np.repeat(np.arange(len(pairs)), n_moved)
+    local_mv = np.arange(len(pair_mv)) - np.repeat(run_starts(n_moved), n_moved)
+    t = local_mv // len(TTC_LOOKAHEAD_STEPS)
+    j = np.asarray(TTC_LOOKAHEAD_STEPS)[local_mv % len(TTC_LOOKAHEAD_STEPS)]
+    rows_mv = first_row[pair_mv] + t
+    moved = Rectangles(fp.center_xy[rows_mv] + velocity[rows_mv] * (j * DT_S)[:, None], fp.yaw[rows_mv],
+                       fp.length_width[rows_mv])
+    # a step past this keyframe's annotations meets nothing (rather than the next keyframe's boxes)
+    steps = np.concatenate([local_fp + offsets[pair_fp],
+                            np.where(t + j < n_agent_steps[pair_mv], t + j + offsets[pair_mv], total)])
+    e, k = _touching(Rectangles.concatenate([fp.take(rows_fp), moved]), agents, steps)
     order = np.argsort(e, kind="stable")
     e, k = e[order], k[order]
+    sizes = np.concatenate([known, n_moved])
     starts = np.cumsum([0, *sizes])
     cut = np.searchsorted(e, starts)
     pieces = [(e[lo:hi] - first, k[lo:hi]) for lo, hi, first in zip(cut[:-1], cut[1:], starts[:-1])]
-    return agents, [(pieces[2 * i], pieces[2 * i + 1]) for i in range(len(pairs))]
+    mv_cut = [0, *np.cumsum(n_moved).tolist()]
+    projections = [None if n_t[i] == 0 else (moved.take(slice(lo, hi)), t[lo:hi], j[lo:hi])
+                   for i, lo, hi in zip(range(len(pairs)), mv_cut[:-1], mv_cut[1:])]
+    return agents, [(pieces[i], pieces[len(pairs) + i]) for i in range(len(pairs))], projections
 
 
 # --------------------------------------------------------------------------- the score
@@ -1025,8 +1138,8 @@ N_STATES = 1 + int(round(HORIZON_S / DT_S))  # the states of the 4 s horizon
 @dataclass(frozen=True)
 class Keyframe:
     """What `score` needs of a keyframe besides the plan; None where absent, and why. `logged_judged`: the
-    logged trajectory's own terms on this keyframe (`judge_logged`), where already found: they are the
-    same for every plan, so a keyframe's inputs may carry them."""
+    logged trajectory's own terms on this keyframe (as `score_many_judged` returns them), where already
+    found: they are the same for every plan, so a keyframe's inputs may carry them."""
     logged: EgoStates | None
     agents: Agents | None
     lanes: LaneMap | None
@@ -1062,17 +1175,6 @@ def _checked(kf: Keyframe) -> Keyframe:
     return kf
 
 
-def judge_logged(keyframes: list[Keyframe]) -> list[Judged | None]:
-    """The logged trajectory's own terms on each keyframe (None where it has none to the horizon), all in
-    one pass: what EP and the human filter hold every plan on that keyframe against, found once."""
-    checked = [_checked(kf) for kf in keyframes]
-    rows = [i for i, kf in enumerate(checked) if kf.logged is not None]
-    out: list[Judged | None] = [None] * len(keyframes)
-    for i, judged in zip(rows, _judge_many([(checked[i].logged.head(N_STATES), checked[i]) for i in rows])):
-        out[i] = judged
-    return out
-
-
 def _judge_many(pairs: list[tuple[EgoStates, Keyframe]]) -> list[Judged]:
     """Every term but EP of each (trajectory of N_STATES states, its checked keyframe): the map areas,
     collisions and comfort of all of them in one pass (each trajectory is judged on its own)."""
@@ -1081,13 +1183,13 @@ def _judge_many(pairs: list[tuple[EgoStates, Keyframe]]) -> list[Judged]:
     progress: list[float | None] = [None] * len(pairs)
     areas: list[_Areas | None] = [None] * len(pairs)
     mapped = [r for r, (_, kf) in enumerate(pairs) if kf.lanes is not None]
-    for r, a in zip(mapped, _areas_many([(pairs[r][0], pairs[r][1].lanes) for r in mapped])):
+    for r, a in zip(mapped, _areas_many([(pairs[r][0], pairs[r][1].lanes) for r in mapped], lazy_lanes=True)):
         areas[r] = a
     annotated = [r for r, (_, kf) in enumerate(pairs) if kf.agents is not None]
-    agents, hits = _collision_hits([(pairs[r][0], pairs[r][1].agents) for r in annotated])
-    for r, (nc_hits, ttc_hits) in zip(annotated, hits):
+    agents, hits, projections = _contacts([(pairs[r][0], pairs[r][1].agents) for r in annotated])
+    for r, (nc_hits, ttc_hits), projected in zip(annotated, hits, projections):
         out[r]["NC"] = no_at_fault_collisions(pairs[r][0], agents, areas[r], nc_hits)
-        out[r]["TTC"] = time_to_collision(pairs[r][0], agents, areas[r], ttc_hits)
+        out[r]["TTC"] = time_to_collision(pairs[r][0], agents, areas[r], ttc_hits, projected)
     on_line: list[int] = []  # trajectories measured along their route's centreline
     for r, (s, kf) in enumerate(pairs):
         if kf.agents is None:
@@ -1098,11 +1200,13 @@ def _judge_many(pairs: list[tuple[EgoStates, Keyframe]]) -> list[Judged]:
                 out[r][name] = _absent(kf.why_no_map or "no map")
             continue
         out[r]["DAC"] = drivable_area_compliance(areas[r], s)
-        out[r]["DDC"] = driving_direction_compliance(areas[r], s)
+        out[r]["DDC"] = None  # below, for all at once
         if kf.lanes.centreline is None:
             out[r]["EP"] = out[r]["LK"] = _absent("the logged ego drove on no lane of the map (no route)")
         else:
             on_line.append(r)
+    for r, ddc in zip(mapped, _driving_direction_many([(areas[r], pairs[r][0]) for r in mapped])):
+        out[r]["DDC"] = ddc
     measured = along_centrelines([(areas[r].centre_world, pairs[r][1].lanes) for r in on_line])
     for r, (distance_m, arc_m) in zip(on_line, measured):
         progress[r] = max(0.0, float(arc_m[n - 1] - arc_m[0]))
@@ -1132,9 +1236,20 @@ def score_many(plans: list[EgoStates], keyframes: list[Keyframe],
     trajectory's map areas, collisions and comfort in one pass, so that a planning group costs little
     more than one plan; a keyframe's logged trajectory is judged here unless it carries its judgement
     (`Keyframe.logged_judged`). The values are `score`'s, plan by plan."""
+    return score_many_judged(plans, keyframes, previous)[0]
+
+
+def score_many_judged(plans: list[EgoStates], keyframes: list[Keyframe],
+                      previous: list[EgoStates | None] | None = None
+                      ) -> tuple[list[PdmScores], list[Judged | None]]:
+    """`score_many`, and the logged trajectory's judgement each plan was held against (None: none, or the
+    plan not scored): the plans and the logged trajectories not judged yet share one pass, and the caller
+    may keep the judgements for the next plans on those keyframes (a logged trajectory shared by several
+    plans of the group is judged once)."""
     n = N_STATES
     previous = list(previous) if previous is not None else [None] * len(plans)
     results: list[PdmScores | None] = [None] * len(plans)
+    humans: list[Judged | None] = [None] * len(plans)
     jobs = []  # (plan index, keyframe with short parts dropped)
     for i, (plan, kf) in enumerate(zip(plans, keyframes)):
         if len(plan) < n:
@@ -1142,13 +1257,19 @@ def score_many(plans: list[EgoStates], keyframes: list[Keyframe],
                                        f"{HORIZON_S:g} s horizon", plan)
             continue
         jobs.append((i, _checked(kf)))
-    unjudged = [kf for _, kf in jobs if kf.logged is not None and kf.logged_judged is None]
-    judged = _judge_many([(plans[i].head(n), kf) for i, kf in jobs] + [(kf.logged.head(n), kf) for kf in unjudged])
-    found = iter(judged[len(jobs):])
+    unjudged: dict[tuple, Keyframe] = {}  # one judgement per logged trajectory on its keyframe's inputs
+    for _, kf in jobs:
+        if kf.logged is not None and kf.logged_judged is None:
+            unjudged.setdefault(_logged_key(kf), kf)
+    judged = _judge_many([(plans[i].head(n), kf) for i, kf in jobs] + [(kf.logged.head(n), kf)
+                                                                       for kf in unjudged.values()])
+    found = dict(zip(unjudged, judged[len(jobs):]))
     with_previous = [i for i, _ in jobs if previous[i] is not None]
     ec = dict(zip(with_previous, _extended_comfort_many([(previous[i], plans[i]) for i in with_previous])))
     for (i, kf), plan_judged in zip(jobs, judged):
-        human = None if kf.logged is None else kf.logged_judged if kf.logged_judged is not None else next(found)
+        human = None if kf.logged is None else kf.logged_judged if kf.logged_judged is not None \
+            else found[_logged_key(kf)]
+        humans[i] = human
         mine = dict(plan_judged.terms)
         human_terms = dict(human.terms) if human is not None else None
         if mine.get("EP") is EP_PENDING:
@@ -1165,12 +1286,17 @@ def score_many(plans: list[EgoStates], keyframes: list[Keyframe],
                 # the logged ego breaks this rule too: not held against the plan. Not EP: NAVSIM scores the
                 # human alone, whose progress is its own norm (never 0); here it shares the plan's norm
                 if value == 0.0 and name != "EP":
-                    mine[name] = replace(term, value=1.0, human=value, filtered=True)
+                    mine[name] = term.but(value=1.0, human=value, filtered=True)
                     filtered.append(name)
                 else:
-                    mine[name] = replace(term, human=value)
+                    mine[name] = term.but(human=value)
         mine["EC"] = ec[i] if i in ec else _absent("no plan of the same run at the keyframe before")
         pdms, epdms, left_out = aggregate({k: t.value for k, t in mine.items()})
         results[i] = PdmScores({k: mine[k] for k in TERMS}, pdms, epdms, left_out, tuple(filtered),
                                round(float(plans[i].t_s[n - 1]), 3), plans[i])
-    return results
+    return results, humans
+
+
+def _logged_key(kf: Keyframe) -> tuple:
+    """What a logged trajectory's judgement depends on: the trajectory and its keyframe's inputs."""
+    return (id(kf.logged), id(kf.agents), id(kf.lanes), id(kf.history))

@@ -58,3 +58,33 @@ def test_a_stored_plans_states_are_the_ones_scoring_gave_it(demo):
     assert all(np.array_equal(getattr(scored, k), getattr(again, k)) for k in ("t_s", "xy", "heading", "speed_mps"))
     assert (again.timestamp_us, again.center_ahead_m) == (scored.timestamp_us, scored.center_ahead_m)
     assert plan_states(ds, token, [[float("nan"), 0.0]] * 10) is None
+
+
+def test_a_locations_lanes_are_kept_on_disk_and_a_damaged_file_is_made_again(demo, tmp_path, monkeypatch):
+    """The lanes the PDM terms need are read from the map expansion once and kept in the cache (an evaluation
+    then decodes no map): what is read back is what the map gives, a truncated file is made again, and the
+    scores are the same with the file or without it."""
+    import shapely
+
+    from openemma.data import pdm_inputs
+    ds, _ = demo
+    monkeypatch.setenv("OPENEMMA_CACHE", str(tmp_path))
+    location = ds.location_of(ds.sample_tokens(SCENES[0])[0])
+    from_map = pdm_inputs._lane_index(MapLayer(ds), location)
+    (kept,) = (tmp_path / "maps").rglob(f"lanes-{location}-*.json")
+
+    no_map = MapLayer(ds)
+    monkeypatch.setattr(no_map, "devkit_map", lambda loc: pytest.fail("the map was decoded again"))
+    from_file = pdm_inputs._lane_index(no_map, location)
+    assert from_file.tokens == from_map.tokens and from_file._outgoing == from_map._outgoing
+    assert all(shapely.equals_exact(a, b, 0) for a, b in zip(from_file.polygons, from_map.polygons))
+    assert shapely.equals_exact(from_file.intersections, from_map.intersections, 0)
+    assert all(np.array_equal(from_file.centreline(r), from_map.centreline(r)) for r in range(len(from_map.tokens)))
+
+    requests = _requests(ds)[:12]
+    with_file = [s.to_json() for s in pdm_scores_many(ds, requests, no_map, cached=False)]
+    kept.write_bytes(kept.read_bytes()[: kept.stat().st_size // 2])  # a write cut short
+    again = MapLayer(ds)
+    rebuilt = pdm_inputs._lane_index(again, location)
+    assert rebuilt.tokens == from_map.tokens and pdm_inputs._read_lanes_cache(kept) is not None  # whole again
+    assert [s.to_json() for s in pdm_scores_many(ds, requests, again, cached=False)] == with_file

@@ -107,14 +107,20 @@ def test_points_along_many_centrelines_equal_each_measured_alone(demo):
         assert np.array_equal(distance_m, alone[0]) and np.array_equal(arc_m, alone[1])
 
 
-def test_a_lanes_end_points_are_its_centrelines(demo):
-    """A neighbour's direction (DDC's lanes that run the route's way) is taken from its end points alone."""
-    from openemma.data.pdm_inputs import _lane_index
+def test_a_lanes_centreline_is_the_devkits_discretisation_of_its_path(demo):
+    """The centrelines the lanes keep (cached on disk, so an evaluation decodes no map) are the devkit's
+    `discretize_lane` of each lane's arc-line path, and a neighbour's direction (DDC's lanes that run the
+    route's way) is taken from their end points alone."""
+    from nuscenes.map_expansion.arcline_path_utils import discretize_lane
+
+    from openemma.data.pdm_inputs import CENTRELINE_STEP_M, _lane_index
     ds, _ = demo
-    maps = MapLayer(ds)  # a layer of its own: no centreline of it discretised yet
-    index = _lane_index(maps, ds.location_of(ds.sample_tokens(SCENE)[0]))
-    ends = [index.ends(r) for r in range(len(index.tokens))]
-    lines = [index.centreline(r) for r in range(len(index.tokens))]
-    assert len(lines) > 20 and all(e is not None for e in ends)
-    for (first, last), line in zip(ends, lines):
-        assert np.array_equal(first, line[0]) and np.array_equal(last, line[-1])
+    maps = MapLayer(ds)
+    location = ds.location_of(ds.sample_tokens(SCENE)[0])
+    index, nusc_map = _lane_index(maps, location), maps.devkit_map(location)
+    assert len(index.tokens) > 20
+    for row, token in enumerate(index.tokens):
+        poses = discretize_lane(nusc_map.arcline_path_3[token], CENTRELINE_STEP_M)
+        np.testing.assert_array_equal(index.centreline(row), np.array([p[:2] for p in poses]))
+        first, last = index.ends(row)
+        assert np.array_equal(first, poses[0][:2]) and np.array_equal(last, poses[-1][:2])

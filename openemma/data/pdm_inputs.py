@@ -8,7 +8,9 @@
 - `lane_map`: the map expansion's lanes and lane connectors (their polygons; their arc-line paths,
   discretised every 0.5 m, as centrelines), intersections (road segments marked `is_intersection`,
   and lane connectors) and road blocks, decoded once per location through the devkit's
-  `NuScenesMap`. nuScenes has no route, so the route is what the logged ego drove: the lanes its
+  `NuScenesMap` and kept in the cache as JSON and WKB (`_lanes_data`, by the map file's size and
+  mtime, as `MapLayer` keeps the drivable area), so that later processes read that instead of the
+  whole map expansion. nuScenes has no route, so the route is what the logged ego drove: the lanes its
   positions from 1 s before to 8 s after the keyframe lie in (of overlapping lanes, the one whose
   centreline is nearest), in the order it reached them, then the first lane out of the last; the
   route's centreline chains their arc-line paths. On-route (for DDC) are those lanes, the lanes
@@ -20,17 +22,24 @@
 The inputs are the same for every plan on a keyframe, and much of them is per scene: the keyframes a
 group asks for that are not kept yet are read together, scene by scene (`_read_keyframes`: the boxes
 of all of them in one pass over the scene's annotations, the logged trajectories and histories as one
-batch of splines, and the logged trajectories judged in one `pdm.judge_logged` pass, so that every
-later plan on a keyframe, the baseline's among them, is judged alone). Each keyframe read on its own
+batch of splines), and each logged trajectory is judged in the same pass as the group's plans
+(`pdm.score_many_judged`) and kept with them, so that every later plan on a keyframe, the baseline's
+among them, is judged alone; a stored plan's states, EC's previous, start from the kept values of its
+keyframe). Each keyframe read on its own
 (`cached=False`, `_read_inputs`) gives the same scores, bit for bit (tests/test_pdm_scene_inputs.py).
 """
 from __future__ import annotations
 
+import base64
+import functools
+import json
 import logging
+import os
 import threading
 import weakref
 from collections import OrderedDict
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -39,8 +48,9 @@ import shapely
 from openemma.data.dataset import LIDAR, Dataset
 from openemma.data.maps import MapLayer, ground_pose
 from openemma.geometry import invert
+from openemma.paths import cache_root, dataset_id, write_bytes_whole
 from openemma.pdm import (DT_S, HORIZON_S, Agents, EgoStates, Judged, Keyframe, LaneMap, PdmScores, absent_scores,
-                          judge_logged, points_in_polygons, score_many, time_grid)
+                          points_in_polygons, run_starts, score_many_judged, time_grid)
 from openemma.safety import CENTER_AHEAD_OF_LIDAR_M, Rectangles
 
 log = logging.getLogger(__name__)
@@ -93,7 +103,7 @@ def interpolated_boxes(ds: Dataset, sample_token: str, horizon_s: float = HORIZO
     late = (kf == n_kf - 1) & (n_kf > 1)  # boxes of the last keyframe: its nearest step only, if new there
     counts = np.where(late & has_prev, 0, first[seg + 1] - first[seg])
     row = np.repeat(np.arange(len(key)), counts)
-    step = np.repeat(first[seg], counts) + np.arange(counts.sum()) - np.repeat(np.cumsum(np.r_[0, counts[:-1]]), counts)
+    step = np.repeat(first[seg], counts) + np.arange(counts.sum()) - np.repeat(run_starts(counts), counts)
     near_own = np.abs(t_step[step] - kf_t[kf[row]]) < _SAME_STEP_S
     moving = (nxt[row] >= 0) & ~late[row]
     keep = moving | near_own
@@ -145,10 +155,10 @@ def interpolated_boxes_many(ds: Dataset, scene: str, indices: list[int], horizon
     wlh_all = np.concatenate([p[0].wlh for p in parts])
     category = np.concatenate([p[0].category for p in parts])
     n_kf_of = np.array([len(p[2]) for p in parts])
-    kf_off = np.r_[0, np.cumsum(n_kf_of)[:-1]]  # each keyframe's first row in the laid-out times
+    kf_off = run_starts(n_kf_of)  # each keyframe's first row in the laid-out times
     first_off = kf_off + np.arange(len(parts))  # `first` has n_kf + 1 entries
     steps_of = np.array([len(p[3]) for p in parts])
-    step_off = np.r_[0, np.cumsum(steps_of)[:-1]]
+    step_off = run_starts(steps_of)
     kf_t_all, t_step_all = np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts])
     first_all = np.concatenate([p[4] for p in parts])
     n_kf = n_kf_of[batch]
@@ -162,7 +172,7 @@ def interpolated_boxes_many(ds: Dataset, scene: str, indices: list[int], horizon
     at_seg = first_all[first_off[batch] + seg]
     counts = np.where(late & has_prev, 0, first_all[first_off[batch] + seg + 1] - at_seg)
     row = np.repeat(np.arange(len(key)), counts)
-    step = np.repeat(at_seg, counts) + np.arange(counts.sum()) - np.repeat(np.cumsum(np.r_[0, counts[:-1]]), counts)
+    step = np.repeat(at_seg, counts) + np.arange(counts.sum()) - np.repeat(run_starts(counts), counts)
     b_row = batch[row]
     near_own = np.abs(t_step_all[step_off[b_row] + step] - kf_t_all[kf_off[b_row] + kf[row]]) < _SAME_STEP_S
     moving = (nxt[row] >= 0) & ~late[row]
@@ -200,68 +210,101 @@ def interpolated_boxes_many(ds: Dataset, scene: str, indices: list[int], horizon
 
 
 # --------------------------------------------------------------------------- the map's lanes
-class _LaneIndex:
-    """One location's lanes and lane connectors, intersections and road blocks, decoded once."""
+LANES_CACHE_VERSION = 3  # bump it when what `_lanes_data` keeps changes (its fields, CENTRELINE_STEP_M)
+MAX_LANES_CACHE_BYTES = 512 << 20  # Boston's lanes are a few MB; a file beyond this is not one we wrote
 
-    def __init__(self, nusc_map):
-        self.nusc_map = nusc_map
-        records = [r for r in nusc_map.lane] + [r for r in nusc_map.lane_connector]
-        polygons = [nusc_map.extract_polygon(r["polygon_token"]) for r in records]
-        keep = [i for i, g in enumerate(polygons) if not g.is_empty and g.is_valid]
-        self.tokens = [records[i]["token"] for i in keep]
+
+def _lanes_data(nusc_map) -> dict:
+    """What `_LaneIndex` needs of a location's map expansion, as JSON (geometries as hex WKB, exact): the
+    lanes' and lane connectors' tokens and polygons, their intersection area, the road blocks, the lanes'
+    centrelines (`_discretised`: their arc-line paths every 0.5 m, as float64 bytes in base64) and their
+    outgoing lanes. Kept in the cache (`_lanes_cache`), so that an evaluation reads it instead of decoding
+    the whole map expansion and discretising the lanes it meets with the devkit (seconds for a real city)."""
+    records = [r for r in nusc_map.lane] + [r for r in nusc_map.lane_connector]
+    polygons = [nusc_map.extract_polygon(r["polygon_token"]) for r in records]
+    keep = [i for i, g in enumerate(polygons) if not g.is_empty and g.is_valid]
+    tokens = [records[i]["token"] for i in keep]
+    n_lanes = len(nusc_map.lane)
+    connectors = [polygons[i] for i in keep if i >= n_lanes]
+    crossings = [nusc_map.extract_polygon(r["polygon_token"]) for r in nusc_map.road_segment
+                 if r.get("is_intersection")]
+    intersections = shapely.union_all([*connectors, *crossings]) if connectors or crossings \
+        else shapely.GeometryCollection()
+    blocks = [g for g in (nusc_map.extract_polygon(r["polygon_token"]) for r in nusc_map.road_block)
+              if not g.is_empty]
+    wkb = functools.partial(shapely.to_wkb, hex=True)
+    lines = [_discretised(nusc_map.arcline_path_3.get(t, [])) for t in tokens]
+    centrelines = {"xy": base64.b64encode(np.concatenate([np.zeros((0, 2)), *lines]).tobytes()).decode(),
+                   "start": [0, *np.cumsum([len(q) for q in lines]).tolist()]}
+    return {"version": LANES_CACHE_VERSION, "tokens": tokens, "polygons": [wkb(polygons[i]) for i in keep],
+            "centrelines": centrelines, "intersections": wkb(intersections), "blocks": [wkb(g) for g in blocks],
+            "outgoing": {t: nusc_map.connectivity[t]["outgoing"] for t in tokens if t in nusc_map.connectivity}}
+
+
+def _lanes_cache(maps: MapLayer, location: str) -> Path | None:
+    """Where `_lanes_data` of the location's map file, as it is now (size, mtime), is kept."""
+    try:
+        st = os.stat(os.path.join(maps.folder, f"{location}.json"))
+    except OSError:
+        return None
+    return (cache_root() / "maps" / dataset_id(maps.dataset.dataroot, "maps")
+            / f"lanes-{location}-{st.st_size}-{st.st_mtime_ns}-v{LANES_CACHE_VERSION}.json")
+
+
+def _read_lanes_cache(path: Path | None) -> dict | None:
+    """The kept `_lanes_data`, or None where there is none of this version or it cannot be read (made again)."""
+    if path is None or not path.is_file():
+        return None
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_LANES_CACHE_BYTES + 1)
+        data = json.loads(raw) if len(raw) <= MAX_LANES_CACHE_BYTES else None
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and data.get("version") == LANES_CACHE_VERSION else None
+
+
+def _discretised(paths: list) -> np.ndarray:
+    """(k, 2) points of a lane's arc-line paths every 0.5 m, as the devkit's `NuScenesMap.discretize_lanes`
+    gives them (empty for a lane without a path)."""
+    from nuscenes.map_expansion.arcline_path_utils import discretize_lane  # the devkit loads lazily
+
+    try:
+        poses = discretize_lane(paths, CENTRELINE_STEP_M)
+    except (KeyError, ValueError, AssertionError):  # a lane without an arc-line path
+        poses = []
+    return np.array([p[:2] for p in poses], dtype=float).reshape(-1, 2)
+
+
+class _LaneIndex:
+    """One location's lanes and lane connectors, intersections and road blocks (`_lanes_data`), decoded once."""
+
+    def __init__(self, data: dict):
+        self.tokens = list(data["tokens"])
         self.row_of = {t: i for i, t in enumerate(self.tokens)}
-        self.polygons = np.array([polygons[i] for i in keep], dtype=object)
+        self.polygons = np.asarray(shapely.from_wkb(data["polygons"]), dtype=object).reshape(-1)
         shapely.prepare(self.polygons)
         self.tree = shapely.STRtree(self.polygons)
-        n_lanes = len(nusc_map.lane)
-        connectors = [self.polygons[j] for j, i in enumerate(keep) if i >= n_lanes]
-        crossings = [nusc_map.extract_polygon(r["polygon_token"]) for r in nusc_map.road_segment
-                     if r.get("is_intersection")]
-        self.intersections = shapely.union_all([*connectors, *crossings]) if connectors or crossings \
-            else shapely.GeometryCollection()
+        self.intersections = shapely.from_wkb(data["intersections"])
         shapely.prepare(self.intersections)
-        blocks = [nusc_map.extract_polygon(r["polygon_token"]) for r in nusc_map.road_block]
-        self.blocks = np.array([g for g in blocks if not g.is_empty], dtype=object)
+        self.blocks = np.asarray(shapely.from_wkb(data["blocks"]), dtype=object).reshape(-1)
         self.block_tree = shapely.STRtree(self.blocks)
-        self._centrelines: dict[int, np.ndarray] = {}
-        self._ends: dict[int, tuple | None] = {}
+        self._outgoing: dict[str, list] = data["outgoing"]
+        xy = np.frombuffer(base64.b64decode(data["centrelines"]["xy"]), dtype=float).reshape(-1, 2)
+        start = data["centrelines"]["start"]
+        self._centrelines: dict[int, np.ndarray] = {r: xy[start[r]:start[r + 1]] for r in range(len(self.tokens))}
         self._routes: dict[tuple, tuple] = {}
         self._lock = threading.RLock()
 
     def centreline(self, row: int) -> np.ndarray:
         """(k, 2) points of a lane's arc-line path every 0.5 m (empty where the map has none)."""
-        with self._lock:
-            if row not in self._centrelines:
-                token = self.tokens[row]
-                try:
-                    poses = self.nusc_map.discretize_lanes([token], CENTRELINE_STEP_M)[token]
-                except (KeyError, ValueError, AssertionError):  # a lane without an arc-line path
-                    poses = []
-                self._centrelines[row] = np.array([p[:2] for p in poses], dtype=float).reshape(-1, 2)
-            return self._centrelines[row]
+        return self._centrelines[row]
 
     def ends(self, row: int) -> tuple[np.ndarray, np.ndarray] | None:
-        """The first and last point of `centreline(row)` (None where it has fewer than two), without
-        discretising the paths between: only a lane's direction is wanted of most neighbours."""
-        with self._lock:
-            if row in self._centrelines:
-                line = self._centrelines[row]
-                return (line[0], line[-1]) if len(line) > 1 else None
-            if row in self._ends:
-                return self._ends[row]
-            from nuscenes.map_expansion.arcline_path_utils import discretize_lane  # the devkit loads lazily
-
-            paths = self.nusc_map.arcline_path_3.get(self.tokens[row], [])
-            try:  # the devkit's own discretisation of the first and the last path: the same end points
-                first, last = (discretize_lane(paths[:1], CENTRELINE_STEP_M),
-                               discretize_lane(paths[-1:], CENTRELINE_STEP_M))
-            except (KeyError, ValueError, AssertionError):
-                first = last = []
-            # every path gives two points or more: a lane with a path has a centreline of two or more
-            ends = (np.array(first[0][:2], dtype=float), np.array(last[-1][:2], dtype=float)) \
-                if first and last else None
-            self._ends[row] = ends
-            return ends
+        """The first and last point of `centreline(row)` (None where it has fewer than two): a lane's
+        direction, all that is wanted of most neighbours."""
+        line = self._centrelines[row]
+        return (line[0], line[-1]) if len(line) > 1 else None
 
     def route_parts(self, route: tuple[int, ...], blocks: tuple[int, ...]):
         """(on-route mask, chained centreline or None, road-block area) of a route: consecutive keyframes
@@ -289,11 +332,10 @@ class _LaneIndex:
         return on_route, line, area
 
     def outgoing(self, row: int) -> list[int]:
-        try:
-            tokens = self.nusc_map.get_outgoing_lane_ids(self.tokens[row])
-        except (KeyError, AttributeError):
-            return []
-        return [self.row_of[t] for t in tokens if t in self.row_of]
+        token = self.tokens[row]
+        if token not in self._outgoing:  # as the devkit's `get_outgoing_lane_ids` says of a lane it lacks
+            raise ValueError(f"{token} is not a valid lane.")
+        return [self.row_of[t] for t in self._outgoing[token] if t in self.row_of]
 
 
 _INDEXES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # MapLayer -> {location: _LaneIndex | None}
@@ -305,16 +347,34 @@ def _lane_index(maps: MapLayer, location: str) -> _LaneIndex | str:
     with _INDEX_LOCK:
         per_location = _INDEXES.setdefault(maps, {})
         if location not in per_location:
-            nusc_map = maps.devkit_map(location)
-            if nusc_map is None:
-                per_location[location] = f"no map expansion for {location} in the dataroot"
-            else:
-                try:
-                    per_location[location] = _LaneIndex(nusc_map)
-                except Exception as exc:  # noqa: BLE001 - a damaged map file: its terms are absent, and say so
-                    log.warning("lanes of the %s map expansion not read: %s: %s", location, type(exc).__name__, exc)
-                    per_location[location] = f"the map expansion of {location} has lanes that cannot be read"
+            per_location[location] = _load_lane_index(maps, location)
         return per_location[location]
+
+
+def _load_lane_index(maps: MapLayer, location: str) -> _LaneIndex | str:
+    """The location's lanes from the cache, else from the devkit's map (and kept in the cache)."""
+    cache = _lanes_cache(maps, location)
+    data = _read_lanes_cache(cache)
+    if data is not None:
+        try:
+            return _LaneIndex(data)
+        except Exception as exc:  # noqa: BLE001 - a damaged cache (a truncated write, an edit): made again
+            log.info("the kept lanes of %s are damaged (%s: %s); reading the map again", location,
+                     type(exc).__name__, exc)
+    try:
+        nusc_map = maps.devkit_map(location)
+        if nusc_map is None:
+            return f"no map expansion for {location} in the dataroot"
+        data = _lanes_data(nusc_map)
+        if cache is not None:
+            try:
+                write_bytes_whole(cache, json.dumps(data).encode())
+            except OSError as exc:  # a cache that cannot be written: decoded again next time
+                log.warning("lanes of %s not kept in %s: %s", location, cache, exc)
+        return _LaneIndex(data)
+    except Exception as exc:  # noqa: BLE001 - a damaged map file: its terms are absent, and say so
+        log.warning("lanes of the %s map expansion not read: %s: %s", location, type(exc).__name__, exc)
+        return f"the map expansion of {location} has lanes that cannot be read"
 
 
 def lane_map(ds: Dataset, maps: MapLayer | None, sample_token: str) -> tuple[LaneMap | None, str]:
@@ -355,11 +415,20 @@ def _route(index: _LaneIndex, points: np.ndarray) -> list[int]:
     lane = candidates[column]
     several = np.flatnonzero(np.bincount(p, minlength=len(points)) > 1)
     chosen = dict(zip(p.tolist(), lane.tolist()))  # the last of each point's lanes, unless it has several
-    for q in several.tolist():
-        options = lane[p == q].tolist()
-        gaps = [np.min(np.linalg.norm(c - points[q], axis=1)) if len(c := index.centreline(r)) else np.inf
-                for r in options]
-        chosen[q] = options[int(np.argmin(gaps))]
+    if len(several):
+        # each (point, lane) pair of those points: the gap to the lane's nearest centreline point, found
+        # lane by lane for all its points at once; the point takes its first lane of the least gap
+        lo, hi = np.searchsorted(p, several), np.searchsorted(p, several, side="right")  # p ascends
+        rows = np.concatenate([np.arange(a, b) for a, b in zip(lo.tolist(), hi.tolist())])
+        gap = np.full(len(rows), np.inf)
+        for r in np.unique(lane[rows]).tolist():
+            mine = np.flatnonzero(lane[rows] == r)
+            if len(c := index.centreline(r)):
+                gap[mine] = np.min(np.linalg.norm(c[None] - points[p[rows[mine]]][:, None], axis=2), axis=1)
+        at = 0
+        for q, n in zip(several.tolist(), (hi - lo).tolist()):
+            chosen[q] = int(lane[rows[at + int(np.argmin(gap[at:at + n]))]])
+            at += n
     route: list[int] = []
     for q in sorted(chosen):
         if chosen[q] not in route:
@@ -379,7 +448,7 @@ def _same_way_neighbours(index: _LaneIndex, route: list[int], on_route: np.ndarr
 
 
 def _drop_repeats(xy: np.ndarray) -> np.ndarray:
-    keep = np.r_[True, np.any(np.abs(np.diff(xy, axis=0)) > 1e-6, axis=1)]
+    keep = np.concatenate(([True], np.any(np.abs(np.diff(xy, axis=0)) > 1e-6, axis=1)))
     return xy[keep]
 
 
@@ -387,7 +456,7 @@ def _densify(xy: np.ndarray, spacing_m: float) -> np.ndarray:
     """A polyline's points every `spacing_m` along it (its vertices kept), so a query misses no lane."""
     if len(xy) < 2:
         return xy.reshape(-1, 2)
-    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
+    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))))
     at = np.union1d(s, np.arange(0.0, s[-1], spacing_m))
     return np.stack([np.interp(at, s, xy[:, 0]), np.interp(at, s, xy[:, 1])], 1)
 
@@ -411,7 +480,7 @@ class _Inputs:
     why_agents: str
     lanes: LaneMap | None
     why_map: str
-    logged_judged: Judged | None = None  # the logged trajectory's own terms (`pdm.judge_logged`), where found
+    logged_judged: Judged | None = None  # the logged trajectory's own terms (`pdm.score_many_judged`'s), where found
 
     def keyframe(self, logged: EgoStates | None = None, why_no_logged: str = "") -> Keyframe:
         return Keyframe(logged, self.agents, self.lanes, self.history, why_no_agents=self.why_agents,
@@ -419,13 +488,22 @@ class _Inputs:
 
 
 class _Cache:
-    """One dataset's keyframe inputs (by token and map layer, least recently used dropped) and its scenes'
-    annotation counts."""
+    """One dataset's keyframe inputs (by token and map layer, least recently used dropped), its keyframes'
+    starting values (`_start` but the motion, by token: what integrating a stored plan needs) and its
+    scenes' annotation counts."""
 
     def __init__(self):
         self.keyframes: OrderedDict = OrderedDict()
+        self.starts: OrderedDict = OrderedDict()
         self.annotation_counts: dict[str, int] = {}
         self.lock = threading.Lock()
+
+    def keep_start(self, token: str, values: tuple) -> None:
+        with self.lock:
+            self.starts[token] = values
+            self.starts.move_to_end(token)
+            while len(self.starts) > KEYFRAME_CACHE:
+                self.starts.popitem(last=False)
 
 
 _CACHES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Dataset -> _Cache
@@ -488,10 +566,13 @@ def _read_inputs(ds: Dataset, token: str, scene: str, i: int, maps: MapLayer | N
 
 def _read_keyframes(ds: Dataset, scene: str, indices: list[int], maps: MapLayer | None, counts: dict
                     ) -> list[_Inputs]:
-    """The inputs of some keyframes of one scene (positions `indices`), read together, their logged
-    trajectories judged in one pass: equal to each one's `_read_inputs`, judged with its first plan."""
+    """The inputs of some keyframes of one scene (positions `indices`), read together: equal to each one's
+    `_read_inputs` (the logged trajectories are judged with the group's plans, `pdm_scores_many`)."""
     tokens = ds.sample_tokens(scene)
     starts = [_start(ds, tokens[i], scene, i) for i in indices]
+    cache = _cache(ds)
+    for i, (_, *values) in zip(indices, starts):
+        cache.keep_start(tokens[i], tuple(values))
     gts = [np.asarray(motion.future_xy, dtype=float).reshape(-1, 2) for motion, *_ in starts]
     splined = [r for r, gt in enumerate(gts) if len(gt)]
     logged = dict(zip(splined, EgoStates.from_xy_many([
@@ -515,8 +596,7 @@ def _read_keyframes(ds: Dataset, scene: str, indices: list[int], maps: MapLayer 
                               logged.get(r), history.get(r), agents, why_agents, lanes, why_map))
     for r, agents in zip(boxed, interpolated_boxes_many(ds, scene, [indices[r] for r in boxed])):
         inputs[r] = replace(inputs[r], agents=agents)
-    judged = judge_logged([x.keyframe(x.logged) for x in inputs])
-    return [replace(x, logged_judged=j) for x, j in zip(inputs, judged)]
+    return inputs
 
 
 def _inputs_many(ds: Dataset, wanted: list[tuple[str, str, int]], maps: MapLayer | None, cached: bool = True
@@ -583,8 +663,8 @@ def pdm_scores_many(ds: Dataset, requests, maps: MapLayer | None = None, *,
         scene = ds.scene_of(token)
         wanted.append((token, scene, ds.sample_tokens(scene).index(token)))
     before = None  # (scene, keyframe index, states) of the request before
-    for r, ((_, plan, gt_future_xy), (token, scene, i), inputs) in enumerate(
-            zip(requests, wanted, _inputs_many(ds, wanted, maps, cached))):
+    inputs_of = _inputs_many(ds, wanted, maps, cached)
+    for r, ((_, plan, gt_future_xy), (token, scene, i), inputs) in enumerate(zip(requests, wanted, inputs_of)):
         states, keyframe = _plan_on(inputs, plan, gt_future_xy, plan_kind)
         if states is None:
             out[r], before = keyframe, None
@@ -595,9 +675,23 @@ def pdm_scores_many(ds: Dataset, requests, maps: MapLayer | None = None, *,
         keyframes.append(keyframe)
         where.append(r)
         before = (scene, i, states)
-    for r, s in zip(where, score_many(plans, keyframes, prior)):
+    scores, humans = score_many_judged(plans, keyframes, prior)
+    for r, s, keyframe, human in zip(where, scores, keyframes, humans):
         out[r] = s
+        if cached and human is not None and inputs_of[r].logged_judged is None \
+                and keyframe.logged is inputs_of[r].logged:
+            _keep_judged(ds, wanted[r][0], maps, inputs_of[r], human)  # the dataset's own logged trajectory
     return out
+
+
+def _keep_judged(ds: Dataset, token: str, maps: MapLayer | None, inputs: _Inputs, judged: Judged) -> None:
+    """Keep the logged trajectory's judgement with the keyframe's kept inputs (if they are still these),
+    so that the next plans on the keyframe are judged alone."""
+    cache = _cache(ds)
+    key = (token, id(maps), maps)
+    with cache.lock:
+        if cache.keyframes.get(key) is inputs:
+            cache.keyframes[key] = replace(inputs, logged_judged=judged)
 
 
 def plan_states(ds: Dataset, frame_or_token, plan, *, plan_kind: Literal["pairs", "xy"] = "pairs"
@@ -605,8 +699,14 @@ def plan_states(ds: Dataset, frame_or_token, plan, *, plan_kind: Literal["pairs"
     """The plan's ego states on its keyframe, as `pdm_scores` integrates them (None for a plan with values
     that are not finite): the `previous` of the same run's next keyframe, from a stored plan."""
     token = getattr(frame_or_token, "sample_token", frame_or_token)
-    scene = ds.scene_of(token)
-    _, stamp, v0, k0, ahead_m = _start(ds, token, scene, ds.sample_tokens(scene).index(token))
+    cache = _cache(ds)
+    with cache.lock:
+        values = cache.starts.get(token)  # kept where the keyframe's inputs were read (the group before)
+    if values is None:
+        scene = ds.scene_of(token)
+        _, *values = _start(ds, token, scene, ds.sample_tokens(scene).index(token))
+        cache.keep_start(token, tuple(values))
+    stamp, v0, k0, ahead_m = values
     plan = np.asarray(plan, dtype=float).reshape(-1, 2)
     if not np.isfinite(plan).all():
         return None
