@@ -59,3 +59,20 @@ def test_a_tiny_models_answers_change_without_the_image_and_the_kinematic_baseli
     rows = {(r.model, r.ablation): r for r in ablation_rows(runs)}
     assert rows["tiny", "image=blank"].n_answer_changed >= 1  # the random model reads the image
     assert rows["kinematic", "image (any)"].note == NOT_RERUN and rows["kinematic", "image (any)"].reliance == 0.0
+
+
+def test_under_constrained_answers_the_tiny_models_plan_itself_moves_without_the_image(demo_root, tiny):
+    """With `--constrain answer` the random model's answers parse, so its image reliance is a number: the plans
+    of the blank-image run differ from the plain run's at 3 s (issue 27 item 6, with issue 29's constraint)."""
+    ds = open_dataset(demo_root)
+    tokens = [ds.sample_tokens(scene)[12] for scene in ("scene-0001", "scene-0003")]
+    backbone, seen = tiny
+    runs = {}
+    for name, settings in (("tiny", RunSettings(constrain="answer")),
+                           ("tiny blank", RunSettings(constrain="answer", image_ablation="blank"))):
+        planner = Planner(backbone, method="zero-shot", retries=0, max_new_tokens=240, **settings.planner_options())
+        records = [p.record for p in plan_records(ds, planner, tokens, settings)]
+        assert all(r.status == "complete" and len(r.pairs) == r.n_future for r in records)
+        runs[name] = Run.of(name, records, "stp3")
+    (row,) = [r for r in ablation_rows(list(runs.values())) if r.ablation == "image=blank"]
+    assert row.n_changed >= 1 and row.reliance is not None and row.reliance > 0
