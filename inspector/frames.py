@@ -8,6 +8,7 @@ never mutated after it is built (its lazily computed parts are computed once).
 """
 from __future__ import annotations
 
+import logging
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -20,12 +21,18 @@ import shapely
 import trimesh
 from cachetools import LRUCache
 
-from openemma.data import Box3D, Dataset, EgoMotion, Frame
+from openemma.data import LIDAR, Box3D, Dataset, EgoMotion, Frame
+from openemma.data.files import read_lidar_bin
 from openemma.data.future_boxes import FutureBoxes, future_boxes
 from openemma.data.maps import FrameMap, MapLayer
+from openemma.geometry import invert, transform_points
 from openemma.render.drawing import scale_intrinsics
+from openemma.render.lidar_overlay import LidarDots, lidar_dots
+
+log = logging.getLogger(__name__)
 
 IMAGE_WIDTH_PX = 1280  # the image panel and overlays; K is scaled to match
+MAX_SWEEPS_BETWEEN = 30  # LiDAR sweeps read back from the next keyframe (nuScenes has about 9 between two)
 
 
 @dataclass(frozen=True)
@@ -61,6 +68,78 @@ def colorize(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """(N,) values -> (N, 3) uint8 turbo colours, clipped to [lo, hi]."""
     idx = np.clip((values - lo) * (255.0 / (hi - lo)), 0, 255).astype(np.uint8)
     return _TURBO[idx]
+
+
+def lidar_colors(points_xyzi: np.ndarray, mode: str) -> np.ndarray:
+    """(N, 3) uint8 colours of (N, 4) ego-frame points in a mode of COLOR_MODES."""
+    pts = np.asarray(points_xyzi)
+    if mode == "height":
+        values = pts[:, 2]
+    elif mode == "intensity":
+        values = np.sqrt(pts[:, 3])
+    elif mode == "distance":
+        values = np.hypot(pts[:, 0], pts[:, 1])
+    else:
+        raise ValueError(f"unknown colour mode {mode!r}; choose one of {COLOR_MODES}")
+    scale = COLOR_SCALES[mode]
+    return colorize(values, scale.lo, scale.hi)
+
+
+@dataclass(frozen=True)
+class SensorSample:
+    """A LiDAR sweep between two keyframes, as nuScenes records it at its own time (20 Hz on the car)."""
+    t_us: int  # the sweep's timestamp
+    path: str
+    T_ego_lidar: np.ndarray  # lidar -> the ego frame at the sweep's time
+    T_key_ego: np.ndarray  # the ego pose at the sweep's time, in the keyframe's (CAM_FRONT) ego frame
+
+    def points_ego(self) -> np.ndarray:
+        """(N, 4) float32 x, y, z, intensity in the ego frame at the sweep's time (read on each call)."""
+        raw = read_lidar_bin(self.path)
+        return transform_points(self.T_ego_lidar.astype(np.float32), raw[:, :4])
+
+
+def sweeps_between(ds: Dataset, token: str, next_token: str) -> list[SensorSample]:
+    """The LiDAR sweeps after keyframe `token`'s own sweep and before `next_token`'s, oldest first, each with
+    the ego pose at its time in `token`'s ego frame. Read back from the next keyframe's sweep chain (the
+    sweeps nuScenes files under `sweeps/` belong to the keyframe that follows them); none where the dataroot
+    has no sweeps between keyframes."""
+    here, after = ds.frame(token), ds.frame(next_token, n_sweeps=MAX_SWEEPS_BETWEEN)
+    if not here.sweeps or len(after.sweeps) < 2:
+        return []
+    key_us = here.timestamp_us - round(here.sweeps[0].time_lag_s * 1e6)  # this keyframe's own sweep
+    T_key_next = invert(here.T_world_ego) @ after.T_world_ego
+    T_lidar_ego = invert(ds.T_ego_sensor(next_token, LIDAR))  # the LiDAR's calibration (one per log)
+    out = []
+    for sweep in after.sweeps[1:]:  # newest first; [0] is the next keyframe's own sweep
+        t_us = after.timestamp_us - round(sweep.time_lag_s * 1e6)
+        if t_us <= key_us:
+            break
+        T_key_lidar = T_key_next @ sweep.T_ego_lidar  # lidar at its time -> this keyframe's ego frame
+        T_key_ego = T_key_lidar @ T_lidar_ego
+        out.append(SensorSample(t_us, sweep.path, invert(T_key_ego) @ T_key_lidar, T_key_ego))
+    return out[::-1]
+
+
+def step_between(step: int, n_between: int, delta: int) -> tuple[int, int]:
+    """One step on the sensor timeline: (keyframes to move, step there). Step 0 is the keyframe itself,
+    1..n_between the sweeps after it; -1 stands for the last sweep of the keyframe moved back to (its count
+    is known once it is loaded)."""
+    new = step + delta
+    if new > n_between:
+        return 1, 0
+    if new < 0:
+        return -1, -1
+    return 0, new
+
+
+def resolve_step(sensor: tuple[str, int] | None, sample_token: str, n_between: int) -> int:
+    """The step of the sensor timeline to draw on keyframe `sample_token` (TabState.sensor): 0 unless the
+    state names this keyframe; -1 is its last sweep; past the sweeps it has, the last."""
+    if sensor is None or sensor[0] != sample_token:
+        return 0
+    step = sensor[1]
+    return n_between if step < 0 or step > n_between else step
 
 
 @dataclass(frozen=True)
@@ -137,27 +216,56 @@ class FrameView:
         return next((b for b in future.boxes[step - 1] if b.token == token), None)
 
     @cached_property
+    def T_scene_ego(self) -> np.ndarray:
+        """The keyframe's ego pose in the ego frame of its scene's first keyframe (the 3D view's world frame);
+        the identity without a dataset."""
+        if self.dataset is None:
+            return np.eye(4)
+        poses, _ = self.dataset.scene_poses(self.frame.scene_name)
+        return invert(poses[0]) @ self.frame.T_world_ego
+
+    @cached_property
     def points_xyz(self) -> np.ndarray:
         try:
             return np.ascontiguousarray(self.frame.points_ego[:, :3])
         except Exception:  # noqa: BLE001 - a damaged sweep leaves the rest of the frame usable
             return np.zeros((0, 3), np.float32)
 
+    @cached_property
+    def lidar_on_image(self) -> LidarDots:
+        """The keyframe's LiDAR (its sweeps, as `points_xyz`) as depth-coloured dots on `image_rgb`, made once."""
+        h, w = self.image_rgb.shape[:2]
+        return lidar_dots(self.points_xyz, self.frame.T_cam_ego, self.K_image, (w, h))
+
     def point_colors(self, mode: str) -> np.ndarray:
         """LiDAR colours for a mode of COLOR_MODES (computed once per frame and mode)."""
         if mode not in self._colors:
             pts = self.points_xyz
-            if mode == "height":
-                values = pts[:, 2]
-            elif mode == "intensity":
-                values = np.sqrt(self.frame.points_ego[:, 3]) if len(pts) else pts[:, 0]
-            elif mode == "distance":
-                values = np.hypot(pts[:, 0], pts[:, 1])
-            else:
-                raise ValueError(f"unknown colour mode {mode!r}; choose one of {COLOR_MODES}")
-            scale = COLOR_SCALES[mode]
-            self._colors[mode] = colorize(values, scale.lo, scale.hi)
+            self._colors[mode] = lidar_colors(self.frame.points_ego if len(pts) else np.zeros((0, 4)), mode)
         return self._colors[mode]
+
+    @cached_property
+    def between(self) -> list[SensorSample]:
+        """The LiDAR sweeps between this keyframe and the next (sweeps_between; none at a scene's last)."""
+        if self.dataset is None:
+            return []
+        tokens = self.dataset.sample_tokens(self.frame.scene_name)
+        i = self.frame.index_in_scene
+        try:
+            return sweeps_between(self.dataset, self.frame.sample_token, tokens[i + 1]) if i + 1 < len(tokens) else []
+        except Exception:  # noqa: BLE001 - a damaged file or row leaves the keyframe usable, without sweeps between
+            log.warning("no sweeps between keyframe %s and the next", self.frame.sample_token, exc_info=True)
+            return []
+
+    def step_time_us(self, step: int) -> int:
+        """The time of a step of the sensor timeline: 0 the keyframe's own sweep, k the k-th sweep after it."""
+        return self.between[step - 1].t_us if step > 0 else self.key_sweep_us
+
+    @property
+    def key_sweep_us(self) -> int:
+        """The timestamp of the keyframe's own LiDAR sweep (the camera's where it has none)."""
+        f = self.frame
+        return f.timestamp_us - round(f.sweeps[0].time_lag_s * 1e6) if f.sweeps else f.timestamp_us
 
 
 def build_view(ds: Dataset, token: str, n_sweeps: int = 1, maps: MapLayer | None = None) -> FrameView:

@@ -9,6 +9,11 @@ per keyframe by the FrameView. Labels (the trajectories' time labels, then the b
 together on screen: each label's rectangle is projected as viser draws it (a constant pixel size) in the
 preset views the app offers (PRESET_VIEWS) at the smallest canvas we lay out, and one that would overlap a
 label kept before it, or sit on the ego car, is hidden.
+
+The Layers panel's reference frame "world" keeps every node's contents in the ego frame but places the
+nodes by `T_ref_ego`, the keyframe's ego pose in the scene's first keyframe's ego frame (`scene_pose`): the
+node groups (SCENE_GROUPS) are frames made before their children, the top-level nodes are posed one by one.
+Contents stay near their node's origin, so float16 positions stay exact there too.
 """
 from __future__ import annotations
 
@@ -18,9 +23,10 @@ from pathlib import Path
 import numpy as np
 import trimesh
 import viser
+import viser.transforms as vtf
 
 from openemma.data import Box3D
-from openemma.geometry import rot_z, wxyz_of
+from openemma.geometry import rot_z
 from openemma.render.drawing import (
     BOX_EDGES,
     COLLISION_RGB,
@@ -40,7 +46,7 @@ from openemma.render.drawing import (
     shown_boxes,
 )
 
-from .frames import FrameView, GroundMesh
+from .frames import FrameView, GroundMesh, SensorSample, lidar_colors
 from .tab_types import LayerSettings
 from .violation_layer import ViolationLayer
 
@@ -79,6 +85,45 @@ GRID_Z_M, MAP_DRIVABLE_Z_M, MAP_CROSSING_Z_M, MAP_DIVIDER_Z_M = -0.07, -0.04, -0
 # bird's-eye panel (drawing.MAP_FILL_ALPHA) for white dividers and crossings to show on the road.
 MAP_OPACITY = {"drivable": 0.9, "crossing": 1.0}
 SELECTED_RGB = (15, 15, 15)  # a clicked box: near black, unlike the category and run colours
+# The groups of nodes whose contents are in the keyframe's ego frame, placed as one by the reference frame:
+# each is a frame made before any node under it (the grounding layer's too, made after SceneLayers).
+SCENE_GROUPS = ("/boxes", "/traj", "/map", "/collision", "/violations", "/grounding")
+GRID_STEP_M = 10.0  # the grid's section size: in the world frame it moves in whole sections, so it looks still
+
+
+def scene_pose(T_scene_ego: np.ndarray, reference_frame: str) -> np.ndarray:
+    """T_ref_ego: where the 3D view places the keyframe's ego frame. "world": `T_scene_ego` (the ego pose in
+    the scene's first keyframe's ego frame), so the world stays and the car moves; otherwise the identity."""
+    return np.asarray(T_scene_ego, float) if reference_frame == "world" else np.eye(4)
+
+
+def node_pose(T_parent_node: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(wxyz, position) of a node placed by a 4x4 transform (viser.transforms' quaternion convention)."""
+    T = vtf.SE3.from_matrix(np.asarray(T_parent_node, float))
+    return np.asarray(T.rotation().wxyz, float), np.asarray(T.translation(), float)
+
+
+def grid_position(T_ref_ego: np.ndarray) -> tuple[float, float, float]:
+    """The ground grid under the car: at the ego's x, y in the reference frame, snapped to whole sections
+    (GRID_STEP_M) so that in the world frame the grid stays still while the car crosses it."""
+    x, y = np.round(np.asarray(T_ref_ego, float)[:2, 3] / GRID_STEP_M) * GRID_STEP_M
+    return float(x), float(y), float(np.asarray(T_ref_ego, float)[2, 3] + GRID_Z_M)
+
+
+def carry_camera(camera: dict, T_new_old: np.ndarray) -> dict:
+    """A camera pose ({"position", "look_at", "up"}) in one reference frame moved into another, so the view
+    of the car stays the same when the reference frame changes (and a preset view follows the car)."""
+    T = np.asarray(T_new_old, float)
+    return {"position": tuple(T[:3, :3] @ np.asarray(camera["position"], float) + T[:3, 3]),
+            "look_at": tuple(T[:3, :3] @ np.asarray(camera["look_at"], float) + T[:3, 3]),
+            "up": tuple(T[:3, :3] @ np.asarray(camera["up"], float))}
+
+
+def ray_in_ego(T_ref_ego: np.ndarray, origin, direction) -> tuple[np.ndarray, np.ndarray]:
+    """A click's ray (origin, direction) in the 3D view's reference frame, into the keyframe's ego frame."""
+    T = np.asarray(T_ref_ego, float)
+    R = T[:3, :3]
+    return R.T @ (np.asarray(origin, float) - T[:3, 3]), R.T @ np.asarray(direction, float)
 
 
 def box_segments(boxes: list[Box3D], rgb=None) -> tuple[np.ndarray, np.ndarray]:
@@ -276,6 +321,10 @@ class SceneLayers:
     def __init__(self, scene: viser.SceneApi):
         self.scene = scene
         scene.set_up_direction("+z")
+        self.groups = [scene.add_frame(name, show_axes=False) for name in SCENE_GROUPS]  # before their children
+        self.T_ref_ego = np.eye(4)  # where the keyframe's ego frame is placed (scene_pose)
+        self.T_ref_car = np.eye(4)  # where the car is now: the keyframe's ego, or a sweep's between keyframes
+        self.held = scene.add_label("/held", "", visible=False, font_screen_scale=0.8, anchor="bottom-center")
         self.grid = scene.add_grid("/ground", width=200.0, height=200.0, cell_size=2.0, section_size=10.0,
                                    cell_color=(215, 215, 215), section_color=(170, 170, 170), plane_opacity=0.0,
                                    position=(0.0, 0.0, GRID_Z_M))
@@ -321,14 +370,44 @@ class SceneLayers:
         self.collision_box: Box3D | None = None  # the box drawn, at the step of the first collision
         self.selected = scene.add_line_segments("/boxes/selected", empty_segs, SELECTED_RGB, thickness=5.0,
                                                 thickness_units="screen", visible=False)
+        self.selected_box: Box3D | None = None  # the box `selected` outlines
         self.violations = ViolationLayer(scene)  # the shown run's PDM violations, where they happen
 
-    def show_frame(self, view: FrameView, s: LayerSettings, detections: list[Box3D] | None = None) -> None:
+    def place(self, T_ref_ego: np.ndarray, T_ego_car: np.ndarray | None = None) -> None:
+        """Place the nodes whose contents are in the keyframe's ego frame by T_ref_ego (scene_pose), and the
+        car, its LiDAR and camera by T_ref_ego @ T_ego_car (the ego at a sweep's time; None: the keyframe's)."""
+        self.T_ref_ego = np.asarray(T_ref_ego, float)
+        self.T_ref_car = self.T_ref_ego if T_ego_car is None else self.T_ref_ego @ np.asarray(T_ego_car, float)
+        wxyz, position = node_pose(self.T_ref_ego)
+        for node in self.groups:
+            node.wxyz, node.position = wxyz, position
+        wxyz, position = node_pose(self.T_ref_car)
+        for node in (self.lidar, self.ego):
+            node.wxyz, node.position = wxyz, position
+        self.grid.position = grid_position(self.T_ref_car)
+
+    def show_frame(self, view: FrameView, s: LayerSettings, detections: list[Box3D] | None = None,
+                   sample: SensorSample | None = None, held_text: str = "") -> None:
+        """Draw a keyframe; with `sample`, a LiDAR sweep after it: the sweep's points around the car where it
+        was then, the keyframe-only layers (boxes, map, trajectories, runs) held where the keyframe had them,
+        and `held_text` over the car to say so."""
         f = view.frame
-        self.lidar.points = view.points_xyz
-        self.lidar.colors = view.point_colors(s.color_mode)
+        if sample is None:
+            self.place(scene_pose(view.T_scene_ego, s.reference_frame))
+        else:  # the ego frame follows the car at the sweep's time; the world frame stays the scene's
+            self.place(scene_pose(view.T_scene_ego, s.reference_frame) if s.reference_frame == "world"
+                       else np.linalg.inv(sample.T_key_ego), sample.T_key_ego)
+        self.held.text = held_text
+        self.held.position = tuple(self.T_ref_car[:3, 3] + (0.0, 0.0, 3.2))
+        self.held.visible = sample is not None and bool(held_text)
+        if sample is None:
+            self.lidar.points, self.lidar.colors = view.points_xyz, view.point_colors(s.color_mode)
+        else:
+            points = sample.points_ego()
+            self.lidar.points = np.ascontiguousarray(points[:, :3])
+            self.lidar.colors = lidar_colors(points, s.color_mode)
         self.lidar.point_size = s.point_size_m
-        self.lidar.visible = s.lidar and len(view.points_xyz) > 0
+        self.lidar.visible = s.lidar and len(self.lidar.points) > 0
         self.shown_gt_boxes = shown_boxes(f.gt_boxes, s.box_min_visibility_pct, s.box_range_m)
         segs, cols = box_segments(self.shown_gt_boxes)
         self.gt_boxes.points, self.gt_boxes.colors = segs, cols
@@ -361,7 +440,9 @@ class SceneLayers:
         self.map_road_dividers.visible = on and s.map_dividers and len(meshes.road_dividers_xy) > 0
 
     def show_selected(self, box: Box3D | None) -> None:
-        """A thick wireframe around the box whose facts the Selected box section shows."""
+        """A thick wireframe around the box whose facts the Selected box section shows (the image outlines
+        `selected_box` too)."""
+        self.selected_box = box
         if box is not None:
             self.selected.points = box_segments([box])[0]
         self.selected.visible = box is not None
@@ -435,6 +516,5 @@ class SceneLayers:
                 jpeg_quality=70, color=(60, 60, 60), thickness=0.03)
         else:
             self.frustum.image = thumb
-        self.frustum.position = f.T_ego_cam[:3, 3]
-        self.frustum.wxyz = wxyz_of(f.T_ego_cam[:3, :3])
+        self.frustum.wxyz, self.frustum.position = node_pose(self.T_ref_car @ f.T_ego_cam)
         self.frustum.visible = visible

@@ -91,32 +91,9 @@ class Offers:
                          "add one with --api-server NAME=URL")
 
     def results_files(self) -> dict[str, Path]:
-        """label (ROOT-NAME/relative folder) -> results.jsonl (its real path), newest first, found under the
-        results roots: regular files only, whose real path is inside their root."""
-        found: list[tuple[float, str, Path]] = []
-        for root in self.results_roots:
-            root = Path(root).expanduser()
-            if not root.is_dir():
-                continue
-            real_root = root.resolve()
-            for folder, dirs, files in os.walk(root):
-                depth = len(Path(folder).relative_to(root).parts)
-                if depth >= MAX_DEPTH:
-                    dirs[:] = []
-                dirs[:] = [d for d in dirs if not d.startswith(".")]
-                if RESULTS_NAME in files:
-                    path = Path(folder) / RESULTS_NAME
-                    rel = Path(folder).relative_to(root)
-                    label = f"{root.name}/{rel}" if rel.parts else root.name
-                    try:
-                        real = path.resolve()
-                        info = real.stat()
-                    except (OSError, RuntimeError):  # RuntimeError: a loop of links
-                        continue
-                    if real.is_relative_to(real_root) and stat.S_ISREG(info.st_mode):
-                        found.append((info.st_mtime, label, real))
-        found.sort(key=lambda t: -t[0])
-        return {label: path for _, label, path in found[:MAX_LISTED]}
+        """label (ROOT-NAME/relative folder) -> results.jsonl (its real path), newest first, under the results
+        roots (`files_named`)."""
+        return files_named(self.results_roots, RESULTS_NAME)
 
     def results_file(self, label: str) -> Path:
         files = self.results_files()
@@ -125,3 +102,31 @@ class Offers:
                              f"({', '.join(str(r) for r in self.results_roots) or 'none'}); upload it instead, "
                              "or start the inspector with --results-dir")
         return files[label]
+
+
+def files_named(roots, name: str, skip_dirs: tuple[str, ...] = ()) -> dict[str, Path]:
+    """label (ROOT-NAME/relative folder) -> the real path of each file called `name` under `roots`, newest
+    first, at most MAX_LISTED, at most MAX_DEPTH folders down: regular files only, whose real path is inside
+    their root (a link out of it is not offered), hidden folders and `skip_dirs` not entered."""
+    found: list[tuple[float, str, Path]] = []
+    for root in roots:
+        root = Path(root).expanduser()
+        if not root.is_dir():
+            continue
+        real_root = root.resolve()
+        for folder, dirs, files in os.walk(root):
+            if len(Path(folder).relative_to(root).parts) >= MAX_DEPTH:
+                dirs[:] = []
+            dirs[:] = [d for d in dirs if not d.startswith(".") and d not in skip_dirs]
+            if name not in files:
+                continue
+            rel = Path(folder).relative_to(root)
+            try:
+                real = (Path(folder) / name).resolve()
+                info = real.stat()
+            except (OSError, RuntimeError):  # RuntimeError: a loop of links
+                continue
+            if real.is_relative_to(real_root) and stat.S_ISREG(info.st_mode):
+                found.append((info.st_mtime, f"{root.name}/{rel}" if rel.parts else root.name, real))
+    found.sort(key=lambda t: -t[0])
+    return {label: path for _, label, path in found[:MAX_LISTED]}

@@ -15,7 +15,7 @@ from pathlib import Path
 from openemma.evaluation.records import Experiment, RecordError
 from openemma.paths import plain_file_name, write_text_new, write_text_whole
 
-from .tab_types import LayerSettings
+from .tab_types import REFERENCE_FRAMES, LayerSettings
 
 
 class LayoutError(ValueError):
@@ -47,8 +47,11 @@ class Layout:
         """The saved layer settings over the defaults (a field this version lacks is ignored)."""
         known = {f.name for f in fields(LayerSettings)}
         base = LayerSettings()
-        return replace(base, **{name: value for name, value in self.layers.items()
-                                if name in known and isinstance(value, type(getattr(base, name)))})
+        saved = {name: value for name, value in self.layers.items()
+                 if name in known and isinstance(value, type(getattr(base, name)))}
+        if saved.get("reference_frame", "ego") not in REFERENCE_FRAMES:  # a hand-edited file: the default
+            saved.pop("reference_frame")
+        return replace(base, **saved)
 
 
 class LayoutFolder:

@@ -16,22 +16,24 @@ import threading
 import numpy as np
 import viser
 
+from openemma.data import SceneInfo
 from openemma.evaluation.records import Experiment, RunKey
 from openemma.evaluation.results_file import parse_records, read_records
 from openemma.planner.settings import RunSettings
-from openemma.render.drawing import COMPARE_LETTERS, COMPARE_PALETTE
+from openemma.render.drawing import COMPARE_LETTERS, COMPARE_PALETTE, BoxMarks
 from openemma.render.violations import violations as pdm_violations
 
 from .controllers.detection import LatestDetection
 from .controllers.planning import Planning, RunJob
 from .controllers.play import PlayChain
 from .controllers.recording import Recording, RecordingOutlets
+from .controllers.closed_loop import MAX_STEPS, ClosedLoopOptions, ClosedLoopRun, listed_rollouts
 from .controllers.scene_run import SceneRun
 from .controllers.services import TabServices
-from .frames import FrameView
+from .frames import FrameView, resolve_step, step_between
 from .grounding_layer import MissedBoxesLayer, boxes_by_token, run_marks
 from .layers import PRESET_VIEWS as VIEWS
-from .layers import SceneLayers, pick_box
+from .layers import SceneLayers, carry_camera, pick_box, ray_in_ego
 from .guarded_inputs import guard_inputs
 from .camera_column import AdaptiveCameraColumn
 from .saved_layouts import Layout, LayoutError, LayoutExists
@@ -41,6 +43,7 @@ from .panels.backbone_panel import BackbonePanel
 from .panels.box_info import HINT as BOX_HINT
 from .panels.box_info import BoxInfoPanel, box_text, matched_gt
 from .panels.cameras_panel import CamerasPanel
+from .panels.closed_loop_panel import ClosedLoopPanel
 from .panels.confirm import ask
 from .panels.image_panel import ImagePanel
 from .panels.imported_panel import ImportedPanel
@@ -51,12 +54,15 @@ from .panels.notes_panel import NotesPanel
 from .panels.prompt_editor import PromptLab
 from .panels.prompt_panel import PromptPanel, Stage1Editor
 from .panels.reasoning_panel import GroundingPanel
+from .panels.record_json_panel import RecordJsonPanel
 from .panels.record_panel import RecordPanel
 from .panels.results_file_panel import ResultsFilePanel
 from .panels.results_panel import ResultsPanel
 from .panels.runs_panel import RunsPanel
 from .panels.scene_panel import KeyframeStrip, ScenePanel
+from .panels.sensor_steps import SensorStepsPanel
 from .panels.timeline import TimelinePanel
+from .rollout_layer import RolloutLayer
 from .run_store import OpenedResults, Run
 from .shortcuts import Shortcuts
 from .tab_model import PlanInputs, TabModel, TabState
@@ -79,6 +85,7 @@ class Session:
         self._wake = threading.Event()
         self._drawn = threading.Condition()  # notified whenever a keyframe is on screen
         self._busy_drawn = None  # the busy state the buttons show
+        self._reference_drawn = "ego"  # the 3D view's reference frame the camera was placed in
         services = TabServices(app, client.client_id, self.notify, self.report_run, self.redraw, lambda: self.closed)
         self.planning = Planning(self.model, services)
         self.play = PlayChain(self.model, self.planning, self.wait_for_target, lambda: self.closed)
@@ -86,6 +93,9 @@ class Session:
             client.send_file_download, lambda h, w: client.get_render(h, w), self._film_camera_path))
         self.detection = LatestDetection(self.model, services)
         self.scene_run = SceneRun(self.model, services, self.planning, lambda *table: self.scene_panel.show_table(*table))
+        self.closed_loop = ClosedLoopRun(self.model, services, self._list_rollout,
+                                         lambda scene, i: self.timeline.set_position(scene, i))
+        self._rollouts_listed: dict = {}  # the Closed loop folder's list: label -> (folder, RolloutEntry)
         gui = client.gui
         guard_inputs(gui, lambda title, body, error: self.notify(title, body, error))  # before any input
         gui.configure_theme(control_width="large", show_share_button=False, brand_color=(30, 140, 255))
@@ -93,6 +103,7 @@ class Session:
         gui.set_panel_label("OpenEMMA Inspector")
         self.layers = SceneLayers(client.scene)
         self.missed_layer = MissedBoxesLayer(client.scene)  # the Grounding tab's missed boxes
+        self.rollout_layer = RolloutLayer(client.scene)  # a closed-loop step's ghost, executed path and end
 
         camera = gui.add_panel()
         with camera.add_tab("Front camera", icon=viser.Icon.CAMERA):
@@ -126,10 +137,12 @@ class Session:
         self.cancel_button.on_click(lambda _: self.planning.cancel())
         self.scene_run_button.on_click(lambda _: self.start_scene_run())
         self.cancel_button.on_click(lambda _: self.scene_run.cancel())
+        self.cancel_button.on_click(lambda _: self.closed_loop.cancel())
 
         tabs = self._tabs = gui.add_tab_group()
         with tabs.add_tab("Scene", icon=viser.Icon.ROAD):
             self.timeline = TimelinePanel(gui, app.scenes, self.request_keyframe, self.play.step)
+            self.sensor_steps = SensorStepsPanel(gui, self.step_sensor)
             self.shortcuts = Shortcuts(gui, {"J": lambda: self.timeline.step(-1),
                                              "L": lambda: self.timeline.step(1),
                                              "space": self.timeline.toggle_play,
@@ -138,6 +151,10 @@ class Session:
             self.strip = KeyframeStrip(gui, lambda scene, i: self.timeline.set_position(scene, i))
             with gui.add_folder("Scene runs", expand_by_default=False):
                 self.scene_panel = ScenePanel(gui, app.scenes, self.scene_run_button)
+            with gui.add_folder("Closed loop", expand_by_default=False):
+                self.closed_loop_panel = ClosedLoopPanel(gui, MAX_STEPS, self.start_closed_loop, self.list_rollouts,
+                                                         self.open_rollout)
+                self.closed_loop_panel.list_rollouts()
             with gui.add_folder("Layers"):
                 self.layers_panel = LayersPanel(gui, self.settings, self.model.set_layers, self.set_view)
             with gui.add_folder("Selected box"):
@@ -159,6 +176,8 @@ class Session:
         with tabs.add_tab("Runs", icon=viser.Icon.HISTORY):
             self.runs_panel = RunsPanel(gui, self.pick_run, self.add_compare, self.prompt_lab.run_label,
                                         self.prompt_lab.show_run, self.remove_compare)
+            self.record_json = RecordJsonPanel(gui, lambda name, data: client.send_file_download(
+                name, data, save_immediately=True))
             with gui.add_folder("Results file (openemma-eval)"):
                 self.results_file = ResultsFilePanel(gui, app.offers, self.open_results_path,
                                                      self.open_results_upload, self.jump_to_run, self.notify)
@@ -185,7 +204,7 @@ class Session:
 
     # --- camera ------------------------------------------------------------------------------------
     def set_view(self, name: str) -> None:
-        v = VIEWS[name]
+        v = carry_camera(VIEWS[name], self.layers.T_ref_car)  # presets are in the ego frame: they follow the car
         cam = self.client.camera
         with self.client.atomic():
             cam.up_direction = v["up"]
@@ -315,12 +334,13 @@ class Session:
         gt = self.layers.shown_gt_boxes if state.layers.gt_boxes else []
         found = self.layers.shown_detections if det is not None else []
         boxes = gt + found
-        i = pick_box(boxes, ray_origin, ray_direction)
+        i = pick_box(boxes, *ray_in_ego(self.layers.T_ref_ego, ray_origin, ray_direction))
         if i is None:
             return
         where = f"{as_markdown(view.frame.scene_name)} · keyframe {view.frame.index_in_scene}. "
         pdm = state.shown.record.pdm if state.shown else None  # the box may be why the shown run failed a term
         self.layers.show_selected(boxes[i])
+        self.redraw()  # the image outlines it too
         if i < len(gt):
             self.box_info.show(where + box_text(boxes[i], detected=False, pdm=pdm))
             return
@@ -338,11 +358,14 @@ class Session:
             return
         where = f"{as_markdown(view.frame.scene_name)} · keyframe {view.frame.index_in_scene}. "
         self.layers.show_selected(box)
+        self.redraw()  # the image outlines it too
         self.box_info.show(where + box_text(box, detected=False, pdm=state.shown.record.pdm if state.shown else None))
 
     # --- keyframes -----------------------------------------------------------------------------------
     def request_keyframe(self, scene_name: str, index: int) -> None:
         self.model.request_keyframe(scene_name, index)
+        if self.model.state.sensor is not None:  # a keyframe asked for is shown as itself, not a sweep after it
+            self.model.show_sensor("", 0)
         self._wake.set()
 
     def _draw_loop(self) -> None:
@@ -359,15 +382,42 @@ class Session:
                 self.notify("Could not show keyframe", describe_failure(exc), True)
 
     def show_keyframe(self, scene_name: str, index: int) -> None:
-        tokens = self.app.dataset.sample_tokens(scene_name)
+        tokens = self.model.sample_tokens(scene_name)  # a rollout's steps too
         index = int(np.clip(index, 0, len(tokens) - 1))
-        view = self.app.frames.get(tokens[index])
+        step_view = self.closed_loop.view_of(tokens[index])  # None: a keyframe of the dataset
+        view = step_view or self.app.frames.get(tokens[index])
         self.keyframe_changed(view)
         self.model.arrive(view)  # draws it
         with self._drawn:
             self._drawn.notify_all()
-        self.app.frames.prefetch(tokens[index + 1:index + 3])  # after the drawing, which it would slow down
+        if step_view is None:
+            self.app.frames.prefetch(tokens[index + 1:index + 3])  # after the drawing, which it would slow down
         self.detection.request(view)
+
+    def step_sensor(self, delta: int) -> float | None:
+        """One LiDAR sweep on (or back) on the sensor timeline, into the next (previous) keyframe past its
+        sweeps; the seconds between the sweep left and the one reached, None at the scene's ends."""
+        state = self.model.state
+        view = state.view
+        if view is None:
+            return None
+        step = resolve_step(state.sensor, view.frame.sample_token, len(view.between))
+        t_from_us = view.step_time_us(step)
+        move, new = step_between(step, len(view.between), delta)
+        if move == 0:
+            self.model.show_sensor(view.frame.sample_token, new)
+            return abs(view.step_time_us(new) - t_from_us) * 1e-6
+        scene, index = view.frame.scene_name, view.frame.index_in_scene + move
+        tokens = self.model.sample_tokens(scene)
+        if not 0 <= index < len(tokens):
+            return None
+        self.timeline.set_position(scene, index)  # the keyframe itself (request_keyframe), then its step
+        self.model.show_sensor(tokens[index], new)
+        there = self.wait_for_target(30.0)  # a slow load (a busy machine) is not the scene's end
+        if there is None:
+            return None if self.closed else 0.0
+        return abs(there.step_time_us(resolve_step(self.model.state.sensor, there.frame.sample_token,
+                                                   len(there.between))) - t_from_us) * 1e-6
 
     def wait_for_target(self, timeout_s: float) -> FrameView | None:
         """The view once the drawing thread has reached the requested keyframe (None: not within timeout_s)."""
@@ -451,6 +501,37 @@ class Session:
             self.notify("Nothing to run", str(exc), True)
             return
         self.scene_run.start(groups)
+
+    # --- closed loop ------------------------------------------------------------------------------------
+    def start_closed_loop(self) -> None:
+        traffic, ego_model, max_steps = self.closed_loop_panel.options
+        self.closed_loop.start(ClosedLoopOptions(traffic, ego_model, max_steps))
+
+    def list_rollouts(self) -> list[str]:
+        """The rollouts of this inspector's own folder and of the results folders, by label (kept for Open)."""
+        self._rollouts_listed = listed_rollouts((self.closed_loop.folder, *self.app.offers.results_roots))
+        return list(self._rollouts_listed)
+
+    def open_rollout(self, label: str) -> None:
+        found = self._rollouts_listed.get(label)
+        if found is None:
+            self.notify("Could not open rollout", "It is no longer listed: press Refresh list.", True)
+            return
+        folder, entry = found
+        try:
+            opened = self.closed_loop.open(folder, entry.rollout)
+        except (OSError, ValueError) as exc:
+            self.notify("Could not open rollout", describe_failure(exc), True)
+            return
+        self.timeline.set_position(opened.name, 0)
+
+    def _list_rollout(self, opened) -> None:
+        """An opened rollout as a scene of the timeline (one keyframe per step), its length kept up as it grows."""
+        ending = opened.rollout.ending()
+        info = SceneInfo(opened.name, opened.rollout_id, f"closed loop from keyframe "
+                         f"{opened.rollout.identity['start_keyframe']} · {opened.rollout.identity['traffic']} traffic"
+                         + (f" · ended: {ending.text}" if ending else " · not ended"), len(opened.tokens))
+        self.timeline.put_scene(info)
 
     def start_recording(self, kind: RecordingKind) -> None:
         panel = self.record_panel
@@ -557,43 +638,85 @@ class Session:
         hit = view.collision_box(rec.collision) if rec else None  # what the shown run first collides with
         changes = list(zip(compared, self.model.scene_changes(state)))
         with self.client.atomic():
-            self.layers.show_frame(view, layers, boxes)
+            T_ref_before = self.layers.T_ref_car
+            n_between = len(view.between)
+            step = resolve_step(state.sensor, view.frame.sample_token, n_between)
+            dt_s = (view.step_time_us(step) - view.key_sweep_us) * 1e-6
+            held = f"+{dt_s:.2f} s after keyframe {view.frame.index_in_scene}: its boxes, map and runs held" \
+                if step else ""
+            self.layers.show_frame(view, layers, boxes, view.between[step - 1] if step else None, held)
+            self.sensor_steps.show(view.frame.index_in_scene, step, n_between, dt_s)
+            self._follow_reference_frame(layers.reference_frame, T_ref_before)
             self.layers.show_runs(pred_xy, cmp_xy, layers, samples)
             self.layers.show_collision(hit if layers.prediction else None)
             self.layers.violations.show(rec.pdm if rec else None, view.frame.gt_boxes, layers.prediction)
             self.layers_panel.show_map_available(view.map is not None)
+            marks = run_marks(rec)
+            missed = boxes_by_token(view.frame.gt_boxes, marks.missed_tokens)
+            box_marks = BoxMarks(missed=tuple(missed) if self.grounding.missed_shown else (),
+                                 selected=self.layers.selected_box)
             self.image_panel.render(view, pred_xy, [(xy, c.rgb, c.letter, c.name) for xy, c in zip(cmp_xy, compared)],
                                     samples, boxes, xyxy if boxes else None,
                                     [lb.box.category.split(".")[-1] for lb in det.lifted] if boxes else None,
                                     layers.box_min_visibility_pct, layers.box_range_m, hit,
-                                    pdm_violations(rec.pdm) if rec else ())
+                                    pdm_violations(rec.pdm) if rec else (), lidar_on_image=layers.lidar_on_image,
+                                    held_note=f"Image of keyframe {view.frame.index_in_scene} ({held})" if step else "",
+                                    box_marks=box_marks)
             self.results.show(view, rec, compared, running, det.quality if det is not None else None,
                               self.app.detector.is_demo, changes)
-            marks = run_marks(rec)
             self.grounding.show(marks, [(c.letter, run_marks(c.record)) for c in compared if c.record is not None])
-            self.missed_layer.show(boxes_by_token(view.frame.gt_boxes, marks.missed_tokens),
-                                   self.grounding.missed_shown)
+            self.missed_layer.show(missed, self.grounding.missed_shown)
             self.runs_panel.set_history(self.history(view.frame.sample_token), state.shown,
                                         [(c.rgb, c.letter, c.name) for c in compared])
             self.stage1_editor.fill(rec)
+            self.record_json.show(state.shown, self.runs_panel.label_of(state.shown) if state.shown else "")
             self.show_strip()
+            self._show_rollout(view)
+
+    def _show_rollout(self, view: FrameView) -> None:
+        """A rollout's step: its ghost, executed path and end in the 3D view, how it ended in its folder."""
+        layers = self.model.state.layers
+        paths = self.closed_loop.paths_of(view.frame.sample_token)
+        self.rollout_layer.show(paths, layers.past, layers.prediction)
+        found = self.model.rollout_step(view.frame.sample_token)
+        if found is None:
+            self.closed_loop_panel.show(None, None, 0, None, None)
+            return
+        opened, i = found
+        ending = paths.ending if paths is not None else None
+        self.closed_loop_panel.show(opened.name, i, len(opened.tokens), ending.text if ending else None,
+                                    ending.scores if ending else None)
+
+    def _follow_reference_frame(self, reference_frame: str, T_ref_before: np.ndarray) -> None:
+        """When the Layers panel's reference frame changed, move the camera with the car so the view stays."""
+        if reference_frame == self._reference_drawn:
+            return
+        self._reference_drawn = reference_frame
+        cam = carry_camera(self._camera(), self.layers.T_ref_car @ np.linalg.inv(T_ref_before))
+        self.client.camera.up_direction, self.client.camera.position = cam["up"], cam["position"]
+        self.client.camera.look_at = cam["look_at"]
 
     def _show_busy(self, state: TabState) -> None:
         """Run, Run scene, the recordings, Cancel and the progress bar follow the one `busy` of the tab."""
-        drawn = (state.busy, state.inputs.prompt_problem)
+        on_step = state.token is not None and self.model.rollout_step(state.token) is not None
+        drawn = (state.busy, state.inputs.prompt_problem, on_step)
         if drawn == self._busy_drawn:
             return
         self._busy_drawn = drawn
-        running = state.busy in ("run", "scene run")
+        running = state.busy in ("run", "scene run", "closed loop")
+        self.closed_loop_panel.set_busy(state.busy != "none" or state.inputs.prompt_problem is not None)
         self.cancel_button.disabled = not running
         self.progress.visible = running
         self.record_panel.set_busy(state.busy == "recording", any_busy=state.busy != "none")
         problem = state.inputs.prompt_problem
         self.run_button.disabled = self.stage2_button.disabled = self.scene_run_button.disabled = \
-            state.busy != "none" or problem is not None
+            state.busy != "none" or problem is not None or on_step
         self.run_blocked.content = "" if problem is None else (
             f"<div style='font-size:0.8em;color:#c62828'>Run is off until the prompt is fixed: {as_html(problem)}"
             "</div>")
+        if on_step and problem is None:
+            self.run_blocked.content = ("<div style='font-size:0.8em'>A closed-loop rollout's step: its plan is the "
+                                        "one it executed. Run plans the dataset's keyframes.</div>")
 
     def report_run(self, text: str, progress: float | None = None, error: bool = False) -> None:
         if self.closed:  # a worker ending after its page closed: no page to tell
@@ -621,9 +744,11 @@ class Session:
         interrupted = self.model.interrupted()
         self.closed = True
         self.scene_run.cancel()  # mid-keyframe too: its planning stops at the next stage
+        self.closed_loop.cancel()
         self.recording.cancel()
         self.planning.close()
         self.timeline.stop()
+        self.sensor_steps.stop()
         self.app.backbones.remove_listener(self._backbone_changed)
         self._wake.set()
         with self._drawn:

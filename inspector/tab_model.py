@@ -23,7 +23,7 @@ from openemma.render.drawing import COMPARE_PALETTE
 
 from .run_store import OpenedResults, Run, RunStore, run_scores
 from .saved_layouts import Layout
-from .tab_types import Busy, LayerSettings
+from .tab_types import Busy, LayerSettings, OpenedRollout
 
 BUSY_MESSAGE = ("A run is in progress", "Wait for it or press Cancel.")
 
@@ -65,6 +65,10 @@ class TabState:
     busy_token: str | None = None  # the keyframe a "run" plans
     busy_label: str = ""  # what the tab is busy with, for a person
     busy_progress: str = ""  # how far it got, for a person ("keyframe 52 of 160")
+    # A LiDAR sweep between keyframes on screen: (the keyframe's token, step: 1.. its sweeps after it, -1 its
+    # last); the keyframe itself when None or of another keyframe (so any move to a keyframe leaves it).
+    sensor: tuple[str, int] | None = None
+    rollouts: tuple[OpenedRollout, ...] = ()  # closed-loop rollouts opened as scenes, in the order opened
 
     @property
     def token(self) -> str | None:
@@ -85,7 +89,8 @@ class TabModel:
                  inputs: PlanInputs = PlanInputs(), layers: LayerSettings = LayerSettings()):
         """`runs`: the server's store, shared by every tab; `sample_tokens(scene)`: a scene's keyframes in order;
         `add_results`: how the server routes an opened file's records (InspectorApp.add_results)."""
-        self.runs, self.sample_tokens, self._add_results = runs, sample_tokens, add_results
+        self.runs, self._dataset_tokens, self._add_results = runs, sample_tokens, add_results
+        self._step_runs: dict[str, Run] = {}  # a rollout step's sample token -> its run (the plan it executed)
         self.own_runs = RunStore()  # results files this tab opened or uploaded: seen by this tab alone
         self.own_imported = RunStore()  # their runs on samples this dataset does not hold
         self._lock = threading.RLock()
@@ -122,6 +127,11 @@ class TabModel:
             self._state = state = dataclasses.replace(self._state, **changes)
             self._draw_due |= draw
         return state
+
+    def sample_tokens(self, scene_name: str) -> list[str]:
+        """A scene's keyframes in order: a rollout's steps for an opened rollout's name, else the dataset's."""
+        opened = self.rollout_named(scene_name)
+        return list(opened.tokens) if opened is not None else self._dataset_tokens(scene_name)
 
     # --- run identity ------------------------------------------------------------------------------
     def experiment(self, carried: bool = False) -> Experiment:
@@ -160,7 +170,7 @@ class TabModel:
         with self._changing():
             inputs = dataclasses.replace(self._state.inputs, **changes)
             self._state = dataclasses.replace(self._state, inputs=inputs)
-            shown = self.current_run(self._state.token) if self._state.view is not None else self._state.shown
+            shown = self._default_run(self._state.token) if self._state.view is not None else self._state.shown
             return self._set(shown=shown)
 
     def set_layers(self, layers: LayerSettings) -> TabState:
@@ -177,15 +187,24 @@ class TabModel:
             return None
         return target[0], max(0, min(target[1], len(self.sample_tokens(target[0])) - 1))
 
+    def _default_run(self, sample_token: str | None) -> Run | None:
+        """The run a keyframe shows unless one is picked: a rollout step's own plan, else the current inputs' run."""
+        step_run = self._step_runs.get(sample_token) if sample_token is not None else None
+        return step_run if step_run is not None else self.current_run(sample_token)
+
     def arrive(self, view) -> TabState:
         """`view` is on screen: its pending run (a run jumped to) or the run with the current inputs is shown,
         each compared variant's run on it, no boxes yet."""
         with self._changing():
             state, token = self._state, view.frame.sample_token
             pending = state.pending
-            shown = pending if pending is not None and pending.record.sample_token == token else self.current_run(token)
+            shown = pending if pending is not None and pending.record.sample_token == token else self._default_run(token)
             return self._set(view=view, detected=None, pending=None, shown=shown,
                              compared=self._compared_for(token, state.slots))
+
+    def show_sensor(self, sample_token: str, step: int) -> TabState:
+        """Show step `step` of the sensor timeline after keyframe `sample_token` (0: the keyframe itself)."""
+        return self._set(sensor=(sample_token, int(step)) if step else None)
 
     def reached_target(self) -> bool:
         state, target = self._state, self.clamped_target()
@@ -211,7 +230,7 @@ class TabModel:
     def show_run(self, run: Run | None) -> TabState:
         """Show `run`; None: the run with the current inputs."""
         with self._changing():
-            return self._set(shown=run if run is not None else self.current_run(self._state.token))
+            return self._set(shown=run if run is not None else self._default_run(self._state.token))
 
     def run_stored(self, run: Run) -> bool:
         """A run finished: shown if its keyframe is on screen (True), else kept for when the user goes back."""
@@ -342,6 +361,46 @@ class TabModel:
         runs = server_imported.history(sample_token) + self.own_imported.history(sample_token)
         return list({r.record.experiment: r for r in runs}.values())
 
+    # --- closed-loop rollouts ----------------------------------------------------------------------------
+    def rollout_named(self, scene_name: str) -> OpenedRollout | None:
+        return next((r for r in self._state.rollouts if r.name == scene_name), None)
+
+    def rollout_step(self, sample_token: str) -> tuple[OpenedRollout, int] | None:
+        """The opened rollout a sample token is a step of, and the step (None: a dataset keyframe)."""
+        for opened in self._state.rollouts:
+            if sample_token in opened.tokens:
+                return opened, opened.tokens.index(sample_token)
+        return None
+
+    def put_rollout(self, rollout, source: str,
+                    follow_from: tuple[str, int] | None = None) -> tuple[OpenedRollout, tuple[str, int] | None]:
+        """Open a rollout (`closed_loop.replay.Rollout`) as a scene, or update it as it runs: the steps not seen
+        yet become runs of this tab's own store (`rollout.record(i)`, source: the folder), each shown on its step.
+
+        Returns the opened rollout and, with `follow_from` (the keyframe a Closed loop run started from), the
+        keyframe to ask for to follow the newest step: its last step while the user is still on `follow_from` or
+        on the rollout's step before, else None (the user went elsewhere and stays there)."""
+        with self._changing():
+            state = self._state
+            name = rollout_scene_name(rollout)
+            before = self.rollout_named(name)
+            tokens = tuple(st["frame"]["sample_token"] for st in rollout.steps)
+            for i, token in enumerate(tokens):
+                if token not in self._step_runs:
+                    self._step_runs[token] = self.own_runs.add(rollout.record(i), source=source, persist=False)
+            opened = OpenedRollout(name, rollout, tokens, source)
+            others = tuple(r for r in state.rollouts if r.name != name)
+            self._set(draw=False, rollouts=others + (opened,) if before is None else
+                      tuple(opened if r.name == name else r for r in state.rollouts))
+            go = None
+            if follow_from is not None and tokens:
+                n_before = len(before.tokens) if before is not None else 0
+                if state.target in (follow_from, (name, n_before - 1)):
+                    go = (name, len(tokens) - 1)
+            if state.view is not None and state.token in tokens:
+                self._set()  # the rollout shown changed (its end, its scene's length): draw it
+            return opened, go
+
     # --- busy -------------------------------------------------------------------------------------------
     def begin(self, busy: Busy, label: str = "", sample_token: str | None = None) -> bool:
         """Mark the tab busy with `busy`; False (and nothing changes) when it is busy already, so a run,
@@ -375,4 +434,13 @@ class TabModel:
                     "Run scene with the same inputs reuses them and plans the rest.")
         if state.busy == "recording":
             return "A page was closed during a recording: it was cancelled and nothing was written."
+        if state.busy == "closed loop":
+            how_far = f" at {state.busy_progress}" if state.busy_progress else ""
+            return (f"A page was closed during a closed-loop rollout: it was cancelled{how_far}. Its steps are kept; "
+                    "Closed loop from the same keyframe with the same inputs resumes it.")
         return None
+
+
+def rollout_scene_name(rollout) -> str:
+    """The scene a rollout shows as: 'scene-0001 · closed loop 3f2a1c' (its scene and the start of its id)."""
+    return f"{rollout.identity['scene']} · closed loop {rollout.rollout[:6]}"

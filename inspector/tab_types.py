@@ -5,21 +5,27 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from openemma.evaluation.records import RunRecord
 
 # What a tab is busy with: at most one at a time, so Run, Run scene and the recordings refuse to start
 # beside each other, and Cancel and the progress bar follow the one that runs.
-Busy = Literal["none", "run", "scene run", "recording"]
+Busy = Literal["none", "run", "scene run", "recording", "closed loop"]
 RecordingKind = Literal["video", "screenshot", "camera_path", "viser"]
 CellState = Literal["none", "scored", "failed", "unparsed", "short"]
+# The 3D view's reference frame: "ego" keeps the car at the origin (the world moves around it), "world" keeps
+# the scene's first keyframe's ego frame fixed (the car drives through a still world).
+ReferenceFrame = Literal["ego", "world"]
+REFERENCE_FRAMES: tuple[ReferenceFrame, ...] = ("ego", "world")
 
 
 @dataclass(frozen=True)
 class LayerSettings:
     """What the Layers panel toggles; every field maps to one control."""
     lidar: bool = True
+    lidar_on_image: bool = False  # the LiDAR projected onto the front image, coloured by depth
+    reference_frame: ReferenceFrame = "ego"
     color_mode: str = "height"
     point_size_m: float = 0.03
     box_min_visibility_pct: int = 40  # nuScenes visibility bins start at 0, 40, 60, 80 %
@@ -82,3 +88,18 @@ class RecordRequest:
     path: Callable[[str, str], Path]  # (scene name, suffix) -> a new file in the recordings folder
     report: Callable[[int, int, str], None]  # (done, total, what)
     finished: Callable[[list[Path]], None]  # the files written ([]: cancelled, nothing written)
+
+
+@dataclass(frozen=True)
+class OpenedRollout:
+    """A closed-loop rollout opened as a scene of the tab: `name` is the scene it shows as (the timeline's),
+    `tokens` its steps' sample tokens in step order (one keyframe per step), `rollout` the
+    `openemma.closed_loop.replay.Rollout` read back (its steps so far while it runs), `source` its folder."""
+    name: str
+    rollout: Any
+    tokens: tuple[str, ...]
+    source: str
+
+    @property
+    def rollout_id(self) -> str:
+        return self.rollout.rollout

@@ -18,7 +18,7 @@ from inspector.run_store import RunStore
 from openemma.evaluation.lightemma import import_lightemma
 from openemma.evaluation.records import RunRecord
 
-from .browser import serve_inspector, session, wait_until
+from .browser import open_page, serve_inspector, session, wait_until
 
 pytest.importorskip("playwright")
 
@@ -60,6 +60,18 @@ def page(app, browser):
     return page
 
 
+def show_worst_frame(page, s):
+    """The Imported runs tab on its worst frame, picked from its list as a user does; its first run."""
+    wait_until(lambda: s.imported is not None, what="the Imported runs tab")
+    page.get_by_role("tab", name="Imported runs").click()
+    page.get_by_text("runs of 2 models").first.wait_for(timeout=30_000)
+    worst = next(iter(s.imported.listed.values()))
+    page.get_by_label("Frames, worst first").click()
+    page.get_by_role("option", name=next(iter(s.imported.listed))).click()
+    wait_until(lambda: s.imported.token == worst.record.sample_token, what="the worst frame")
+    return worst
+
+
 def test_records_on_samples_of_the_dataset_open_as_runs_and_the_others_as_imported(app):
     scene = app.scenes[0].name
     own = RunRecord(app.dataset.sample_tokens(scene)[0], scene, "kinematic", "openemma", "abc")
@@ -73,14 +85,9 @@ def test_records_on_samples_of_the_dataset_open_as_runs_and_the_others_as_import
 def test_the_worst_frame_shows_every_model_with_prompts_answers_pairs_and_plots(page, app):
     s = session(app)
     assert len(app.imported.runs()) > 0 and not app.runs.history(app.imported.runs()[0].record.sample_token)
-    page.get_by_role("tab", name="Imported runs").click()
-    page.get_by_text("runs of 2 models").first.wait_for(timeout=30_000)
+    worst = show_worst_frame(page, s)
     listed = list(s.imported.listed.values())
     assert [badness(r) for r in listed] == sorted((badness(r) for r in listed), reverse=True)
-    worst = listed[0]
-    page.get_by_label("Frames, worst first").click()
-    page.get_by_role("option", name=next(iter(s.imported.listed))).click()
-    wait_until(lambda: s.imported.token == worst.record.sample_token, what="the worst frame")
     runs = s.imported_of(worst.record.sample_token)
     assert sorted(r.record.backbone for r in runs) == sorted(MODELS.values())
     assert any(r.record.pairs for r in runs)
@@ -97,9 +104,16 @@ def test_the_worst_frame_shows_every_model_with_prompts_answers_pairs_and_plots(
     assert pixels.std() > 10 and len(np.unique(pixels.reshape(-1, 3), axis=0)) > 100  # lines, legend, grid (a blank plot: 0)
 
 
-def test_an_answer_with_html_shows_as_text(page, app):
-    s = session(app)
-    rec = s.imported_of(s.imported.token)[0].record.to_json()
+def test_an_answer_with_html_shows_as_text(app, browser):
+    page, s = open_page(app, browser, 1500, 1000)  # a tab of its own: the upload stays in it
+    try:
+        _forged_answer_shows_as_text(page, s, app)
+    finally:
+        page.close()
+
+
+def _forged_answer_shows_as_text(page, s, app):
+    rec = show_worst_frame(page, s).record.to_json()
     forged = {**rec, "backbone": "forged",
               "stages": {"trajectory": {"prompt": SCRIPT, "output": SCRIPT, "seconds": 0.1}}}
     s.open_results_upload("forged.jsonl", (json.dumps(forged) + "\n").encode())

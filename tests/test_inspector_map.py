@@ -110,18 +110,3 @@ def test_a_collision_shows_in_the_results_and_its_object_is_boxed_where_it_is_th
     (u0, v0), (u1, v1) = np.floor(uv.min(axis=0)).astype(int) - 3, np.ceil(uv.max(axis=0)).astype(int) + 3
     patch = img[max(v0, 0):v1, max(u0, 0):u1].astype(int)
     assert (np.abs(patch - COLLISION_RGB).max(axis=2) < 40).sum() > 100
-
-
-def test_the_real_sample_has_no_map_layer_and_says_so(app, browser, real_sample_root, tmp_path):  # noqa: F811
-    serving = serve_inspector(dataroot=real_sample_root, cache_dir=tmp_path)
-    real = next(serving)
-    try:
-        page, s = open_page(real, browser, 1600, 950)
-        assert s.view.map is None
-        assert not any(n.visible for n in (s.layers.map_drivable, s.layers.map_crossings,
-                                           s.layers.map_lane_dividers, s.layers.map_road_dividers))
-        assert all(s.layers_panel.toggles[name].disabled for name in MAP_TOGGLES)
-        page.get_by_text("No map here").wait_for(timeout=30_000)
-        page.close()
-    finally:
-        serving.close()

@@ -2,7 +2,9 @@
 crowd, and a Front view worth picking. Chromium (Playwright) against the app on the demo dataset."""
 from __future__ import annotations
 
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +13,7 @@ from PIL import Image
 
 from openemma.render.drawing import DETECTION_RGB, GT_RGB, category_rgb
 
-from .browser import client, go_to_keyframe, open_page, serve_inspector, wait_until
+from .browser import client, close_folder, go_to_keyframe, open_folder, open_page, open_tab, serve_inspector, wait_until
 
 pytest.importorskip("playwright")
 
@@ -197,3 +199,90 @@ def test_front_view_looks_down_the_road_with_the_frustum_hidden(page, app):
     assert near_rgb(front, GT_RGB) > 400  # the ground-truth future reads on the road, not edge-on
     page.get_by_role("button", name="Chase").click()
     wait_until(lambda: s.layers.frustum.visible, what="the frustum back in the Chase view")
+
+
+def test_lidar_on_the_image_is_a_layers_switch_with_its_depth_legend(page, app):
+    s = go_to_keyframe(page, app, BUSY_KEYFRAME)
+    toggle(page, s, "LiDAR on the image (by depth)", "lidar_on_image", True)
+    page.get_by_text("LiDAR depth:", exact=False).first.wait_for(timeout=30_000)
+    dots = s.view.lidar_on_image
+    assert dots.n_points > 500 and f"{dots.n_points} points on the image" in s.image_panel.caption.content
+    shown = s.image_panel.image.image
+    same = (shown[dots.painted] == dots.rgb).all(axis=1).mean()
+    assert same > 0.8  # the dots are on the image the panel shows (corridors and boxes drawn over a few)
+    toggle(page, s, "LiDAR on the image (by depth)", "lidar_on_image", False)
+    wait_until(lambda: (s.image_panel.image.image[dots.painted] == dots.rgb).all(axis=1).mean() < 0.2,
+               what="the image without the dots")
+
+
+def test_the_world_frame_keeps_the_scene_still_and_moves_the_car(page, app):
+    s = go_to_keyframe(page, app, BUSY_KEYFRAME)
+    cam = client(app).camera
+    page.get_by_role("button", name="Chase").click()
+    wait_until(lambda: np.allclose(cam.look_at, (18.0, 0.0, 0.0), atol=0.5), what="the chase view")
+    behind_car = np.subtract(cam.position, cam.look_at)
+    page.get_by_label("Reference frame").click()
+    page.get_by_role("option", name="world").click()
+    T = s.view.T_scene_ego  # the keyframe's layers (and the car, unless a sweep after it is on screen) go there
+    wait_until(lambda: all(np.allclose(g.position, T[:3, 3], atol=1e-3) for g in s.layers.groups),
+               what="the scene placed in the world")
+    T_car = s.layers.T_ref_car
+    for node in (s.layers.lidar, s.layers.ego):
+        assert np.allclose(node.position, T_car[:3, 3], atol=1e-3)
+    wait_until(lambda: np.allclose(np.subtract(cam.position, cam.look_at), T_car[:3, :3] @ behind_car, atol=0.5),
+               what="the camera carried with the car")
+    camera_before = np.array(cam.position)
+    s = go_to_keyframe(page, app, BUSY_KEYFRAME + 2)
+    T_next = s.view.T_scene_ego
+    assert np.hypot(*(T_next[:2, 3] - T[:2, 3])) > 1.0  # the car moved in the world frame
+    assert np.allclose(cam.position, camera_before, atol=1e-3)  # the camera stays with the world
+    assert np.allclose(s.layers.lidar.position, T_next[:3, 3], atol=1e-3)  # the car's nodes follow it
+    page.get_by_label("Reference frame").click()
+    page.get_by_role("option", name="ego").click()
+    wait_until(lambda: np.allclose(s.layers.lidar.position, 0.0, atol=1e-6), what="the ego frame again")
+    page.get_by_role("button", name="Chase").click()
+
+
+def test_the_shown_runs_record_is_json_to_read_copy_and_download(page, app):
+    s = go_to_keyframe(page, app, BUSY_KEYFRAME + 4)
+    page.get_by_role("button", name="Run", exact=True).click()
+    wait_until(lambda: s.shown is not None and s.job is None, timeout_s=60, what="the kinematic run")
+    record = s.shown.record
+    open_tab(page, "Runs")
+    open_folder(page, "Shown run's record (JSON)")
+    page.get_by_text(f'"sample_token": "{record.sample_token}"', exact=False).first.wait_for(timeout=30_000)
+    with page.expect_download() as download:
+        page.get_by_role("button", name="Download JSON").click()
+    assert json.loads(Path(download.value.path()).read_text(encoding="utf-8")) == record.to_json()
+    page.evaluate("() => { window.__copied = null; Object.defineProperty(navigator.clipboard, 'writeText', "
+                  "{value: t => { window.__copied = t; return Promise.resolve(); }}); }")
+    page.get_by_role("button", name="Copy", exact=True).click()
+    copied = page.wait_for_function("() => window.__copied").json_value()
+    assert json.loads(copied) == record.to_json()
+    close_folder(page, "Shown run's record (JSON)")
+    open_tab(page, "Scene")
+
+
+def test_the_sweeps_between_keyframes_step_and_play_with_the_keyframe_layers_held(page, app):
+    s = go_to_keyframe(page, app, BUSY_KEYFRAME)
+    token, between = s.view.frame.sample_token, s.view.between
+    assert len(between) == 9
+    page.get_by_role("button", name="Sweep ▶").click()
+    wait_until(lambda: s.state.sensor == (token, 1) and s.layers.held.visible, what="the first sweep after the keyframe")
+    assert np.allclose(s.layers.lidar.points, between[0].points_ego()[:, :3], rtol=2e-3, atol=0.01)  # float16
+    assert np.allclose(s.layers.lidar.position, 0.0)  # the ego frame follows the car at the sweep's time
+    assert np.allclose(s.layers.groups[0].position, np.linalg.inv(between[0].T_key_ego)[:3, 3])  # boxes held
+    page.get_by_text("Sweep 1 of 9", exact=False).first.wait_for(timeout=30_000)
+    assert "held" in s.layers.held.text and "Image of keyframe" in s.image_panel.caption.content
+    page.get_by_role("button", name="◀ Sweep").click()
+    wait_until(lambda: s.state.sensor is None and not s.layers.held.visible, what="the keyframe's own sweep")
+    page.get_by_role("button", name="◀ Sweep").click()  # before the keyframe: the previous one's last sweep
+    wait_until(lambda: s.view.frame.index_in_scene == BUSY_KEYFRAME - 1 and s.layers.held.visible,
+               what="the last sweep of the keyframe before")
+    page.get_by_text("Sweep 9 of 9", exact=False).first.wait_for(timeout=30_000)
+    page.get_by_role("button", name="Sweeps in real time").click()  # on into the next keyframe and its sweeps
+    wait_until(lambda: s.view.frame.index_in_scene == BUSY_KEYFRAME and s.state.sensor is not None,
+               timeout_s=60, what="playing on through the keyframe into its sweeps")
+    s.sensor_steps.toggle_play()  # what Pause does (a click waits behind 20 sweeps a second on a busy machine)
+    wait_until(lambda: not s.sensor_steps.playing and s.sensor_steps.play.label == "Sweeps in real time",
+               what="stopped")

@@ -208,7 +208,7 @@ def test_the_sent_tab_shows_the_exact_prompts_of_the_shown_run(page, app):
     page.get_by_role("tab", name="Runs").click()
     pick(page, "Show run", s.runs_panel.label_of(planted))
     open_lab(page, "Sent")
-    page.get_by_text("<img id=hostile src=x onerror=alert(1)> plan").wait_for(timeout=30_000)
+    page.get_by_text("<img id=hostile src=x onerror=alert(1)> plan", exact=True).wait_for(timeout=30_000)
     assert page.locator("#hostile").count() == 0
     pick_back = s.runs_panel.label_of(run)
     page.get_by_role("tab", name="Runs").click()

@@ -1,9 +1,10 @@
-"""The inspector on the one real nuScenes keyframe: a scene of one keyframe and no ground-truth future."""
+"""The inspector on the one real nuScenes keyframe: a scene of one keyframe and no ground-truth future, and no
+map layer (its dataroot has no map expansion), which the Layers panel says."""
 from __future__ import annotations
 
 import pytest
 
-from .browser import serve_inspector, wait_until
+from .browser import open_page, serve_inspector, wait_until
 
 pytest.importorskip("playwright")
 
@@ -26,5 +27,17 @@ def test_one_keyframe_gets_no_slider_and_no_failure_verdict_without_ground_truth
         wait_until(lambda: s.shown is not None and s.job is None, timeout_s=60, what="the kinematic run")
         assert s.shown.record.gt_future_xy == []  # nothing after the only keyframe
         assert ">ok<" not in s.results.metrics.content and "FAILED" not in s.results.metrics.content
+    finally:
+        page.close()
+
+
+def test_the_real_sample_has_no_map_layer_and_says_so(app, browser):
+    page, s = open_page(app, browser, 1600, 950)
+    try:
+        assert s.view.map is None
+        assert not any(n.visible for n in (s.layers.map_drivable, s.layers.map_crossings,
+                                           s.layers.map_lane_dividers, s.layers.map_road_dividers))
+        assert all(s.layers_panel.toggles[name].disabled for name in ("map_drivable", "map_crossings", "map_dividers"))
+        page.get_by_text("No map here").wait_for(timeout=30_000)
     finally:
         page.close()

@@ -278,3 +278,23 @@ def test_cancel_stops_a_scene_run_and_r_meanwhile_starts_nothing(page, app, chat
         assert "cancelled" in s.run_status.content and not s.run_button.disabled
     finally:
         chat.delay_s = 0.0
+
+
+def test_closed_loop_streams_a_rollout_into_the_view_as_a_scene_of_its_own(page, app):
+    s = session(app)
+    use_backbone(app, s, "kinematic")
+    show_keyframe(s, STRIP_SCENE, 4)  # the rollout's steps are keyframes of their own: no other test sees them
+    s.closed_loop_panel.max_steps.value = 2  # the folder's values are its panel's (tests/test_closed_loop_inspector.py)
+    open_tab(page, "Scene")
+    open_folder(page, "Closed loop")
+    page.get_by_role("button", name="Closed loop", exact=True).click()
+    wait_until(lambda: s.state.busy == "none" and s.state.rollouts and s.view.frame.index_in_scene == 1
+               and s.view.frame.scene_name == s.state.rollouts[0].name, timeout_s=60, what="the rollout's last step")
+    name = s.state.rollouts[0].name
+    page.get_by_text("Ended: the step limit (2 steps)").first.wait_for(timeout=30_000)
+    assert page.get_by_label("Scene", exact=True).input_value() == name  # the timeline shows it as a scene
+    assert s.rollout_layer.ghost.visible and s.rollout_layer.executed.visible and s.rollout_layer.end.visible
+    assert s.shown.source == str(s.closed_loop.folder / s.state.rollouts[0].rollout_id)  # the step's own plan
+    assert s.run_button.disabled and s.cancel_button.disabled  # a step's plan is the one it executed
+    show_keyframe(s, STRIP_SCENE, 4)
+    assert not s.run_button.disabled and not s.rollout_layer.ghost.visible

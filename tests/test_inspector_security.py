@@ -164,7 +164,8 @@ def test_script_in_a_model_answer_never_runs_and_an_upload_stays_in_its_tab(page
         page.get_by_text("<iframe srcdoc=").first.wait_for(timeout=30_000)  # shown as the text it is
         # the other tab neither lists the upload nor takes it for its cached run
         assert all(r.source != "forged.jsonl" for r in other.history(token))
-        assert app.runs.lookup(RunRecord.from_json(forged).key) is None
+        shared = app.runs.lookup(RunRecord.from_json(forged).key)  # a run this tab made itself may be there
+        assert shared is None or shared.source != "forged.jsonl"
         other.request_keyframe(s.view.frame.scene_name, s.view.frame.index_in_scene)
         wait_until(lambda: other.view.frame.sample_token == token, what="the other tab on the same keyframe")
         assert other.shown is None or other.shown.source != "forged.jsonl"

@@ -66,6 +66,7 @@ def test_the_violations_of_a_run_are_drawn_where_they_happen_and_the_box_says_it
     wait_until(lambda: red_pixels(app) > before + 50, timeout_s=60, what="the NC marks on screen")
 
     # the Results panel names the failures
+    open_tab(page, "Results")  # the Grounding tab beside it may be the one open
     page.get_by_text("NC 0 at 1.7 s: stopped track collision").first.wait_for(timeout=30_000)
 
     # a click on the car (a ray straight down onto it, as the 3D view's click sends) names it the reason; the

@@ -54,6 +54,10 @@ class Planning:
         if state.busy != "none":
             notify(*BUSY_MESSAGE, True)
             return None
+        if self.model.rollout_step(view.frame.sample_token) is not None:  # R, or Plan while playing, on a step
+            notify("A step of a rollout", "Its plan was made as the rollout drove; the dataset has no future for it "
+                   "to score a new one against. Show a keyframe of the scene (Scene › Scene) to run the planner.", True)
+            return None
         if inputs.prompt_problem is not None:  # the button is off then; a hand-made message gets the reason
             notify("Fix the prompt first", inputs.prompt_problem, True)
             return None

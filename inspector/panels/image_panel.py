@@ -12,13 +12,16 @@ from openemma.render.drawing import (
     COLLISION_RGB,
     GT_RGB,
     PRED_RGB,
+    BoxMarks,
     draw_front_overlays,
     shown_boxes,
 )
+from openemma.render.lidar_overlay import DEPTH_RANGE_M
 from openemma.render.violations import draw_violations_front
 
-from ..frames import FrameView
+from ..frames import FrameView, colormap_css
 from .layers_panel import boxes_legend, map_legend, swatch
+
 
 class ImagePanel:
     """An image element plus its overlay toggles; `render()` redraws from the latest inputs."""
@@ -38,15 +41,24 @@ class ImagePanel:
 
     def render(self, view: FrameView, pred_xy=None, compared=(), samples_xy=(), detections=(),
                detections_xyxy=None, detection_labels=None, min_visibility_pct: int = 0,
-               max_box_distance_m: float = 80.0, collision_box=None, violations=()) -> None:
+               max_box_distance_m: float = 80.0, collision_box=None, violations=(),
+               lidar_on_image: bool = False, held_note: str = "", box_marks: BoxMarks | None = None) -> None:
         """Redraw; `compared` holds the compared runs as (xy or None, rgb, letter, name), each drawn in its
         colour under its letter and named in the legend; ground-truth boxes less than `min_visibility_pct` % visible, and boxes farther than
         `max_box_distance_m`, stay off the image (the Layers panel's box filters); `collision_box`, the
         object the shown run first hits, in red where it is then; `violations`, the shown run's failed PDM
-        terms (openemma.render.violations), drawn where they happen."""
+        terms (openemma.render.violations), drawn where they happen; `lidar_on_image`, the keyframe's LiDAR
+        points coloured by depth under everything else (the Layers panel's switch); `held_note`, what is held from
+        the keyframe while a LiDAR sweep between keyframes is on screen; `box_marks`, the selected box and the
+        boxes the reasoning missed (the Grounding tab's layer), over everything."""
         on = self.enabled
         image = view.image_rgb.copy()
         f = view.frame
+        n_on_image = None
+        if lidar_on_image:
+            dots = view.lidar_on_image  # made once per keyframe
+            dots.paint(image)
+            n_on_image = dots.n_points
         gt_boxes = shown_boxes(f.gt_boxes, min_visibility_pct, max_box_distance_m)
         if on["Prediction"] and violations:  # under the overlays: the object hit stays drawn in its own red
             draw_violations_front(image, view.K_image, f.T_cam_ego, list(violations), f.gt_boxes)
@@ -61,15 +73,30 @@ class ImagePanel:
             detections_xyxy=detections_xyxy if on["Detections"] else None,
             detection_labels=detection_labels, max_box_distance_m=max_box_distance_m,
             frame_map=view.map if on["Map"] else None,
-            collision_box=collision_box if on["Prediction"] else None)
-        self.image.image = image
+            collision_box=collision_box if on["Prediction"] else None, box_marks=box_marks)
+        on_screen = self.image.image
+        if on_screen.shape != image.shape or not np.array_equal(on_screen, image):  # a sweep's step: not sent again
+            self.image.image = image
         note = f"<br><b style='color:#d33'>⚠ {html.escape(view.error)}</b>" if view.error else ""
+        held = f"<br><b style='color:#b26a00'>{html.escape(held_note)}</b>" if held_note else ""
         shown = (f"{len(gt_boxes)} of {len(f.gt_boxes)} ground-truth boxes at least {min_visibility_pct} % "
                  f"visible within {max_box_distance_m:.0f} m" + ("" if on["GT boxes"] else " (off under Overlays)"))
-        self.caption.content = (
+        caption = (
             f"<div style='font-size:0.8em;line-height:1.5'>CAM_FRONT · {html.escape(f.scene_name)} · keyframe "
             f"{f.index_in_scene} · {shown}.<br>{trajectories_html(compared)}<br>{boxes_legend(image=True)}"
-            f"{'<br>' + map_legend() if on['Map'] and view.map is not None else ''}{note}</div>")
+            f"{'<br>' + map_legend() if on['Map'] and view.map is not None else ''}"
+            f"{'<br>' + depth_legend(n_on_image) if n_on_image is not None else ''}"
+            f"{held}{note}</div>")
+        if caption != self.caption.content:
+            self.caption.content = caption
+
+
+def depth_legend(n_points: int) -> str:
+    """The LiDAR-on-image colour scale: depth along the camera's axis, and how many points fell on the image."""
+    lo, hi = DEPTH_RANGE_M
+    return (f"<span style='white-space:nowrap'>LiDAR depth: {lo:.0f} m <span style='display:inline-block;width:90px;"
+            f"height:8px;vertical-align:middle;background:{colormap_css()}'></span> {hi:.0f} m · {n_points} points "
+            "on the image</span>")
 
 
 def trajectories_html(compared) -> str:

@@ -24,10 +24,10 @@ from openemma.render.drawing import (
 
 from ..frames import COLOR_MODES, COLOR_SCALES, colormap_css
 from ..layers import MAP_OPACITY
-from ..tab_types import LayerSettings
+from ..tab_types import REFERENCE_FRAMES, LayerSettings
 
 LABELS = {
-    "lidar": "LiDAR", "gt_boxes": "Ground-truth boxes", "box_labels": "Box labels",
+    "lidar": "LiDAR", "lidar_on_image": "LiDAR on the image (by depth)", "gt_boxes": "Ground-truth boxes", "box_labels": "Box labels",
     "detections": "Detected boxes", "map_drivable": "Map: drivable area", "map_crossings": "Map: pedestrian crossings",
     "map_dividers": "Map: lane and road dividers", "ego_car": "Ego car", "frustum": "Camera frustum + image",
     "past": "Past trajectory", "gt_future": "Ground-truth future", "prediction": "Prediction",
@@ -103,6 +103,11 @@ class LayersPanel:
         self.map_available: bool | None = None  # of the keyframe shown; None before the first
         self.views = gui.add_button_group("View", ["Chase", "Bird's-eye", "Front"])
         self.views.on_click(lambda e: on_view(e.target.value))
+        self.reference_frame = gui.add_dropdown(
+            "Reference frame", list(REFERENCE_FRAMES), initial_value=settings.reference_frame,
+            hint="ego: the car stays at the origin and the world moves; world: the scene's first keyframe stays "
+                 "put and the car drives through it.")
+        self.reference_frame.on_update(lambda _: self._set("reference_frame", self.reference_frame.value, on_change))
         self.legend = gui.add_html(self._legend_html())
         self.color_mode = gui.add_dropdown("LiDAR colour", list(COLOR_MODES), initial_value=settings.color_mode)
         self.point_size = gui.add_slider("Point size (m)", 0.02, 0.3, 0.01, settings.point_size_m)
@@ -154,6 +159,8 @@ class LayersPanel:
         for name, box in self.toggles.items():
             box.value = getattr(settings, name)
         self.color_mode.value = settings.color_mode
+        if settings.reference_frame in REFERENCE_FRAMES:  # a layout's file may name another (drawn as ego)
+            self.reference_frame.value = settings.reference_frame
         self.point_size.value = settings.point_size_m
         self.min_visibility.value = next((k for k, v in VISIBILITY_CHOICES.items()
                                           if v == settings.box_min_visibility_pct), self.min_visibility.value)

@@ -70,6 +70,15 @@ class TimelinePanel:
             self.slider.value = index
             self._emit()
 
+    def put_scene(self, info: SceneInfo) -> None:
+        """Add a scene (a closed-loop rollout, one keyframe per step) or update it as it grows."""
+        with self._lock:
+            self.scenes[info.name] = info
+            if list(self.scene.options) != list(self.scenes):
+                self.scene.options = list(self.scenes)
+            if self.scene_name == info.name:
+                self.configure_slider(info)
+
     def configure_slider(self, s: SceneInfo) -> None:
         """A scene of one keyframe gets no slider (a 0..1 slider whose 1 shows keyframe 0 misleads)."""
         self.description.content = self._describe(s)

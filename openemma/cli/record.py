@@ -6,6 +6,7 @@
     openemma-record --scene scene-0103 --dataroot /data/nuscenes --results runs/qwen --grounding --out marks.mp4
     openemma-record --scene scene-0001 --out scene.rrd                   # rerun scene.rrd
     openemma-record --results runs/ --dataroot /data/nuscenes --out runs.mcap   # every run, in Foxglove
+    openemma-record --rollout runs/cl-kinematic --scene scene-0001 --out rollout.mp4   # a closed-loop rollout
 
 Each keyframe's run comes from a results file (`--results`), else from the inspector's stored
 runs (`--inspector-runs`), else the planner runs with `--backbone`. A keyframe with no stored run
@@ -84,6 +85,10 @@ class RecordArgs:
     detected_boxes: bool = False
     """.rrd and .mcap: add the detector's 3D boxes (the demo detector unless --detector-weights)."""
     detector_weights: Path | None = None
+    rollout: Path | None = None
+    """A closed-loop output folder (`openemma-eval closed-loop --out`): an .mp4 of one of its rollouts, one frame
+    per step (a .png: the step --keyframe), the rollout of --scene (its last one) or --select (a rollout id);
+    default: the last one written. No dataset is read: the steps' rendered frames are in the folder."""
 
     @property
     def kind(self) -> str:
@@ -132,7 +137,36 @@ def keyframe_range(args: RecordArgs, tokens: list[str]) -> list[str]:
     return chosen
 
 
+def record_rollout(args: RecordArgs) -> Path:
+    """--rollout: the rollout's steps as a video (closed_loop.replay.write_video) or one step as a figure."""
+    from openemma.closed_loop.replay import load_rollout, write_video
+    if args.kind not in ("mp4", "png"):
+        raise ValueError(f"--rollout makes an .mp4 (or a .png of one step), not a .{args.kind}")
+    rollout = load_rollout(args.rollout, args.select or args.scene)
+    layout = Layout(args.width, args.height, args.strip, bev=not args.no_bev, gt_boxes=args.gt_boxes,
+                    grounding=args.grounding)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    what = f"{rollout.identity['scene']}, rollout {rollout.rollout}"
+    if args.kind == "png":
+        if not 0 <= args.keyframe < len(rollout.steps):
+            raise ValueError(f"--keyframe {args.keyframe}: the rollout has steps 0..{len(rollout.steps) - 1}")
+        from PIL import Image
+        v = rollout.view(args.keyframe)
+        Image.fromarray(compose(v.frame, v.motion, v.record, layout=layout, title=rollout.caption(args.keyframe))
+                        ).save(args.out)
+        print(terminal_text(f"wrote {args.out} ({what}, step {args.keyframe}, {args.width}x{args.height})"))
+        return args.out
+    n = write_video(rollout, args.out, args.fps, layout)
+    ending = rollout.ending()
+    print(terminal_text(f"wrote {args.out} ({what}: {n} steps, "
+                        f"{'ended: ' + ending.text if ending else 'unfinished'}; {args.width}x{args.height} "
+                        f"at {args.fps:g} fps)"))
+    return args.out
+
+
 def run(args: RecordArgs) -> Path:
+    if args.rollout is not None:
+        return record_rollout(args)
     if args.kind in ("rrd", "mcap"):
         if args.grounding:
             raise ValueError(f"--grounding draws on .mp4 videos and .png figures, not on .{args.kind}")

@@ -4,6 +4,8 @@
     view = rollout.view(3)                                   # view.frame, view.motion, view.record
     view.logged_path_ego, view.executed_path_ego             # the logged ego path (the ghost) and the executed one
     write_video(rollout, "rollout.mp4")                      # camera, bird's-eye and text per step
+    rollout.ending()                                         # where and why it ended (None: not yet)
+    list_rollouts("runs/cl")                                 # every rollout of a folder, one line each
 
 Each view's Frame loads the step's rendered files and carries its annotations; its EgoMotion is the one the
 planner was given (the executed past, the logged future); its RunRecord holds the step's plan and every stage's
@@ -47,6 +49,17 @@ class StepView:
     record: RunRecord
     logged_path_ego: np.ndarray  # (n, 2) the scene's logged ego path over the rollout's span
     executed_path_ego: np.ndarray  # (m, 2) the executed rear-axle path, 10 Hz, the whole rollout
+    end_xy_ego: np.ndarray | None = None  # (2,) where the rollout ended (its last executed state); None: not ended
+
+
+@dataclass(frozen=True)
+class Ending:
+    """How a finished rollout ended, for a person: why, when, where (the scene's local frame) and its scores."""
+    reason: str  # runner's end reason: scene_end, step_limit, collision, off_road
+    t_s: float
+    xy_local: tuple[float, float]  # the ego's rear axle at the end
+    text: str  # "collision with lead (vehicle.car, at fault) at 7.4 s"
+    scores: dict
 
 
 @dataclass
@@ -57,6 +70,33 @@ class Rollout:
     identity: dict
     steps: list[dict]
     end: dict | None
+
+    def with_step(self, line: dict) -> "Rollout":
+        """This rollout with one more step line (a rollout read while it runs, step by step)."""
+        return Rollout(self.folder, self.rollout, self.identity, [*self.steps, line], self.end)
+
+    def with_end(self, end: dict) -> "Rollout":
+        return Rollout(self.folder, self.rollout, self.identity, list(self.steps), end)
+
+    def ending(self) -> Ending | None:
+        """Why and where the rollout ended (None: it has not, or has no step)."""
+        if self.end is None or not self.steps:
+            return None
+        last = self.steps[-1]
+        x, y = (float(v) for v in last["executed"]["states"][-1][:2])
+        reason = self.end["reason"]
+        hits = [c for st in self.steps for c in st["collisions"] if c["at_fault"]]
+        if reason == "collision" and hits:
+            c = hits[0]
+            text = f"collision with {c['agent']} ({c['category']}, at fault, {c['kind']}) at {c['t_s']:.1f} s"
+            x, y = (float(v) for v in c["ego_xy"])
+        elif reason == "off_road":
+            text = f"left the drivable area at {last['t_s']:.1f}-{self.end['t_s']:.1f} s"
+        elif reason == "step_limit":
+            text = f"the step limit ({len(self.steps)} steps) at {self.end['t_s']:.1f} s"
+        else:
+            text = f"the scene's end at {self.end['t_s']:.1f} s"
+        return Ending(reason, float(self.end["t_s"]), (x, y), text, dict(self.end.get("scores", {})))
 
     @cached_property
     def executed_local(self) -> np.ndarray:
@@ -81,9 +121,13 @@ class Rollout:
         frame = Frame(f["sample_token"], self.identity["scene"], line["keyframe"], f["timestamp_us"],
                       str(self.folder / f["image"]) if f["image"] else "", tuple(rig.IMAGE_WH), rig.K(),
                       rig.T_ego_cam(), np.array(f["T_world_ego"], float), [_box(b) for b in f["boxes"]], sweeps)
-        motion = _motion(line["motion"])
-        plan = line["plan"]
-        record = RunRecord.from_json({
+        return StepView(line, frame, _motion(line["motion"]), self.record(i), *self.paths_ego(i))
+
+    def record(self, i: int) -> RunRecord:
+        """Step i's plan as a RunRecord (the identity's backbone, method, prompts and settings; every stage's text)."""
+        line = self.steps[i]
+        f, plan = line["frame"], line["plan"]
+        return RunRecord.from_json({
             "sample_token": f["sample_token"], "scene_name": self.identity["scene"],
             "backbone": self.identity["backbone"], "method": self.identity["method"],
             "prompt_hash": self.identity["prompt_hash"], "settings": self.identity["settings"],
@@ -93,12 +137,18 @@ class Rollout:
             "past_curvature_per_m": line["motion"]["past_curvature_per_m"], "intent": plan["intent"],
             "retries": plan["retries"], "notes": plan["notes"],
             "stages": {name: {**st, "seconds": 0.0} for name, st in line["stages"].items()}})
-        x, y, yaw = line["start_state"][:3]
+
+    def paths_ego(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """In step i's ego frame: the logged path (the ghost), the executed path so far, and where the rollout
+        ended (None: it has not)."""
+        x, y, yaw = self.steps[i]["start_state"][:3]
         T_ego_local = invert(pose_matrix((x, y), yaw))
 
         def to_ego(xy: np.ndarray) -> np.ndarray:
             return xy @ T_ego_local[:2, :2].T + T_ego_local[:2, 3]
-        return StepView(line, frame, motion, record, to_ego(self.logged_local), to_ego(self.executed_local))
+        ending = self.ending()
+        end_xy = to_ego(np.array([ending.xy_local], float))[0] if ending is not None else None
+        return to_ego(self.logged_local), to_ego(self.executed_local), end_xy
 
     def caption(self, i: int) -> str:
         """The step as a title: scene, step, time, traffic, and how the rollout ended on its last step (compose adds
@@ -112,12 +162,24 @@ class Rollout:
         return text
 
 
+class _ReadRollouts(RolloutFile):
+    """A rollouts file read only: no line cut, no file made, no handle kept, so that reading one a rollout is
+    writing (the inspector's list, a video of a running rollout) never touches it. A line being written is
+    not whole yet and is skipped."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._read()
+
+    def close(self) -> None:
+        pass
+
+
 def load_rollout(folder, which: str | None = None) -> Rollout:
     """The rollout of `folder` whose id is `which`, or the last one of the scene `which` names, or (None) the
     last one written; ValueError when there is none."""
     folder = Path(folder)
-    file = RolloutFile(folder / ROLLOUTS)
-    file.close()
+    file = _ReadRollouts(folder / ROLLOUTS)
     steps = [r for r in file.records if r["kind"] == "step"]
     ids = [r["rollout"] for r in steps if which is None or which in (r["rollout"], r["identity"]["scene"])]
     if not ids:
@@ -125,6 +187,38 @@ def load_rollout(folder, which: str | None = None) -> Rollout:
     rid = ids[-1]
     lines = file.steps(rid)
     return Rollout(folder, rid, lines[0]["identity"], lines, file.end(rid))
+
+
+@dataclass(frozen=True)
+class RolloutEntry:
+    """One rollout of a folder's file, as a list shows it."""
+    rollout: str  # its id
+    scene: str
+    identity: dict
+    n_steps: int
+    end_reason: str | None  # None: unfinished (resumable)
+
+    @property
+    def label(self) -> str:
+        i = self.identity
+        how = f"ended: {self.end_reason.replace('_', ' ')}" if self.end_reason else "unfinished"
+        return (f"{self.scene} · {i['backbone']} · {i['method']} · {i['traffic']} · from keyframe "
+                f"{i['start_keyframe']} · {self.n_steps} steps, {how} · {self.rollout[:6]}")
+
+
+def list_rollouts(folder) -> list[RolloutEntry]:
+    """Every rollout of `folder`'s rollouts file with at least one step, in the order they were first written."""
+    file = _ReadRollouts(Path(folder) / ROLLOUTS)
+    first: dict[str, dict] = {}
+    for r in file.records:
+        if r["kind"] == "step":
+            first.setdefault(r["rollout"], r)
+    out = []
+    for rid, line in first.items():
+        end = file.end(rid)
+        out.append(RolloutEntry(rid, line["identity"]["scene"], line["identity"], len(file.steps(rid)),
+                                end["reason"] if end is not None else None))
+    return out
 
 
 def write_video(rollout: Rollout, path, fps: float = 2.0, layout=None) -> int:

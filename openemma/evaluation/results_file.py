@@ -177,6 +177,11 @@ class ResultsFile:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._drop_partial_tail()
+        self._read()
+        self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - held for appends, closed by close()
+
+    def _read(self) -> None:
+        """The file's records as they are (a line that is not a record counted in `n_bad_lines`)."""
         self.records: list = []
         self.n_bad_lines = 0
         if self.path.exists():
@@ -191,7 +196,6 @@ class ResultsFile:
         self._latest = {self.key(r): r for r in self.records}
         self._done = set(self._latest)
         self._lock = threading.Lock()
-        self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - held for appends, closed by close()
 
     def _drop_partial_tail(self) -> None:
         """A kill during a write leaves a line without its newline: cut it so appends stay whole lines."""
