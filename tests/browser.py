@@ -123,13 +123,23 @@ def client(app):
     return next(iter(app.server.get_clients().values()))
 
 
+def keyframe_number(page):
+    """The number box of the Scene tab's Keyframe slider (other tabs' number boxes are in the page too, once
+    opened, and may come first)."""
+    return page.locator("xpath=//label[normalize-space()='Keyframe']/ancestor::div[2]"
+                        "//input[contains(@class, 'mantine-NumberInput-input')]").first
+
+
 def go_to_keyframe(page, app, index: int):
     """Type a keyframe number into the Scene tab and wait until the tab has drawn it; returns the Session."""
     s = session(app)
     page.get_by_role("tab", name="Scene").click()
-    number = page.locator("input.mantine-NumberInput-input").first
-    number.fill(str(index))
+    number = keyframe_number(page)
+    number.click()
+    number.press("Control+A")
+    number.press_sequentially(str(index))  # as a user types (a fill of a box the server has just set was undone)
     number.press("Enter")
+    number.blur()  # a focused box keeps what was typed: a later move from code would not show in it
     wait_until(lambda: s.view is not None and s.view.frame.index_in_scene == index, what=f"keyframe {index}")
     assert s.wait_for_target(30.0) is not None  # drawn, not only loaded
     return s

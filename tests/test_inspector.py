@@ -9,6 +9,7 @@ import pytest
 from openemma.prompts import PromptSet
 
 from .browser import (
+    keyframe_number,
     open_folder,
     open_page,
     open_tab,
@@ -94,7 +95,7 @@ def test_pick_scene_and_keyframe(page, app):
     page.get_by_label("Scene").click()
     page.get_by_role("option", name=target.name).click()
     wait_until(lambda: s.view is not None and s.view.frame.scene_name == target.name, what="the scene switch")
-    slider_number = page.locator("input.mantine-NumberInput-input").first
+    slider_number = keyframe_number(page)
     slider_number.fill("12")
     slider_number.press("Enter")
     wait_until(lambda: s.view.frame.index_in_scene == 12, what="keyframe 12")

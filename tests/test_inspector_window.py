@@ -9,7 +9,7 @@ import pytest
 from inspector.camera_column import CAMERA_PANEL_MAX_PX, camera_panel_px
 from inspector.messages import TOAST_CHARS, as_sentence, describe_failure, toast_text
 
-from .browser import open_page, serve_inspector, text_input, wait_until
+from .browser import keyframe_number, open_page, serve_inspector, text_input, wait_until
 
 pytest.importorskip("playwright")
 
@@ -91,7 +91,7 @@ def test_a_keyframe_typed_while_a_scene_loads_is_applied(app, browser):
         page.get_by_label("Scene").click()
         page.get_by_role("option", name=target.name).click()
         time.sleep(0.5)  # the switch is under way
-        number = page.locator("input.mantine-NumberInput-input").first
+        number = keyframe_number(page)
         number.fill("25")
         number.press("Enter")
         wait_until(lambda: s.view.frame.scene_name == target.name and s.view.frame.index_in_scene == 25,
