@@ -169,13 +169,18 @@ class MapLayer:
         return self._drivable[location]
 
     def _drivable_cache(self, location: str) -> Path | None:
-        """Where the drivable area of the location's map file, as it is now (size, mtime), is kept."""
+        """Where the drivable area of the location's map file is kept."""
+        return self.cache_path(location, "drivable", "v3.wkb")
+
+    def cache_path(self, location: str, what: str, version_suffix: str) -> Path | None:
+        """Where something made from the location's map file, as it is now (size, mtime), is kept:
+        `<cache>/maps/<dataset>/<what>-<location>-<size>-<mtime>-<version_suffix>`; None without the file."""
         try:
             st = os.stat(os.path.join(self.folder, f"{location}.json"))
         except OSError:
             return None
         return (cache_root() / "maps" / dataset_id(self.dataset.dataroot, "maps")
-                / f"drivable-{location}-{st.st_size}-{st.st_mtime_ns}-v3.wkb")
+                / f"{what}-{location}-{st.st_size}-{st.st_mtime_ns}-{version_suffix}")
 
     def frame_map(self, frame, radius_m: float = DEFAULT_RADIUS_M) -> FrameMap | None:
         """The map within `radius_m` of the frame's ego, in its ego frame; None without a map."""

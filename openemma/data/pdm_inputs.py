@@ -34,7 +34,6 @@ import base64
 import functools
 import json
 import logging
-import os
 import threading
 import weakref
 from collections import OrderedDict
@@ -48,7 +47,7 @@ import shapely
 from openemma.data.dataset import LIDAR, Dataset
 from openemma.data.maps import MapLayer, ground_pose
 from openemma.geometry import invert
-from openemma.paths import cache_root, dataset_id, write_bytes_whole
+from openemma.paths import write_bytes_whole
 from openemma.pdm import (DT_S, HORIZON_S, Agents, EgoStates, Judged, Keyframe, LaneMap, PdmScores, absent_scores,
                           points_in_polygons, run_starts, score_many_judged, time_grid)
 from openemma.safety import CENTER_AHEAD_OF_LIDAR_M, Rectangles
@@ -242,13 +241,8 @@ def _lanes_data(nusc_map) -> dict:
 
 
 def _lanes_cache(maps: MapLayer, location: str) -> Path | None:
-    """Where `_lanes_data` of the location's map file, as it is now (size, mtime), is kept."""
-    try:
-        st = os.stat(os.path.join(maps.folder, f"{location}.json"))
-    except OSError:
-        return None
-    return (cache_root() / "maps" / dataset_id(maps.dataset.dataroot, "maps")
-            / f"lanes-{location}-{st.st_size}-{st.st_mtime_ns}-v{LANES_CACHE_VERSION}.json")
+    """Where `_lanes_data` of the location's map file is kept."""
+    return maps.cache_path(location, "lanes", f"v{LANES_CACHE_VERSION}.json")
 
 
 def _read_lanes_cache(path: Path | None) -> dict | None:
@@ -543,6 +537,13 @@ def _start(ds: Dataset, token: str, scene: str, i: int):
     return motion, int(stamps[i]), v0, k0, ahead_m
 
 
+def _why_no_agents(n_scene_annotations: int, motion) -> str:
+    """Why a keyframe has no boxes at 10 Hz ("": it has them)."""
+    if n_scene_annotations == 0:
+        return "the scene has no annotations (a test split)"
+    return "no annotated keyframe after this one" if motion.n_future == 0 else ""
+
+
 def _read_inputs(ds: Dataset, token: str, scene: str, i: int, maps: MapLayer | None, counts: dict) -> _Inputs:
     """One keyframe's inputs, read on their own (the path `cached=False` takes, and the reference the
     per-scene reading `_read_scene` must equal)."""
@@ -552,13 +553,8 @@ def _read_inputs(ds: Dataset, token: str, scene: str, i: int, maps: MapLayer | N
     history = EgoStates.history(motion.past_xy, motion.past_t_s, v0, ahead_m) if motion.n_past else None
     if scene not in counts:
         counts[scene] = _scene_annotation_count(ds, scene)
-    agents, why_agents = None, ""
-    if counts[scene] == 0:
-        why_agents = "the scene has no annotations (a test split)"
-    elif motion.n_future == 0:
-        why_agents = "no annotated keyframe after this one"
-    else:
-        agents = interpolated_boxes(ds, token)
+    why_agents = _why_no_agents(counts[scene], motion)
+    agents = None if why_agents else interpolated_boxes(ds, token)
     lanes, why_map = lane_map(ds, maps, token)
     return _Inputs(stamp, v0, k0, ahead_m, gt, np.asarray(motion.future_t_s, dtype=float), logged, history, agents,
                    why_agents, lanes, why_map)
@@ -584,12 +580,8 @@ def _read_keyframes(ds: Dataset, scene: str, indices: list[int], maps: MapLayer 
         counts[scene] = _scene_annotation_count(ds, scene)
     inputs, boxed = [], []  # boxed: the keyframes whose boxes are interpolated, below
     for r, (i, (motion, stamp, v0, k0, ahead_m)) in enumerate(zip(indices, starts)):
-        agents, why_agents = None, ""
-        if counts[scene] == 0:
-            why_agents = "the scene has no annotations (a test split)"
-        elif motion.n_future == 0:
-            why_agents = "no annotated keyframe after this one"
-        else:
+        agents, why_agents = None, _why_no_agents(counts[scene], motion)
+        if not why_agents:
             boxed.append(r)
         lanes, why_map = lane_map(ds, maps, tokens[i])
         inputs.append(_Inputs(stamp, v0, k0, ahead_m, gts[r], np.asarray(motion.future_t_s, dtype=float),
