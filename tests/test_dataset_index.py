@@ -91,7 +91,9 @@ def assert_index_equals_devkit(root, version):
             m, ref_m = ds.ego_motion(token), ego_motion_at(poses, stamps, i)
             for name in ("past_xy", "past_t_s", "past_speed_mps", "past_curvature_per_m", "future_xy",
                          "future_speed_mps", "future_curvature_per_m", "future_heading_rad"):
-                np.testing.assert_array_equal(getattr(m, name), getattr(ref_m, name), err_msg=name)
+                # the same poses through a 4x4 matmul whose SIMD path follows the arrays' alignment: 1 ulp apart
+                np.testing.assert_allclose(getattr(m, name), getattr(ref_m, name), rtol=1e-12, atol=1e-15,
+                                           err_msg=name)
     return n_boxes, n_velocities
 
 
