@@ -25,7 +25,7 @@ from .run_store import OpenedResults, Run, RunStore, run_scores
 from .saved_layouts import Layout
 from .tab_types import Busy, LayerSettings, OpenedRollout
 
-BUSY_MESSAGE = ("A run is in progress", "Wait for it or press Cancel.")
+Refusal = tuple[str, str]  # why something did not start, as a message's title and body for a person
 
 
 @dataclass(frozen=True)
@@ -402,14 +402,27 @@ class TabModel:
             return opened, go
 
     # --- busy -------------------------------------------------------------------------------------------
-    def begin(self, busy: Busy, label: str = "", sample_token: str | None = None) -> bool:
-        """Mark the tab busy with `busy`; False (and nothing changes) when it is busy already, so a run,
-        a scene run and a recording never start beside each other."""
+    def refusal(self, plans: bool = True) -> Refusal | None:
+        """Why nothing can start now (None: it can): the tab is busy, or, for what runs the planner (`plans`),
+        the prompts have a problem."""
+        state = self._state
+        if state.busy != "none":
+            return ("A run is in progress",
+                    f"This tab is busy ({state.busy_label or state.busy}). Wait for it or press Cancel.")
+        if plans and state.inputs.prompt_problem is not None:
+            return "Fix the prompt first", state.inputs.prompt_problem
+        return None
+
+    def begin(self, busy: Busy, label: str = "", sample_token: str | None = None, *,
+              plans: bool = True) -> Refusal | None:
+        """Mark the tab busy with `busy` unless `refusal(plans)` says why not (returned; nothing changes then),
+        checked and set under the lock, so a run, a scene run, a closed loop and a recording never start
+        beside each other and none starts on a prompt with a problem."""
         with self._changing():
-            if self._state.busy != "none":
-                return False
-            self._set(busy=busy, busy_label=label, busy_token=sample_token)
-            return True
+            refused = self.refusal(plans)
+            if refused is None:
+                self._set(busy=busy, busy_label=label, busy_token=sample_token)
+            return refused
 
     def progress(self, busy: Busy, text: str) -> None:
         """How far `busy` got (not drawn: the status line says it; kept for the page that comes after)."""

@@ -87,8 +87,8 @@ def test_a_rollout_is_a_scene_of_the_tab_whose_steps_show_their_own_plan():
 
 def test_closed_loop_is_one_busy_kind_and_a_closed_page_says_its_steps_are_kept():
     model = _model()
-    assert model.begin("closed loop", "Closed loop from scene-a keyframe 1")
-    assert not model.begin("run") and not model.begin("scene run") and not model.begin("recording")
+    assert model.begin("closed loop", "Closed loop from scene-a keyframe 1") is None
+    assert all(model.begin(busy) is not None for busy in ("run", "scene run", "recording"))
     model.progress("closed loop", "step 3 of at most 10")
     assert "at step 3 of at most 10" in model.interrupted() and "resumes it" in model.interrupted()
     model.end("closed loop")

@@ -164,12 +164,21 @@ def test_the_strip_reuses_the_runs_with_the_current_inputs(model):
 
 
 def test_one_busy_at_a_time_so_run_during_a_scene_run_is_refused(model):
-    assert model.begin("scene run", "Run scene")
-    assert not model.begin("run", "R pressed") and not model.begin("recording")
+    assert model.begin("scene run", "Run scene") is None
+    assert model.begin("run", "R pressed") == ("A run is in progress",
+                                               "This tab is busy (Run scene). Wait for it or press Cancel.")
+    assert model.begin("recording", plans=False) is not None
     model.end("run")  # not what it is busy with: nothing changes
     assert model.state.busy == "scene run"
     model.end("scene run")
-    assert model.begin("run", "running", "a0") and model.state.busy_token == "a0"
+    assert model.begin("run", "running", "a0") is None and model.state.busy_token == "a0"
+
+
+def test_nothing_that_plans_starts_on_a_prompt_with_a_problem_but_a_recording_does(model):
+    model.set_inputs(prompt_problem="stage 2 names {nothing}, which is not a field")
+    assert model.begin("run") == ("Fix the prompt first", "stage 2 names {nothing}, which is not a field")
+    assert model.begin("scene run") is not None and model.state.busy == "none"
+    assert model.begin("recording", "recording a screenshot", plans=False) is None
 
 
 def test_two_threads_racing_to_start_get_one_job(model):
@@ -177,7 +186,7 @@ def test_two_threads_racing_to_start_get_one_job(model):
 
     def press():
         gate.wait()
-        wins.append(model.begin("run"))
+        wins.append(model.begin("run") is None)
 
     threads = [threading.Thread(target=press) for _ in range(8)]
     for t in threads:
@@ -193,7 +202,7 @@ def test_listeners_hear_each_change_once_after_the_lock_is_released(model):
     def listener(state):
         heard.append(state)
         if len(heard) == 1:  # from inside the first call, another thread changes the model
-            other = threading.Thread(target=lambda: model.begin("recording"))
+            other = threading.Thread(target=lambda: model.begin("recording", plans=False))
             other.start()
             other.join(timeout=10)
             free.append(not other.is_alive())

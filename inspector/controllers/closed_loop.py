@@ -35,7 +35,7 @@ from ..backbone_manager import BackboneChanged, LoadedBackbone
 from ..frames import IMAGE_WIDTH_PX, FrameView, map_meshes
 from ..messages import describe_failure
 from ..offers import files_named
-from ..tab_model import BUSY_MESSAGE, TabModel
+from ..tab_model import TabModel
 from ..tab_types import OpenedRollout
 from .services import TabServices
 
@@ -205,11 +205,9 @@ class ClosedLoopRun:
         """A rollout from the shown keyframe; False (with a message) when it cannot start."""
         notify, state = self.services.notify, self.model.state
         view, inputs = state.view, state.inputs
-        if state.busy != "none":
-            notify(*BUSY_MESSAGE, True)
-            return False
-        if inputs.prompt_problem is not None:
-            notify("Fix the prompt first", inputs.prompt_problem, True)
+        refused = self.model.refusal()  # before a Planner is made of the prompts
+        if refused is not None:
+            notify(*refused, True)
             return False
         why = self._cannot_start(view)
         if why is not None:
@@ -227,8 +225,9 @@ class ClosedLoopRun:
                 notify("Closed loop not started", "Another browser tab is running this very rollout (same keyframe, "
                        "inputs and options): open it from the list once it has ended.", True)
                 return False
-            if not self.model.begin("closed loop", f"Closed loop from {spec.scene} keyframe {spec.start_keyframe}"):
-                notify(*BUSY_MESSAGE, True)
+            refused = self.model.begin("closed loop", f"Closed loop from {spec.scene} keyframe {spec.start_keyframe}")
+            if refused is not None:  # another start won the race
+                notify(*refused, True)
                 return False
             _running.add(rid)
         self._cancel.clear()

@@ -19,7 +19,7 @@ from openemma.planner.settings import RunSettings
 from ..backbone_manager import BackboneChanged, LoadedBackbone
 from ..messages import describe_failure
 from ..run_store import Run
-from ..tab_model import BUSY_MESSAGE, TabModel
+from ..tab_model import TabModel
 from .services import TabServices
 
 log = logging.getLogger(__name__)
@@ -51,15 +51,9 @@ class Planning:
         view, inputs = state.view, state.inputs
         if view is None:
             return None
-        if state.busy != "none":
-            notify(*BUSY_MESSAGE, True)
-            return None
         if self.model.rollout_step(view.frame.sample_token) is not None:  # R, or Plan while playing, on a step
             notify("A step of a rollout", "Its plan was made as the rollout drove; the dataset has no future for it "
                    "to score a new one against. Show a keyframe of the scene (Scene › Scene) to run the planner.", True)
-            return None
-        if inputs.prompt_problem is not None:  # the button is off then; a hand-made message gets the reason
-            notify("Fix the prompt first", inputs.prompt_problem, True)
             return None
         method = inputs.method
         reasoning = {st.name for st in METHOD_SPECS[method].reasoning}
@@ -75,8 +69,9 @@ class Planning:
         seen = self.services.app.backbones.current
         job = RunJob(view.frame.sample_token, threading.Event(),
                      f"running {seen.label} on keyframe {view.frame.index_in_scene}", seen)
-        if not self.model.begin("run", job.label, job.sample_token):  # another start won the race
-            notify(*BUSY_MESSAGE, True)
+        refused = self.model.begin("run", job.label, job.sample_token)
+        if refused is not None:  # busy, or a prompt problem (the button is off then; R gets the reason)
+            notify(*refused, True)
             return None
         self.job = job
         self.services.report_run("starting…", 0.0)

@@ -17,13 +17,17 @@ from openemma.backbones import Cancelled
 from openemma.evaluation.records import RunRecord
 
 from ..messages import counted, describe_failure
-from ..tab_model import BUSY_MESSAGE, TabModel
+from ..tab_model import TabModel
 from ..tab_types import RecordRequest
 from .planning import Planning
 from .scene_run import plan_keyframes
 from .services import TabServices
 
 log = logging.getLogger(__name__)
+
+
+RECORDING_WHAT = {"video": "a scene video", "screenshot": "a screenshot", "camera_path": "a camera-path video",
+                  "viser": "a .viser file"}  # what a recording makes, for a person
 
 
 @dataclass(frozen=True)
@@ -52,8 +56,9 @@ class Recording:
         view = self.model.state.view
         if view is None:
             return False
-        if not self.model.begin("recording", f"recording: {request.kind}"):
-            self.services.notify(*BUSY_MESSAGE, True)
+        refused = self.model.begin("recording", f"recording {RECORDING_WHAT[request.kind]}", plans=False)
+        if refused is not None:
+            self.services.notify(*refused, True)
             return False
         make = {"video": self.scene_video, "screenshot": self.screenshot, "camera_path": self.camera_path_video,
                 "viser": self.viser_file}[request.kind]

@@ -24,7 +24,7 @@ from openemma.planner import METHOD_SPECS
 from ..backbone_manager import BackboneChanged
 from ..messages import counted, describe_failure
 from ..run_store import Run, conventions_first, run_scores
-from ..tab_model import BUSY_MESSAGE, TabModel
+from ..tab_model import TabModel
 from ..tab_types import Cell, SceneRow
 from .planning import Planning
 from .services import TabServices
@@ -130,14 +130,9 @@ class SceneRun:
         """Plan `groups` (scene name, its keyframes to plan); False (with a message) when it cannot start."""
         notify, state = self.services.notify, self.model.state
         inputs = state.inputs
-        if state.busy != "none":
-            notify(*BUSY_MESSAGE, True)
-            return False
-        if inputs.prompt_problem is not None:
-            notify("Fix the prompt first", inputs.prompt_problem, True)
-            return False
-        if not self.model.begin("scene run", "Run scene"):
-            notify(*BUSY_MESSAGE, True)
+        refused = self.model.begin("scene run", "Run scene")
+        if refused is not None:
+            notify(*refused, True)
             return False
         self._cancel.clear()
         self.services.report_run("Run scene: starting…", 0.0)
