@@ -51,7 +51,7 @@ from .panels.inputs_panel import InputsPanel
 from .panels.layers_panel import LayersPanel
 from .panels.messages_panel import MessagesPanel
 from .panels.notes_panel import NotesPanel
-from .panels.prompt_editor import PromptLab
+from .panels.prompt_editor import LabServices, PromptLab
 from .panels.prompt_panel import PromptPanel, Stage1Editor
 from .panels.reasoning_panel import GroundingPanel
 from .panels.record_json_panel import RecordJsonPanel
@@ -168,7 +168,9 @@ class Session:
             self.backbone_panel.temperature.on_update(lambda _: self.settings_changed())
         with tabs.add_tab("Prompts", icon=viser.Icon.PENCIL):
             self.prompt_panel = PromptPanel(gui, self.settings_changed, self.notify, app.cache_dir / "prompts")
-            self.prompt_lab = PromptLab(self, gui, app.cache_dir / "variants")
+            self.prompt_lab = PromptLab(gui, self.prompt_panel, LabServices(
+                self.camera_column, lambda: app.backbones.current, self.run_settings, self._show_variant_settings,
+                self.notify, self.redraw), app.cache_dir / "variants")
             with gui.add_folder("Planner inputs", expand_by_default=False):
                 self.inputs = InputsPanel(gui, self.settings_changed, app.detector_note)
             with gui.add_folder("Stage-1 text for 'Run stage 2 only'", expand_by_default=False):
@@ -273,6 +275,12 @@ class Session:
 
     def run_settings(self, carried: bool = False) -> RunSettings:
         return self.model.state.inputs.run_settings(carried)
+
+    def _show_variant_settings(self, settings: dict) -> None:
+        """A loaded variant's planner inputs and decoding temperature into the tab's switches (each switch's
+        change then writes its value into the model)."""
+        self.inputs.show_settings(settings)
+        self.backbone_panel.temperature.value = float(settings.get("decoding_temperature", 0.0))
 
     # --- layouts -------------------------------------------------------------------------------------
     def _camera(self) -> dict:

@@ -62,6 +62,16 @@ class InputsPanel:
                            history_ablation=HISTORY_ABLATION_LABELS[self.history_ablation.value],
                            constrain=CONSTRAIN_LABELS[self.constrain.value])
 
+    def show_settings(self, settings: dict) -> None:
+        """Set every switch to a run's stored settings (its identity keys: a loaded variant's)."""
+        self.n_images.value = int(settings.get("n_images", 1))
+        self.detections.value = next(label for label, v in DETECTION_LABELS.items()
+                                     if v == settings.get("detections", "none"))
+        self.n_samples.value = int(settings.get("n_samples", 1))
+        self.temperature.value = float(settings.get("temperature", self.temperature.value))
+        self.sample_stage1.value = bool(settings.get("sample_stage1", False))
+        self.show_variant_choices(RunSettings.from_identity(settings))
+
     def show_variant_choices(self, settings: RunSettings) -> None:
         """Set the ablation and constraint choices to a run's (a loaded variant's) settings."""
         self.constrain.value = next(k for k, v in CONSTRAIN_LABELS.items() if v == settings.constrain)

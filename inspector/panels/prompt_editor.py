@@ -10,6 +10,8 @@ Everything shown from prompts and runs is text a user or a model wrote: it goes 
 from __future__ import annotations
 
 import difflib
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import viser
@@ -20,13 +22,14 @@ from openemma.planner.methods import TRAJECTORY
 from openemma.planner.settings import RunSettings
 from openemma.prompts import PLACEHOLDER_HELP, PLACEHOLDERS, PromptError, PromptSet
 
+from ..backbone_manager import LoadedBackbone
+from ..camera_column import AdaptiveCameraColumn
 from ..messages import describe_failure
 from ..run_store import Run
 from ..untrusted import as_html
 from ..variants import Variant, VariantBook, VariantError, clean_name
 from ..viser_compat import MANTINE_SCROLL_CONTENT, MANTINE_TEXTAREA
-from .inputs_panel import DETECTION_LABELS
-from .prompt_panel import TITLES, confirm_replace
+from .prompt_panel import TITLES, PromptPanel, confirm_replace
 
 DEFAULT_SET = "default set"
 STAGE_TITLES = {"scene_description": "Stage 1 · scene description", "critical_objects": "Stage 1 · critical objects",
@@ -122,11 +125,22 @@ def sent_text(record: RunRecord, heading: str) -> str:
     return "\n\n".join(blocks) + "\n"
 
 
-class PromptLab:
-    """The lab window of one session (`s`): opened from the Prompts tab, floating over the 3D view."""
+@dataclass(frozen=True)
+class LabServices:
+    """What the lab needs of its tab besides the Prompts tab's panel it edits (the view provides it)."""
+    camera_column: AdaptiveCameraColumn  # folds to its rail while the lab covers the page
+    loaded: Callable[[], LoadedBackbone]  # the backbone a run started now uses
+    run_settings: Callable[[], RunSettings]  # the planner inputs a run started now uses
+    show_settings: Callable[[dict], None]  # a loaded variant's stored settings into the tab's switches
+    notify: Callable[[str, str, bool], None]  # (title, body, error)
+    redraw: Callable[[], None]
 
-    def __init__(self, s, gui: viser.GuiApi, variants_dir: Path):
-        self.s, self.gui = s, gui
+
+class PromptLab:
+    """The lab window of one tab: opened from the Prompts tab, floating over the 3D view."""
+
+    def __init__(self, gui: viser.GuiApi, prompt_panel: PromptPanel, services: LabServices, variants_dir: Path):
+        self.gui, self.prompt_panel, self.services = gui, prompt_panel, services
         self.book = VariantBook(variants_dir)
         self.shown: Run | None = None
         self._experiment: Experiment | None = None  # the current inputs' experiment, as last shown
@@ -173,7 +187,7 @@ class PromptLab:
         self.rename.on_click(lambda _: self.rename_variant())
         self.save.on_click(lambda _: self.save_variant())
         self.load.on_click(lambda _: self._load())
-        s.prompt_panel.add_listener(self.refresh)
+        prompt_panel.add_listener(self.refresh)
         self._list_saved()
 
     def _close_button(self) -> None:
@@ -183,7 +197,7 @@ class PromptLab:
     def set_open(self, is_open: bool) -> None:
         """Show the lab as a window over most of the page: a float cannot cover docked panels, so the
         camera column folds to its rail while the lab is open (the Run button's panel stays)."""
-        column = self.s.camera_column
+        column = self.services.camera_column
         if is_open:
             column.cover(self.panel)
             self.refresh()
@@ -196,16 +210,15 @@ class PromptLab:
     # --- the current inputs -------------------------------------------------------------------------
     def current(self) -> Variant:
         """The variant of a run started now, under its given or default name."""
-        s = self.s
-        loaded = s.app.backbones.current
-        variant = Variant("", s.prompt_panel.prompts, loaded.label, s.prompt_panel.method_name,
-                          s.run_settings().identity(), loaded.key, dict(loaded.options))
+        loaded = self.services.loaded()
+        variant = Variant("", self.prompt_panel.prompts, loaded.label, self.prompt_panel.method_name,
+                          self.services.run_settings().identity(), loaded.key, dict(loaded.options))
         variant.name = self.book.name_of(variant.experiment)
         return variant
 
     def refresh(self) -> None:
         """Follow the inputs: the prompt list of the method, the editor, the diff and the variant's name."""
-        panel = self.s.prompt_panel
+        panel = self.prompt_panel
         self.book.remember(panel.prompts)
         used = ["system"] + [k for st in METHOD_SPECS[panel.method_name].stages for k in (st.key, st.carried_key) if k]
         titles = [TITLES[k] for k in used]
@@ -229,14 +242,14 @@ class PromptLab:
         _update(self.insert, "options", tuple(f"{{{n}}}" for n in PLACEHOLDERS[key]))
         _update(self.help, "content", "<div style='padding:0 0.5em'><small>" + " · ".join(f"<code>{{{n}}}</code> {as_html(PLACEHOLDER_HELP[n])}"
                                                    for n in PLACEHOLDERS[key]) + "</small></div>")
-        self.text.value = self.s.prompt_panel.editors[key].value
-        problem = self.s.prompt_panel.problem_of(key)
+        self.text.value = self.prompt_panel.editors[key].value
+        problem = self.prompt_panel.problem_of(key)
         _update(self.error, "content",
                 "" if problem is None else f"<div style='padding:0 0.5em;font-size:0.85em;color:#c62828'>⚠ "
                                            f"{as_html(problem)}</div>")
 
     def _typed(self) -> None:
-        self.s.prompt_panel.editors[self._key()].value = self.text.value  # validated there; refresh follows
+        self.prompt_panel.editors[self._key()].value = self.text.value  # validated there; refresh follows
 
     def _insert(self, placeholder: str) -> None:
         text = self.text.value
@@ -246,7 +259,7 @@ class PromptLab:
     def _list_saved(self) -> None:
         """The sets the diff can be against: the default, the prompts folder's files, the saved variants."""
         bases = {DEFAULT_SET: PromptSet.default()}
-        folder = self.s.prompt_panel.save_dir
+        folder = self.prompt_panel.save_dir
         for path in sorted(folder.glob("*.y*ml")) if folder.is_dir() else []:
             try:
                 bases[f"saved set {path.name}"] = PromptSet.load(path)
@@ -269,7 +282,7 @@ class PromptLab:
 
     def _show_diff(self) -> None:
         base = self._diff_bases.get(self.against.value, PromptSet.default())
-        _update(self.diff, "content", diff_html(self.s.prompt_panel.prompts, base, self.against.value))
+        _update(self.diff, "content", diff_html(self.prompt_panel.prompts, base, self.against.value))
 
     # --- the shown run ------------------------------------------------------------------------------
     def run_label(self, run: Run) -> str:
@@ -315,7 +328,7 @@ class PromptLab:
         try:
             name = clean_name(self.name.value)
         except VariantError as exc:
-            self.s.notify("Could not name the variant", str(exc), True)
+            self.services.notify("Could not name the variant", str(exc), True)
             return None
         variant = self.current()
         old = variant.name
@@ -323,7 +336,7 @@ class PromptLab:
         self.book.name(variant)
         if move_saved and old != name:
             self._move_saved(old, variant)
-        self.s.redraw()  # the runs list takes the new name
+        self.services.redraw()  # the runs list takes the new name
         return variant
 
     def _move_saved(self, old: str, variant: Variant) -> None:
@@ -331,10 +344,10 @@ class PromptLab:
         try:
             moved = self.book.move_saved(old, variant)
         except VariantError as exc:
-            self.s.notify("The saved variant did not move", str(exc), True)
+            self.services.notify("The saved variant did not move", str(exc), True)
             return
         except OSError as exc:
-            self.s.notify("The saved variant did not move", describe_failure(exc), True)
+            self.services.notify("The saved variant did not move", describe_failure(exc), True)
             return
         if moved is not None:
             self._list_saved()
@@ -342,7 +355,7 @@ class PromptLab:
     def rename_variant(self) -> None:
         variant = self._named_current(move_saved=True)
         if variant is not None:
-            self.s.notify("Variant named", f"Runs of these inputs are now listed as {variant.name}.", False)
+            self.services.notify("Variant named", f"Runs of these inputs are now listed as {variant.name}.", False)
 
     def save_variant(self) -> None:
         variant = self._named_current(move_saved=False)
@@ -351,7 +364,7 @@ class PromptLab:
         try:
             path = self.book.path_of(variant.name)
         except VariantError as exc:
-            self.s.notify("Could not save the variant", str(exc), True)
+            self.services.notify("Could not save the variant", str(exc), True)
             return
         if path.exists():
             confirm_replace(self.gui, path.name, "A variant", lambda: self._write(variant))
@@ -362,37 +375,28 @@ class PromptLab:
         try:
             path = self.book.save(variant)
         except OSError as exc:
-            self.s.notify("Could not save the variant", f"{variant.name}: {exc.strerror or exc}.", True)
+            self.services.notify("Could not save the variant", f"{variant.name}: {exc.strerror or exc}.", True)
             return
-        self.s.notify("Variant saved", f"{variant.name} as {path.name} in the variants folder.", False)
+        self.services.notify("Variant saved", f"{variant.name} as {path.name} in the variants folder.", False)
         self._list_saved()
 
     def _load(self) -> None:
         path = self.book.saved().get(self.saved.value)
         if path is None:
-            self.s.notify("Nothing to load", "Save a variant first, or rescan in the Diff tab.", True)
+            self.services.notify("Nothing to load", "Save a variant first, or rescan in the Diff tab.", True)
             return
         try:
             variant = self.book.load(path)
         except VariantError as exc:
-            self.s.notify("Could not load the variant", str(exc), True)
+            self.services.notify("Could not load the variant", str(exc), True)
             return
-        s = self.s
-        s.prompt_panel.method.value = variant.method
-        s.prompt_panel.set_prompts(variant.prompts)
-        inputs, settings = s.inputs, variant.settings
-        inputs.n_images.value = int(settings.get("n_images", 1))
-        inputs.detections.value = next(label for label, v in DETECTION_LABELS.items()
-                                       if v == settings.get("detections", "none"))
-        inputs.n_samples.value = int(settings.get("n_samples", 1))
-        inputs.temperature.value = float(settings.get("temperature", inputs.temperature.value))
-        inputs.sample_stage1.value = bool(settings.get("sample_stage1", False))
-        s.backbone_panel.temperature.value = float(settings.get("decoding_temperature", 0.0))
-        inputs.show_variant_choices(RunSettings.from_identity(settings))
-        loaded = s.app.backbones.current.label
+        self.prompt_panel.method.value = variant.method
+        self.prompt_panel.set_prompts(variant.prompts)
+        self.services.show_settings(variant.settings)
+        loaded = self.services.loaded().label
         note = "" if loaded == variant.backbone else (
             f" It was made with {variant.backbone}; {loaded} is loaded. Load {variant.backbone} in the Model tab "
             "to run it as it was.")
-        s.notify("Variant loaded", f"{variant.name}: its prompts, method and planner inputs are set.{note}", False)
+        self.services.notify("Variant loaded", f"{variant.name}: its prompts, method and planner inputs are set.{note}", False)
         self.refresh()
 
