@@ -104,30 +104,34 @@ def export_html(viser_file: Path, out: Path) -> Path:
 def camera_path_video(client: viser.ClientHandle, show_keyframe: Callable[[int], None], n_keyframes: int,
                       out: Path, size_wh: tuple[int, int] = (1280, 720), fps: float = 2.0,
                       on_progress: Callable[[int, int], None] | None = None,
-                      cancelled: Callable[[], bool] = lambda: False) -> Path:
-    """Replay the timeline in a connected browser with a fixed chase camera and capture each frame."""
+                      cancelled: Callable[[], bool] = lambda: False,
+                      T_ref_car: Callable[[], np.ndarray] = lambda: np.eye(4)) -> Path:
+    """Replay the timeline in a connected browser with a chase camera behind the car and capture each frame;
+    `T_ref_car()`: the car's pose in the 3D view's reference frame once a keyframe is shown (the identity
+    in the ego frame; in the world frame the camera must follow the car)."""
     w, h = size_wh
     with VideoWriter(out, fps, (w, h)) as video:
         for i in range(n_keyframes):
             if cancelled():
                 break
             show_keyframe(i)
-            frame = client.get_render(h, w, position=CHASE["position"], wxyz=_look_at_wxyz(), fov=np.radians(55))
+            position, wxyz = chase_camera(T_ref_car())
+            frame = client.get_render(h, w, position=tuple(position), wxyz=wxyz, fov=np.radians(55))
             video.write(np.ascontiguousarray(frame[..., :3]))
             if on_progress:
                 on_progress(i + 1, n_keyframes)
     return Path(out)
 
 
-def _look_at_wxyz() -> np.ndarray:
-    """Camera orientation (OpenCV convention: +z forward, +y down) looking from CHASE's position at its target."""
-    eye, target = np.array(CHASE["position"]), np.array(CHASE["look_at"])
-    z = target - eye
-    z /= np.linalg.norm(z)
+def chase_camera(T_ref_car: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The chase camera (CHASE, given in the car's frame) in the reference frame where the car is at
+    `T_ref_car` (4x4): its position (m) and orientation (wxyz, OpenCV axes: +z forward, +y down), world up."""
+    T = np.asarray(T_ref_car, float)
+    eye, target = (T[:3, :3] @ np.array(p) + T[:3, 3] for p in (CHASE["position"], CHASE["look_at"]))
+    z = (target - eye) / np.linalg.norm(target - eye)
     x = np.cross(z, [0.0, 0.0, 1.0])
     x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return wxyz_of(np.stack([x, y, z], axis=1))
+    return eye, wxyz_of(np.stack([x, np.cross(z, x), z], axis=1))
 
 
 @dataclass

@@ -95,3 +95,18 @@ def test_viser_recording_plays_in_the_viser_client(demo_root, tmp_path):
             browser.close()
     finally:
         httpd.shutdown()
+
+
+def test_the_camera_path_video_films_from_behind_the_car_in_either_reference_frame():
+    from inspector.scene_recorder import CHASE, chase_camera
+    from openemma.geometry import T_from_pose, invert, rotation_matrices, wxyz_of
+    eye, wxyz = chase_camera(np.eye(4))  # the ego frame: the chase camera as given
+    np.testing.assert_allclose(eye, CHASE["position"])
+    T_world_car = T_from_pose([310.0, -42.0, 1.5], wxyz_of(np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])))
+    eye_world, wxyz_world = chase_camera(T_world_car)  # the world frame: the car heads +y, far from the origin
+    np.testing.assert_allclose(invert(T_world_car) @ [*eye_world, 1.0], [*CHASE["position"], 1.0], atol=1e-9)
+    R_ego, R_world = rotation_matrices([wxyz, wxyz_world])
+    np.testing.assert_allclose(R_world, T_world_car[:3, :3] @ R_ego, atol=1e-9)  # turned with the car
+    look = np.array(CHASE["look_at"]) - np.array(CHASE["position"])
+    np.testing.assert_allclose(R_ego[:, 2], look / np.linalg.norm(look), atol=1e-9)  # +z looks at the target
+    assert R_ego[2, 1] < 0  # +y (image down) points down in the scene: the camera is upright
