@@ -552,7 +552,7 @@ class Session:
         here = self.timeline.scene_name, self.timeline.index
         try:
             camera_path_video(self.client, lambda i: self.show_keyframe(scene_name, i),
-                              len(self.app.dataset.sample_tokens(scene_name)), out, size_wh, fps, report, stop,
+                              len(self.model.sample_tokens(scene_name)), out, size_wh, fps, report, stop,
                               T_ref_car=lambda: self.layers.T_ref_car)
         finally:
             self.request_keyframe(*here)

@@ -219,3 +219,32 @@ def test_openemma_record_makes_a_video_and_a_figure_of_a_rollout(tmp_path, capsy
         record_run(RecordArgs(rollout=tmp_path, out=tmp_path / "x.png", keyframe=5, width=640, height=360))
     with pytest.raises(ValueError, match="no rollout 'scene-0001'"):
         record_run(RecordArgs(rollout=tmp_path, scene="scene-0001", out=tmp_path / "x.mp4"))
+
+
+def test_the_record_tab_films_a_rollout_shown_as_a_scene_and_refuses_a_viser_file_of_it(demo, tmp_path):
+    import cv2
+
+    from inspector.controllers.planning import Planning
+    from inspector.controllers.recording import Recording, RecordingOutlets
+    from inspector.tab_types import RecordRequest
+    ds, maps = demo
+    tab = Tab(ds, maps, tmp_path, ds.sample_tokens("scene-0002")[3])
+    tab.start(max_steps=2)
+    (opened,) = tab.model.state.rollouts
+    tab.model.request_keyframe(opened.name, 1)
+    tab.model.arrive(tab.run.view_of(opened.tokens[1]))  # the rollout's last step on screen
+    sent, finished = [], []
+    recording = Recording(tab.model, tab.run.services, Planning(tab.model, tab.run.services),
+                          RecordingOutlets(lambda name, data: sent.append((name, len(data))), None, None))
+
+    def request(kind):
+        return RecordRequest(kind, (640, 360), 2.0, False, lambda scene, suffix: tmp_path / f"rec{suffix}",
+                             lambda *a: None, finished.append)
+
+    assert not recording.start(request("viser")) and tab.notes[-1][0] == "Not for a rollout"
+    tab.done.clear()
+    assert recording.start(request("video"))
+    assert tab.done.wait(60) and finished == [[tmp_path / "rec.mp4"]], tab.notes[-1]
+    video = cv2.VideoCapture(str(tmp_path / "rec.mp4"))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 2 and video.get(cv2.CAP_PROP_FRAME_WIDTH) == 640
+    assert sent == [("rec.mp4", (tmp_path / "rec.mp4").stat().st_size)]

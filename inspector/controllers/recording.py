@@ -56,6 +56,10 @@ class Recording:
         view = self.model.state.view
         if view is None:
             return False
+        if request.kind == "viser" and self.model.rollout_named(view.frame.scene_name) is not None:
+            self.services.notify("Not for a rollout", "A .viser file replays a scene of the dataset. Record the "
+                                 "rollout's scene video or its 3D camera-path video instead.", True)
+            return False
         refused = self.model.begin("recording", f"recording {RECORDING_WHAT[request.kind]}", plans=False)
         if refused is not None:
             self.services.notify(*refused, True)
@@ -95,12 +99,22 @@ class Recording:
         return [out]
 
     def scene_video(self, request: RecordRequest, scene_name: str) -> list[Path]:
+        from openemma.closed_loop.replay import write_video
         from openemma.render.composition import Layout, compose
         from openemma.render.video import VideoWriter
         app = self.services.app
         w, h = request.size_wh
-        records = self.scene_records(request, scene_name)
         out = request.path(scene_name, ".mp4")
+        opened = self.model.rollout_named(scene_name)
+        if opened is not None:  # a rollout's steps with the plans they executed (what openemma-record --rollout writes)
+            try:
+                write_video(opened.rollout, out, request.fps, Layout(w, h),
+                            on_frame=lambda done, total: (self._check(), request.report(done, total, "frames")))
+            except Cancelled:
+                out.unlink(missing_ok=True)
+                raise
+            return [out]
+        records = self.scene_records(request, scene_name)
         tokens = app.dataset.sample_tokens(scene_name)
         try:
             with VideoWriter(out, request.fps, (w, h)) as video:

@@ -14,6 +14,7 @@ are in the step's ego frame (x forward, y left, metres), from the rollout's star
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from functools import cached_property
 from pathlib import Path
@@ -221,9 +222,11 @@ def list_rollouts(folder) -> list[RolloutEntry]:
     return out
 
 
-def write_video(rollout: Rollout, path, fps: float = 2.0, layout=None) -> int:
+def write_video(rollout: Rollout, path, fps: float = 2.0, layout=None,
+                on_frame: Callable[[int, int], None] | None = None) -> int:
     """An mp4 of the rollout, one frame per step (`render.composition.compose`: the camera with the plan and the
-    logged future, the bird's-eye view with the executed past); returns the frames written."""
+    logged future, the bird's-eye view with the executed past); returns the frames written. `on_frame(done,
+    total)` after each frame (an exception it raises stops the video there)."""
     from openemma.render.composition import Layout, compose
     from openemma.render.video import VideoWriter
     layout = layout or Layout()
@@ -232,6 +235,8 @@ def write_video(rollout: Rollout, path, fps: float = 2.0, layout=None) -> int:
         for i in range(len(rollout.steps)):
             v = rollout.view(i)
             writer.write(compose(v.frame, v.motion, v.record, layout=layout, title=rollout.caption(i)))
+            if on_frame is not None:
+                on_frame(i + 1, len(rollout.steps))
     finally:
         writer.close()
     return len(rollout.steps)
