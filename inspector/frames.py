@@ -1,7 +1,8 @@
 """Keyframes prepared for display, cached and prefetched so that scrubbing stays fast.
 
 A `FrameView` holds what every client draws for one keyframe: the Frame, its ego motion, the
-image downscaled once for the browser (with matching intrinsics), LiDAR colours per mode, and the
+image downscaled once for the browser (with matching intrinsics), LiDAR colours per mode, the LiDAR sweeps
+and CAM_FRONT frames between it and the next keyframe (each at its own time and ego pose), and the
 map around it (`FrameMap`) with its filled areas triangulated once, in the prefetch thread, so that
 a keyframe switch only sends arrays. The cache is shared by all browser sessions; a FrameView is
 never mutated after it is built (its lazily computed parts are computed once).
@@ -9,6 +10,7 @@ never mutated after it is built (its lazily computed parts are computed once).
 from __future__ import annotations
 
 import logging
+import os
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -22,7 +24,7 @@ import trimesh
 from cachetools import LRUCache
 
 from openemma.data import LIDAR, Box3D, Dataset, EgoMotion, Frame
-from openemma.data.files import read_lidar_bin
+from openemma.data.files import read_image_rgb, read_lidar_bin
 from openemma.data.future_boxes import FutureBoxes, future_boxes
 from openemma.data.maps import FrameMap, MapLayer
 from openemma.geometry import invert, transform_points
@@ -98,6 +100,11 @@ class SensorSample:
         raw = read_lidar_bin(self.path)
         return transform_points(self.T_ego_lidar.astype(np.float32), raw[:, :4])
 
+    def points_key_xyz(self) -> np.ndarray:
+        """(N, 3) float32 positions in the keyframe's ego frame (what a camera frame between keyframes projects)."""
+        raw = read_lidar_bin(self.path)
+        return transform_points((self.T_key_ego @ self.T_ego_lidar).astype(np.float32), raw[:, :3])
+
 
 def sweeps_between(ds: Dataset, token: str, next_token: str) -> list[SensorSample]:
     """The LiDAR sweeps after keyframe `token`'s own sweep and before `next_token`'s, oldest first, each with
@@ -119,6 +126,38 @@ def sweeps_between(ds: Dataset, token: str, next_token: str) -> list[SensorSampl
         T_key_ego = T_key_lidar @ T_lidar_ego
         out.append(SensorSample(t_us, sweep.path, invert(T_key_ego) @ T_key_lidar, T_key_ego))
     return out[::-1]
+
+
+@dataclass(frozen=True)
+class CameraStep:
+    """A CAM_FRONT frame between two keyframes (nuScenes records 12 Hz), placed in the keyframe's ego frame."""
+    t_us: int  # the image's timestamp
+    path: str
+    T_key_ego: np.ndarray  # the ego pose at the image's time, in the keyframe's (CAM_FRONT) ego frame
+    T_cam_key: np.ndarray  # the keyframe's ego frame -> this camera: what the keyframe's layers are projected with
+
+    def image(self, size_wh: tuple[int, int]) -> np.ndarray:
+        """The image scaled to `size_wh` (the keyframe's display size; read on each call)."""
+        return cv2.resize(read_image_rgb(self.path), size_wh, interpolation=cv2.INTER_AREA)
+
+
+def cameras_between(ds: Dataset, frame: Frame) -> list[CameraStep]:
+    """The CAM_FRONT frames between keyframe `frame` and the next, oldest first, each placed in its ego frame
+    (Dataset.camera_frames_between); none where the dataroot has none, and only those whose file is there (a
+    download of the keyframes alone lists the others in its tables)."""
+    T_key_world = invert(frame.T_world_ego)
+    out = []
+    for c in ds.camera_frames_between(frame.sample_token):
+        if not os.path.isfile(c.image_path):
+            continue
+        T_key_ego = T_key_world @ c.T_world_ego
+        out.append(CameraStep(c.timestamp_us, c.image_path, T_key_ego, invert(c.T_ego_cam) @ invert(T_key_ego)))
+    return out
+
+
+def frame_at_time(times_us: list[int], t_us: int) -> int:
+    """The position of the last of the (ascending) `times_us` at or before `t_us`; -1 when all are after it."""
+    return int(np.searchsorted(np.asarray(times_us, np.int64), t_us, side="right")) - 1
 
 
 def step_between(step: int, n_between: int, delta: int) -> tuple[int, int]:
@@ -256,6 +295,23 @@ class FrameView:
         except Exception:  # noqa: BLE001 - a damaged file or row leaves the keyframe usable, without sweeps between
             log.warning("no sweeps between keyframe %s and the next", self.frame.sample_token, exc_info=True)
             return []
+
+    @cached_property
+    def cameras_between(self) -> list[CameraStep]:
+        """The CAM_FRONT frames between this keyframe and the next (cameras_between; none without a dataset)."""
+        if self.dataset is None:
+            return []
+        try:
+            return cameras_between(self.dataset, self.frame)
+        except Exception:  # noqa: BLE001 - a damaged row leaves the keyframe usable, with its own image held
+            log.warning("no camera frames between keyframe %s and the next", self.frame.sample_token, exc_info=True)
+            return []
+
+    def camera_at(self, t_us: int) -> CameraStep | None:
+        """The camera frame between keyframes at or just before `t_us`; None: the keyframe's own image is the
+        latest then (or the dataroot has none between)."""
+        i = frame_at_time([c.t_us for c in self.cameras_between], t_us)
+        return self.cameras_between[i] if i >= 0 else None
 
     def step_time_us(self, step: int) -> int:
         """The time of a step of the sensor timeline: 0 the keyframe's own sweep, k the k-th sweep after it."""

@@ -60,7 +60,7 @@ from .panels.results_file_panel import ResultsFilePanel
 from .panels.results_panel import ResultsPanel
 from .panels.runs_panel import RunsPanel
 from .panels.scene_panel import KeyframeStrip, ScenePanel
-from .panels.sensor_steps import SensorStepsPanel
+from .panels.sensor_steps import SensorStepsPanel, image_note
 from .panels.timeline import TimelinePanel
 from .rollout_layer import RolloutLayer
 from .run_store import OpenedResults, Run
@@ -651,10 +651,14 @@ class Session:
             n_between = len(view.between)
             step = resolve_step(state.sensor, view.frame.sample_token, n_between)
             dt_s = (view.step_time_us(step) - view.key_sweep_us) * 1e-6
+            sweep = view.between[step - 1] if step else None
+            camera = view.camera_at(sweep.t_us) if sweep else None  # None: the keyframe's own image
+            camera_dt_s = (camera.t_us - view.key_sweep_us) * 1e-6 if camera else None
             held = f"+{dt_s:.2f} s after keyframe {view.frame.index_in_scene}: its boxes, map and runs held" \
                 if step else ""
-            self.layers.show_frame(view, layers, boxes, view.between[step - 1] if step else None, held)
-            self.sensor_steps.show(view.frame.index_in_scene, step, n_between, dt_s)
+            self.layers.show_frame(view, layers, boxes, sweep, held)
+            self.sensor_steps.show(view.frame.index_in_scene, step, n_between, dt_s, camera_dt_s,
+                                   len(view.cameras_between))
             self._follow_reference_frame(layers.reference_frame, T_ref_before)
             self.layers.show_runs(pred_xy, cmp_xy, layers, samples)
             self.layers.show_collision(hit if layers.prediction else None)
@@ -669,8 +673,9 @@ class Session:
                                     [lb.box.category.split(".")[-1] for lb in det.lifted] if boxes else None,
                                     layers.box_min_visibility_pct, layers.box_range_m, hit,
                                     pdm_violations(rec.pdm) if rec else (), lidar_on_image=layers.lidar_on_image,
-                                    held_note=f"Image of keyframe {view.frame.index_in_scene} ({held})" if step else "",
-                                    box_marks=box_marks)
+                                    held_note=image_note(view.frame.index_in_scene, dt_s, camera_dt_s) if step else "",
+                                    box_marks=box_marks, camera=camera,
+                                    lidar_key_xyz=sweep.points_key_xyz() if camera and layers.lidar_on_image else None)
             self.results.show(view, rec, compared, running, det.quality if det is not None else None,
                               self.app.detector.is_demo, changes)
             self.grounding.show(marks, [(c.letter, run_marks(c.record)) for c in compared if c.record is not None])

@@ -141,6 +141,9 @@ def go_to_keyframe(page, app, index: int):
     number.press("Enter")
     number.blur()  # a focused box keeps what was typed: a later move from code would not show in it
     wait_until(lambda: s.view is not None and s.view.frame.index_in_scene == index, what=f"keyframe {index}")
+    if s.state.sensor is not None:  # a sweep after this very keyframe: the box held its number, nothing moved
+        s.request_keyframe(s.view.frame.scene_name, index)
+    wait_until(lambda: s.state.sensor is None, what=f"keyframe {index} itself, not a sweep after it")
     assert s.wait_for_target(30.0) is not None  # drawn, not only loaded
     return s
 

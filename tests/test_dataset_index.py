@@ -48,17 +48,23 @@ def devkit_frame(nusc: NuScenes, token: str, n_sweeps: int) -> dict:
                   c, np.array(a["size"]), y, (R_ego_world @ nusc.box_velocity(a["token"]))[:2])
                  for a, c, y in zip(anns, center, yaw)]
     cam_cs = sensor(cam)
+    between, sd = [], nusc.get("sample_data", cam["next"]) if cam["next"] else None
+    while sd is not None and not sd["is_key_frame"]:  # the camera frames up to the next key frame
+        cs = sensor(sd)
+        between.append((sd["timestamp"], os.path.join(nusc.dataroot, sd["filename"]), (sd["width"], sd["height"]),
+                        np.array(cs["camera_intrinsic"]), T_from_pose(cs["translation"], cs["rotation"]), pose(sd)))
+        sd = nusc.get("sample_data", sd["next"]) if sd["next"] else None
     return {"timestamp_us": cam["timestamp"], "image_path": os.path.join(nusc.dataroot, cam["filename"]),
             "image_size_wh": (cam["width"], cam["height"]), "K": np.array(cam_cs["camera_intrinsic"]),
             "T_ego_cam": T_from_pose(cam_cs["translation"], cam_cs["rotation"]), "T_world_ego": pose(cam),
-            "sweeps": sweeps, "boxes": boxes}
+            "sweeps": sweeps, "boxes": boxes, "cameras_between": between}
 
 
 def assert_index_equals_devkit(root, version):
     ds = open_dataset(root, version)
     nusc = NuScenes(version=version, dataroot=str(root), verbose=False)
     assert sorted(s.name for s in ds.scenes()) == sorted(s["name"] for s in nusc.scene)
-    n_boxes = n_velocities = 0
+    n_boxes = n_velocities = n_cameras = 0
     for scene in nusc.scene:
         tokens, token = [], scene["first_sample_token"]
         while token:
@@ -88,23 +94,31 @@ def assert_index_equals_devkit(root, version):
                 np.testing.assert_array_equal(b.velocity_xy_mps, v)
                 n_velocities += int(np.isfinite(v).all())
             n_boxes += len(f.gt_boxes)
+            cameras = ds.camera_frames_between(token)
+            assert [(c.timestamp_us, c.image_path, c.image_size_wh) for c in cameras] == \
+                [(t, path, wh) for t, path, wh, *_ in ref["cameras_between"]]
+            for c, (*_, K, T_ego_cam, T_world_ego) in zip(cameras, ref["cameras_between"]):
+                for name, value in (("K", K), ("T_ego_cam", T_ego_cam), ("T_world_ego", T_world_ego)):
+                    np.testing.assert_array_equal(getattr(c, name), value, err_msg=name)
+            n_cameras += len(cameras)
             m, ref_m = ds.ego_motion(token), ego_motion_at(poses, stamps, i)
             for name in ("past_xy", "past_t_s", "past_speed_mps", "past_curvature_per_m", "future_xy",
                          "future_speed_mps", "future_curvature_per_m", "future_heading_rad"):
                 # the same poses through a 4x4 matmul whose SIMD path follows the arrays' alignment: 1 ulp apart
                 np.testing.assert_allclose(getattr(m, name), getattr(ref_m, name), rtol=1e-12, atol=1e-15,
                                            err_msg=name)
-    return n_boxes, n_velocities
+    return n_boxes, n_velocities, n_cameras
 
 
 def test_index_equals_the_devkit_on_the_demo(demo_root):
-    n_boxes, n_velocities = assert_index_equals_devkit(demo_root, "v1.0-mini")
+    n_boxes, n_velocities, n_cameras = assert_index_equals_devkit(demo_root, "v1.0-mini")
     assert n_boxes > 100 and n_velocities > 50  # the comparison really saw boxes with velocities
+    assert n_cameras == 39 * 5  # and scene-0001's camera frames between keyframes (12 Hz)
 
 
 def test_index_equals_the_devkit_on_the_real_sample(real_sample_root):
-    n_boxes, _ = assert_index_equals_devkit(real_sample_root, "v1.0-mini")
-    assert n_boxes == 69
+    n_boxes, _, n_cameras = assert_index_equals_devkit(real_sample_root, "v1.0-mini")
+    assert n_boxes == 69 and n_cameras == 0
 
 
 def test_frames_load_no_devkit_tables_and_the_devkit_loads_on_first_use(demo_root, monkeypatch):

@@ -1,7 +1,8 @@
 """The demo build shows a keyframe progress bar on a terminal (issue 15 item 18), and none in a log.
 
-One scene is built (the real generator, limited to scene-0001: 40 keyframes) into a fresh cache, with
-stderr a pseudo-terminal, then a plain file.
+One scene is built (the real generator, limited to scene-0002: 40 keyframes, and not a scene that may carry the
+12 Hz camera frames between keyframes, which cost more than the keyframes) into a fresh cache, with stderr a
+pseudo-terminal, then a plain file.
 """
 import contextlib
 import fcntl
@@ -23,7 +24,7 @@ from openemma.demo import build, cache
 @pytest.fixture
 def one_scene_build(tmp_path, monkeypatch):
     monkeypatch.setenv("OPENEMMA_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setattr(cache, "generate", functools.partial(build.generate, scenes=["scene-0001"]))
+    monkeypatch.setattr(cache, "generate", functools.partial(build.generate, scenes=["scene-0002"]))
 
 
 @contextlib.contextmanager

@@ -53,6 +53,14 @@ def hue_pixels(img: np.ndarray, lo_deg: float, hi_deg: float) -> int:
     return int(((hsv[..., 1] > 0.3) & (hsv[..., 0] * 360 >= lo_deg) & (hsv[..., 0] * 360 <= hi_deg)).sum())
 
 
+def closer_to(shown: np.ndarray, image: np.ndarray, other: np.ndarray) -> bool:
+    """Whether an image with overlays drawn on it is `image` rather than `other`: more of its pixels, off the
+    overlays, are `image`'s own (two demo frames 83 ms apart share about a quarter, the sky)."""
+    def same(a, b):
+        return float(np.all(a == b, axis=-1).mean())
+    return same(shown, image) > same(shown, other) + 0.2
+
+
 def toggle(page, s, label: str, name: str, on: bool) -> None:
     if getattr(s.settings, name) != on:
         page.get_by_text(label, exact=True).click()
@@ -273,9 +281,23 @@ def test_the_sweeps_between_keyframes_step_and_play_with_the_keyframe_layers_hel
     assert np.allclose(s.layers.lidar.position, 0.0)  # the ego frame follows the car at the sweep's time
     assert np.allclose(s.layers.groups[0].position, np.linalg.inv(between[0].T_key_ego)[:3, 3])  # boxes held
     page.get_by_text("Sweep 1 of 9", exact=False).first.wait_for(timeout=30_000)
-    assert "held" in s.layers.held.text and "Image of keyframe" in s.image_panel.caption.content
+    assert "held" in s.layers.held.text
+    # sweep 2 (+0.10 s): the image is scene-0001's camera frame at or just before it (12 Hz, the first after
+    # the keyframe's image, about +0.05 s), not the keyframe's held
+    page.get_by_role("button", name="Sweep ▶").click()
+    camera = s.view.camera_at(between[1].t_us)
+    assert camera is s.view.cameras_between[0]
+    at = f"+{(camera.t_us - s.view.key_sweep_us) * 1e-6:.2f} s"
+    wait_until(lambda: f"camera {at} after keyframe" in s.image_panel.caption.content, what="the sweep's camera frame")
+    page.get_by_text(f"Camera frame at {at}", exact=False).first.wait_for(timeout=30_000)
+    frame_image = camera.image(s.view.image_rgb.shape[1::-1])
+    assert closer_to(s.image_panel.image.image, frame_image, s.view.image_rgb)
+    page.get_by_role("button", name="◀ Sweep").click()
+    wait_until(lambda: s.state.sensor == (token, 1), what="back to the first sweep")
     page.get_by_role("button", name="◀ Sweep").click()
     wait_until(lambda: s.state.sensor is None and not s.layers.held.visible, what="the keyframe's own sweep")
+    wait_until(lambda: closer_to(s.image_panel.image.image, s.view.image_rgb, frame_image),
+               what="the keyframe's own image again")
     page.get_by_role("button", name="◀ Sweep").click()  # before the keyframe: the previous one's last sweep
     wait_until(lambda: s.view.frame.index_in_scene == BUSY_KEYFRAME - 1 and s.layers.held.visible,
                what="the last sweep of the keyframe before")

@@ -16,10 +16,10 @@ from openemma.render.drawing import (
     draw_front_overlays,
     shown_boxes,
 )
-from openemma.render.lidar_overlay import DEPTH_RANGE_M
+from openemma.render.lidar_overlay import DEPTH_RANGE_M, lidar_dots
 from openemma.render.violations import draw_violations_front
 
-from ..frames import FrameView, colormap_css
+from ..frames import CameraStep, FrameView, colormap_css
 from .layers_panel import boxes_legend, map_legend, swatch
 
 
@@ -38,11 +38,20 @@ class ImagePanel:
                 self.toggles[name] = box
         self.image = gui.add_image(np.zeros((720, 1280, 3), np.uint8), format="jpeg", jpeg_quality=85)
         self.caption = gui.add_html("")
+        self._camera_read: tuple[str, np.ndarray] | None = None  # the last camera frame between keyframes read
+
+    def _camera_image(self, view: FrameView, camera: CameraStep) -> np.ndarray:
+        """A camera frame between keyframes at the keyframe image's size, read once while it stays shown."""
+        if self._camera_read is None or self._camera_read[0] != camera.path:
+            h, w = view.image_rgb.shape[:2]
+            self._camera_read = (camera.path, camera.image((w, h)))
+        return self._camera_read[1]
 
     def render(self, view: FrameView, pred_xy=None, compared=(), samples_xy=(), detections=(),
                detections_xyxy=None, detection_labels=None, min_visibility_pct: int = 0,
                max_box_distance_m: float = 80.0, collision_box=None, violations=(),
-               lidar_on_image: bool = False, held_note: str = "", box_marks: BoxMarks | None = None) -> None:
+               lidar_on_image: bool = False, held_note: str = "", box_marks: BoxMarks | None = None,
+               camera: CameraStep | None = None, lidar_key_xyz: np.ndarray | None = None) -> None:
         """Redraw; `compared` holds the compared runs as (xy or None, rgb, letter, name), each drawn in its
         colour under its letter and named in the legend; ground-truth boxes less than `min_visibility_pct` % visible, and boxes farther than
         `max_box_distance_m`, stay off the image (the Layers panel's box filters); `collision_box`, the
@@ -50,34 +59,47 @@ class ImagePanel:
         terms (openemma.render.violations), drawn where they happen; `lidar_on_image`, the keyframe's LiDAR
         points coloured by depth under everything else (the Layers panel's switch); `held_note`, what is held from
         the keyframe while a LiDAR sweep between keyframes is on screen; `box_marks`, the selected box and the
-        boxes the reasoning missed (the Grounding tab's layer), over everything."""
+        boxes the reasoning missed (the Grounding tab's layer), over everything. `camera`, a CAM_FRONT frame
+        between keyframes drawn instead of the keyframe's image: every layer (all of the keyframe's) is projected
+        with that frame's camera pose, the LiDAR dots are `lidar_key_xyz` (the shown sweep in the keyframe's ego
+        frame) and the detector's 2D boxes, found on the keyframe's image, are left off."""
         on = self.enabled
-        image = view.image_rgb.copy()
         f = view.frame
+        T_cam_key, read_error = f.T_cam_ego, None
+        if camera is not None:
+            try:
+                image, T_cam_key = self._camera_image(view, camera).copy(), camera.T_cam_key
+            except Exception as exc:  # noqa: BLE001 - a damaged file: the keyframe's image, said under it
+                read_error, camera = f"the camera frame between keyframes could not be read: {exc}", None
+        if camera is None:
+            image = view.image_rgb.copy()
         n_on_image = None
         if lidar_on_image:
-            dots = view.lidar_on_image  # made once per keyframe
+            h, w = image.shape[:2]
+            dots = view.lidar_on_image if camera is None or lidar_key_xyz is None else \
+                lidar_dots(lidar_key_xyz, T_cam_key, view.K_image, (w, h))  # the keyframe's: made once
             dots.paint(image)
             n_on_image = dots.n_points
         gt_boxes = shown_boxes(f.gt_boxes, min_visibility_pct, max_box_distance_m)
         if on["Prediction"] and violations:  # under the overlays: the object hit stays drawn in its own red
-            draw_violations_front(image, view.K_image, f.T_cam_ego, list(violations), f.gt_boxes)
+            draw_violations_front(image, view.K_image, T_cam_key, list(violations), f.gt_boxes)
         draw_front_overlays(
-            image, view.K_image, f.T_cam_ego,
+            image, view.K_image, T_cam_key,
             gt_future_xy=view.motion.future_xy if on["GT"] else None,
             pred_xy=pred_xy if on["Prediction"] else None,
             compared=[(xy, rgb, letter) for xy, rgb, letter, _ in compared] if on["Prediction"] else (),
             samples_xy=samples_xy if on["Prediction"] else (),
             gt_boxes=gt_boxes if on["GT boxes"] else (),
             detections=detections if on["Detections"] else (),
-            detections_xyxy=detections_xyxy if on["Detections"] else None,
+            detections_xyxy=detections_xyxy if on["Detections"] and camera is None else None,
             detection_labels=detection_labels, max_box_distance_m=max_box_distance_m,
             frame_map=view.map if on["Map"] else None,
             collision_box=collision_box if on["Prediction"] else None, box_marks=box_marks)
         on_screen = self.image.image
         if on_screen.shape != image.shape or not np.array_equal(on_screen, image):  # a sweep's step: not sent again
             self.image.image = image
-        note = f"<br><b style='color:#d33'>⚠ {html.escape(view.error)}</b>" if view.error else ""
+        errors = "; ".join(e for e in (view.error, read_error) if e)
+        note = f"<br><b style='color:#d33'>⚠ {html.escape(errors)}</b>" if errors else ""
         held = f"<br><b style='color:#b26a00'>{html.escape(held_note)}</b>" if held_note else ""
         shown = (f"{len(gt_boxes)} of {len(f.gt_boxes)} ground-truth boxes at least {min_visibility_pct} % "
                  f"visible within {max_box_distance_m:.0f} m" + ("" if on["GT boxes"] else " (off under Overlays)"))

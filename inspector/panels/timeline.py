@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import threading
-import time
 from typing import Callable
 
 import viser
@@ -10,6 +9,7 @@ import viser
 from openemma.data import SceneInfo
 
 from ..untrusted import as_markdown
+from .play_loop import PlayLoop
 
 PLAY_RATES_HZ = {"2 Hz (real time)": 2.0, "4 Hz": 4.0, "8 Hz": 8.0, "1 Hz": 1.0}
 
@@ -29,7 +29,6 @@ class TimelinePanel:
         self.scenes = {s.name: s for s in scenes}
         self._on_change = on_change
         self._on_play_step = on_play_step
-        self._playing = threading.Event()
         self._lock = threading.RLock()
         first = scenes[0]
         self.scene = gui.add_dropdown("Scene", [s.name for s in scenes], initial_value=first.name)
@@ -41,6 +40,7 @@ class TimelinePanel:
         self.scene.on_update(lambda e: e.client_id is not None and self._scene_changed())
         self.slider.on_update(lambda e: e.client_id is not None and self._emit())
         self.steps.on_click(lambda e: self.step(-1 if e.target.value.startswith("◀") else 1))
+        self._player = PlayLoop(self.play, ("Play", "Pause"), self._play_step, "play")
         self.play.on_click(lambda _: self.toggle_play())
         self.configure_slider(first)
 
@@ -107,31 +107,18 @@ class TimelinePanel:
             self._emit()
         return True
 
+    def _play_step(self) -> float | None:
+        """One keyframe on, after the play chain's step (planning while playing); None at the scene's end."""
+        if self._on_play_step is not None:
+            self._on_play_step()
+        return 1.0 / PLAY_RATES_HZ[self.rate.value] if self.step(1) else None
+
     @property
     def playing(self) -> bool:
-        return self._playing.is_set()
+        return self._player.playing
 
     def toggle_play(self) -> None:
-        if self._playing.is_set():
-            self._playing.clear()
-            return
-        self._playing.set()
-        self.play.label, self.play.icon = "Pause", viser.Icon.PLAYER_PAUSE
-        threading.Thread(target=self._play_loop, daemon=True, name="play").start()
-
-    def _play_loop(self) -> None:
-        try:
-            while self._playing.is_set():
-                t0 = time.perf_counter()
-                if self._on_play_step is not None:
-                    self._on_play_step()
-                if not self.step(1):
-                    break
-                period = 1.0 / PLAY_RATES_HZ[self.rate.value]
-                time.sleep(max(0.0, period - (time.perf_counter() - t0)))
-        finally:
-            self._playing.clear()
-            self.play.label, self.play.icon = "Play", viser.Icon.PLAYER_PLAY
+        self._player.toggle()
 
     def stop(self) -> None:
-        self._playing.clear()
+        self._player.stop()

@@ -17,10 +17,11 @@ import numpy as np
 
 from openemma.data.ego_motion import EgoMotion, ego_motion_at
 from openemma.data.errors import DatasetError
-from openemma.data.frame import Box3D, Frame, LidarSweep
+from openemma.data.frame import Box3D, CameraFrame, Frame, LidarSweep
 from openemma.data.index import CAMERA, LIDAR, TableIndex, load_index
 from openemma.geometry import T_from_pose, invert, rotation_matrices
 
+MAX_CAMERA_FRAMES_BETWEEN = 60  # nuScenes has 5 between two keyframes; a longer chain is a damaged table
 TABLES = ("category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose",
           "log", "scene", "sample", "sample_data", "sample_annotation", "map")
 
@@ -252,6 +253,20 @@ class Dataset:
             np.array(ix.ann_translation[lo:hi], dtype=float),
             np.ascontiguousarray(rotation_matrices(ix.ann_rotation[lo:hi])[:, :, 0]),
             np.array(ix.ann_size[lo:hi], dtype=float), np.array(ix.ann_category[lo:hi], dtype=int))
+
+    def camera_frames_between(self, sample_token: str) -> list[CameraFrame]:
+        """The CAM_FRONT frames after the keyframe's own image and before the next key frame's, in time
+        order (the devkit's `next` chain of sample_data); empty where the dataroot has none (nuScenes'
+        blobs hold them under `sweeps/CAM_FRONT`, a keyframes-only download does not)."""
+        ix, out = self.index, []
+        sd = int(ix.sd_next[self._sensor_data(sample_token, CAMERA)])
+        while sd >= 0 and not ix.sd_is_key[sd] and len(out) < MAX_CAMERA_FRAMES_BETWEEN:
+            width, height = (int(v) for v in ix.sd_wh[sd])
+            out.append(CameraFrame(int(ix.sd_timestamp_us[sd]), os.path.join(self.dataroot, ix.filename(sd)),
+                                   (width, height), np.array(ix.cs_intrinsic[int(ix.sd_cs[sd])], dtype=float),
+                                   self._T_ego_sensor(sd), self._T_world_ego(sd)))
+            sd = int(ix.sd_next[sd])
+        return out
 
     def T_ego_sensor(self, sample_token: str, channel: str) -> np.ndarray:
         """The calibration of the keyframe's CAMERA or LIDAR sample_data: sensor to ego."""

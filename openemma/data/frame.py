@@ -49,6 +49,22 @@ class LidarSweep:
     time_lag_s: float  # camera time minus sweep time
 
 
+@dataclass(frozen=True)
+class CameraFrame:
+    """A CAM_FRONT image at its own time (nuScenes records 12 Hz; keyframes are 2 Hz), with the ego pose
+    then: what a frame between two keyframes needs to be drawn (`Dataset.camera_frames_between`)."""
+    timestamp_us: int
+    image_path: str
+    image_size_wh: tuple[int, int]
+    K: np.ndarray  # 3x3 intrinsics
+    T_ego_cam: np.ndarray  # the camera's calibration
+    T_world_ego: np.ndarray  # the ego pose at the image's time
+
+    def image_rgb(self) -> np.ndarray:
+        """HxWx3 uint8 (read on each call)."""
+        return read_image_rgb(self.image_path)
+
+
 @dataclass
 class Frame:
     sample_token: str

@@ -2,7 +2,7 @@
 
 The devkit loads every table into Python dicts: on v1.0-trainval about 35 s and more than 8 GB
 before the first frame. A frame needs a few rows of six tables, so the index keeps only those
-(scenes, keyframes, the CAM_FRONT keyframe and every LIDAR_TOP sample_data with its ego pose,
+(scenes, keyframes, every CAM_FRONT and LIDAR_TOP sample_data with its ego pose and prev/next chain,
 calibrations, annotations with instance, category, visibility and the devkit's velocity) as numpy
 arrays that open memory-mapped. It lives under `cache_root()/index/<dataset_id>/`, never inside the
 dataroot (which may be read-only), with a manifest of the tables' sizes and modification times: a
@@ -40,7 +40,7 @@ from tqdm import tqdm
 from openemma.data.errors import DatasetError
 from openemma.paths import cache_root, dataset_id, write_bytes_whole, write_text_whole
 
-FORMAT = 2  # bump when the arrays or their meaning change: older indexes are rebuilt
+FORMAT = 3  # bump when the arrays or their meaning change: older indexes are rebuilt
 READ_TABLES = ("category", "instance", "sensor", "calibrated_sensor", "log", "scene", "sample",
                "sample_data", "ego_pose", "sample_annotation")
 CAMERA = "CAM_FRONT"
@@ -106,6 +106,7 @@ class _SampleData(msgspec.Struct):
     filename: str
     is_key_frame: bool
     prev: str
+    next: str = ""
     width: int | None = 0
     height: int | None = 0
 
@@ -255,20 +256,22 @@ def _build_arrays(paths: dict[str, str], progress: tqdm) -> tuple[dict[str, np.n
     sample_row = {t: i for i, t in enumerate(sample_tokens)}
     sample_scene = np.repeat(np.arange(len(scenes), dtype=np.int32), [m["count"] for m in scene_meta])
 
-    # sample_data: the CAM_FRONT keyframes and every LIDAR_TOP sweep (a keyframe's earlier sweeps)
+    # sample_data: every CAM_FRONT frame (12 Hz on nuScenes' car) and every LIDAR_TOP sweep (20 Hz)
     sample_cam = np.full(len(sample_tokens), -1, np.int32)
     sample_lidar = np.full(len(sample_tokens), -1, np.int32)
-    kept = {"token": [], "prev": [], "pose": [], "cs": [], "t": [], "file": [], "wh": []}
+    kept = {"token": [], "prev": [], "next": [], "key": [], "pose": [], "cs": [], "t": [], "file": [], "wh": []}
     for rows in _rows(paths["sample_data"], _SampleData, progress):
         for r in rows:
             cs = cs_row.get(r.calibrated_sensor_token, -1)
             ch = cs_channel[cs] if cs >= 0 else ""
-            if ch != LIDAR and not (ch == CAMERA and r.is_key_frame):
+            if ch != LIDAR and ch != CAMERA:
                 continue
             if r.is_key_frame and r.sample_token in sample_row:  # as the devkit, the last one of a channel wins
                 (sample_cam if ch == CAMERA else sample_lidar)[sample_row[r.sample_token]] = len(kept["t"])
             kept["token"].append(r.token)
             kept["prev"].append(r.prev)
+            kept["next"].append(r.next)
+            kept["key"].append(r.is_key_frame)
             kept["pose"].append(r.ego_pose_token)
             kept["cs"].append(cs)
             kept["t"].append(r.timestamp)
@@ -277,6 +280,7 @@ def _build_arrays(paths: dict[str, str], progress: tqdm) -> tuple[dict[str, np.n
     sd_tokens = _token_array(kept["token"])
     sd_order = np.argsort(sd_tokens, kind="stable")
     sd_prev = _lookup(sd_tokens[sd_order], sd_order, _token_array(kept["prev"])).astype(np.int32)
+    sd_next = _lookup(sd_tokens[sd_order], sd_order, _token_array(kept["next"])).astype(np.int32)
     file_offsets = np.zeros(len(kept["file"]) + 1, np.int64)
     file_offsets[1:] = np.cumsum([len(f) for f in kept["file"]])
     file_blob = np.frombuffer(b"".join(kept["file"]), np.uint8)
@@ -331,6 +335,7 @@ def _build_arrays(paths: dict[str, str], progress: tqdm) -> tuple[dict[str, np.n
         "sample_cam": sample_cam, "sample_lidar": sample_lidar, "sample_ann_start": ann_start,
         "sd_timestamp_us": np.array(kept["t"], np.int64), "sd_translation": sd_translation[pose_index],
         "sd_rotation": sd_rotation[pose_index], "sd_cs": np.array(kept["cs"], np.int32), "sd_prev": sd_prev,
+        "sd_next": sd_next, "sd_is_key": np.array(kept["key"], bool),
         "sd_wh": np.array(kept["wh"], np.int32).reshape(-1, 2), "sd_file_offsets": file_offsets,
         "sd_file_blob": file_blob,
         "cs_translation": np.array([c.translation for c in calibrations], float).reshape(-1, 3),

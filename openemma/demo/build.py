@@ -2,7 +2,8 @@
 
 Per scene: LIDAR_TOP sweeps at 20 Hz (every 10th a keyframe in `samples/`, the others in
 `sweeps/` with `is_key_frame` false, as in nuScenes), a CAM_FRONT image per keyframe exposed
-~35 ms before its sweep, an ego pose per sample_data at its own timestamp, and an annotation per
+~35 ms before its sweep (and, in the scenes of CAMERA_SWEEP_SCENES, the 12 Hz frames between two keyframe
+images in `sweeps/CAM_FRONT`, each belonging to the keyframe after it), an ego pose per sample_data at its own timestamp, and an annotation per
 keyframe for every agent within range (linked prev/next per instance, `num_lidar_pts` counted in
 the keyframe sweep, visibility from the fraction of the agent's LiDAR rays that are not occluded).
 """
@@ -35,6 +36,9 @@ LIDAR_COLUMNS = 1080
 KEYFRAME_COLUMN_STEP = 3
 SWEEP_COLUMN_STEP = 36
 JPEG_QUALITY = 85
+# Each CAM_FRONT image takes about 0.12 s to render: the 12 Hz frames between keyframes of all four scenes
+# would add 780 images (about 95 s and 78 MB to the build); one scene shows them for 195 (about 25 s, 19 MB).
+CAMERA_SWEEP_SCENES = ("scene-0001",)
 ANNOTATION_RANGE_M = 60.0  # agents are annotated in the keyframes where they are this close
 MOVING_MPS = 0.3
 
@@ -45,6 +49,12 @@ class Timeline:
     sweep_us: np.ndarray  # (S,) every LiDAR sweep
     keyframe_sweeps: np.ndarray  # (K,) indices into sweep_us of the keyframe sweeps
     camera_us: np.ndarray  # (K,) CAM_FRONT exposure of each keyframe
+
+    def camera_between_us(self, k: int) -> np.ndarray:
+        """(CAMERA_FRAMES_BETWEEN,) exposures of the CAM_FRONT frames between keyframe k - 1's image and k's."""
+        a, b = int(self.camera_us[k - 1]), int(self.camera_us[k])
+        n = rig.CAMERA_FRAMES_BETWEEN + 1
+        return a + (b - a) * np.arange(1, n, dtype=np.int64) // n
 
 
 def timeline(rng: np.random.Generator, n_keyframes: int = N_KEYFRAMES) -> Timeline:
@@ -75,9 +85,11 @@ class _SceneRecorder:
     """Writes one scene: its log and scene records, sensor files, sample_data, annotations."""
 
     def __init__(self, writer: NuScenesWriter, camera: Camera, lidar: Lidar, cam_cs: str, lidar_cs: str,
-                 scenario: Scenario, rng: np.random.Generator):
+                 scenario: Scenario, rng: np.random.Generator, between_rng: np.random.Generator | None = None):
+        """`between_rng`, where given, seeds the CAM_FRONT frames between keyframes (a stream of their own, so
+        that the keyframes' files are the same with or without them); None writes none."""
         self.w, self.camera, self.lidar, self.cam_cs, self.lidar_cs = writer, camera, lidar, cam_cs, lidar_cs
-        self.sc, self.rng = scenario, rng
+        self.sc, self.rng, self.between_rng = scenario, rng, between_rng
         ox, oy, oyaw = scenario.origin
         self.T_world_local = pose_matrix((ox, oy), oyaw)
         self.materials = MaterialMap(scenario.world)
@@ -104,11 +116,11 @@ class _SceneRecorder:
         self.w.add_sample_data(self.scene, sample, "LIDAR_TOP", self.lidar_cs, ts, trans, rot, filename, key)
         return sweep
 
-    def _image(self, sample: str, t_us: int, frame_seed: int) -> None:
+    def _image(self, sample: str, t_us: int, frame_seed: int, key: bool = True) -> None:
         t_s = t_us * 1e-6
         rgb, _ = self.camera.render(self.sc.world, t_s, T_local_ego(self.sc, t_s), frame_seed)
         ts = self.sc.start_us + t_us
-        filename = f"samples/CAM_FRONT/{self.log_name}__CAM_FRONT__{ts}.jpg"
+        filename = f"{'samples' if key else 'sweeps'}/CAM_FRONT/{self.log_name}__CAM_FRONT__{ts}.jpg"
         path = os.path.join(self.w.dataroot, filename)
         os.makedirs(os.path.dirname(path), exist_ok=True)
         ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
@@ -118,7 +130,7 @@ class _SceneRecorder:
             fh.write(jpeg.tobytes())
         trans, rot = self._pose_world(t_s)
         w, h = self.camera.size_wh
-        self.w.add_sample_data(self.scene, sample, "CAM_FRONT", self.cam_cs, ts, trans, rot, filename, True, w, h)
+        self.w.add_sample_data(self.scene, sample, "CAM_FRONT", self.cam_cs, ts, trans, rot, filename, key, w, h)
 
     def _annotation_spans(self, tl: Timeline) -> list[tuple[int, int] | None]:
         """First and last keyframe each agent is annotated in (the span where it comes in range)."""
@@ -164,6 +176,9 @@ class _SceneRecorder:
                     cols = np.arange(j % SWEEP_COLUMN_STEP, self.lidar.n_columns, SWEEP_COLUMN_STEP)
                     self._sweep(sample, int(tl.sweep_us[j]), cols, key=False)
             sweep = self._sweep(sample, key_us, key_cols, key=True)
+            if k and self.between_rng is not None:  # the chain of CAM_FRONT frames runs in time order
+                for t_us in tl.camera_between_us(k):
+                    self._image(sample, int(t_us), int(self.between_rng.integers(1 << 31)), key=False)
             self._image(sample, int(cam_us), frame_seed=int(self.rng.integers(1 << 31)))
             self._annotate(sample, k, key_us, spans, sweep)
             if on_keyframe:
@@ -208,6 +223,7 @@ def generate(dataroot: str, seed: int = DEMO_SEED, scenes=None,
     for sc in scenarios:
         index = [name for name, *_ in SCENES].index(sc.name)
         rng = np.random.default_rng([seed, 1000 + index])  # a scene's own stream: subsets give the same files
-        _SceneRecorder(writer, camera, lidar, cam_cs, lidar_cs, sc, rng).record(keyframe_written)
+        between = np.random.default_rng([seed, 2000 + index]) if sc.name in CAMERA_SWEEP_SCENES else None
+        _SceneRecorder(writer, camera, lidar, cam_cs, lidar_cs, sc, rng, between).record(keyframe_written)
     write_map_expansion(dataroot, scenarios, writer.token)
     return writer.write()

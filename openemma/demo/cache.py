@@ -98,7 +98,7 @@ def _progress_bar():
 
 
 def demo_dataroot(seed: int = DEMO_SEED) -> str:
-    """Path of the synthetic demo dataroot (nuScenes v1.0-mini), generated on first use (about 45 s on two busy
+    """Path of the synthetic demo dataroot (nuScenes v1.0-mini), generated on first use (about 65 s on two busy
     cores, with a progress bar on a terminal)."""
     root = cache_root()
     key = content_key(seed)
@@ -113,7 +113,7 @@ def demo_dataroot(seed: int = DEMO_SEED) -> str:
         if not found:  # another process built it while we waited
             return str(final)
         why = "" if not final.exists() else f" (the cached copy is damaged: {'; '.join(found[:3])})"
-        print(f"openemma: building the synthetic demo dataset in {final}{why}; about 45 s on two busy cores",
+        print(f"openemma: building the synthetic demo dataset in {final}{why}; about 65 s on two busy cores",
               file=sys.stderr)
         for leftover in root.glob(f".demo-{key}.*"):  # from a build that died; we hold the lock
             shutil.rmtree(leftover, ignore_errors=True)

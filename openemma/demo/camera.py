@@ -20,6 +20,7 @@ from openemma.demo.world import MATERIAL_NAMES, MATERIALS, PosedShape, World
 
 NEAR_M = 0.3
 SUBPIXEL_BITS = 3  # cv2.fillPoly fixed-point vertices: 1/8 pixel
+MAX_VERTEX_PX = 1e8  # beyond this a vertex's fixed-point pixel coordinate would overflow int32
 HAZE_M = 450.0  # distance at which 63% of a colour has faded into the horizon haze
 SKY_DAY = ((0.33, 0.52, 0.80), (0.80, 0.85, 0.90))  # zenith-ward, horizon
 SKY_NIGHT = ((0.010, 0.014, 0.030), (0.075, 0.065, 0.080))
@@ -199,7 +200,8 @@ class Camera:
         whole = z_min >= NEAR_M
         off = whole & ((hi_u < 0) | (lo_u > w) | (hi_v < 0) | (lo_v > h))
         ends = np.append(polys.starts[1:], len(cam))
-        fixed = np.round(np.where(np.isfinite(uv), uv, 0.0) * (1 << SUBPIXEL_BITS)).astype(np.int32)
+        # int32 fixed point: vertices near the camera plane (of polygons clipped below, never used) set to 0
+        fixed = np.round(np.where(np.abs(uv) < MAX_VERTEX_PX, uv, 0.0) * (1 << SUBPIXEL_BITS)).astype(np.int32)
         for i in np.flatnonzero((z_max > NEAR_M) & ~off):
             a, b = polys.starts[i], ends[i]
             if whole[i]:

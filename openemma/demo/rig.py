@@ -3,7 +3,8 @@
 The numbers are the calibrated_sensor records of log n015-2018-07-24-11-22-45+0800 (scene-0061),
 so that synthetic frames project exactly as real ones do. The timing follows nuScenes too: the
 LiDAR spins at 20 Hz, a keyframe every 10th sweep (2 Hz), and CAM_FRONT exposes about 35 ms
-before the keyframe sweep's timestamp (when the spinning LiDAR passes the camera's view).
+before the keyframe sweep's timestamp (when the spinning LiDAR passes the camera's view), and records
+at 12 Hz in between.
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ SWEEP_PERIOD_US = 50_000  # 20 Hz
 SWEEPS_PER_KEYFRAME = 10  # keyframes at 2 Hz
 CAMERA_LEAD_US = 35_000  # CAM_FRONT exposes this long before the keyframe sweep ...
 CAMERA_JITTER_US = 4_000  # ... give or take this much
+CAMERA_FRAMES_BETWEEN = 5  # CAM_FRONT runs at 12 Hz: 5 frames between two keyframe images, evenly spaced
 
 # the ego car's footprint around the ego origin (the rear axle): a small hatchback like nuScenes' Zoe
 EGO_FRONT_M, EGO_REAR_M, EGO_HALF_WIDTH_M = 3.2, 1.1, 0.9
