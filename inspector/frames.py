@@ -14,7 +14,7 @@ import os
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import cv2
 import matplotlib
@@ -137,8 +137,16 @@ class CameraStep:
     T_cam_key: np.ndarray  # the keyframe's ego frame -> this camera: what the keyframe's layers are projected with
 
     def image(self, size_wh: tuple[int, int]) -> np.ndarray:
-        """The image scaled to `size_wh` (the keyframe's display size; read on each call)."""
-        return cv2.resize(read_image_rgb(self.path), size_wh, interpolation=cv2.INTER_AREA)
+        """The image scaled to `size_wh` (the keyframe's display size), read-only: the image panel and the 3D
+        view's frustum both show it, and a few stay cached while sweeps step back and forth (shared by tabs)."""
+        return _scaled_image(self.path, tuple(size_wh))
+
+
+@lru_cache(maxsize=12)  # two keyframes' worth of camera frames at 12 Hz; 2.8 MB each at 1280x720
+def _scaled_image(path: str, size_wh: tuple[int, int]) -> np.ndarray:
+    image = cv2.resize(read_image_rgb(path), size_wh, interpolation=cv2.INTER_AREA)
+    image.flags.writeable = False
+    return image
 
 
 def cameras_between(ds: Dataset, frame: Frame) -> list[CameraStep]:

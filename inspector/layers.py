@@ -17,6 +17,7 @@ Contents stay near their node's origin, so float16 positions stay exact there to
 """
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,9 +47,11 @@ from openemma.render.drawing import (
     shown_boxes,
 )
 
-from .frames import FrameView, GroundMesh, SensorSample, lidar_colors
+from .frames import CameraStep, FrameView, GroundMesh, SensorSample, lidar_colors
 from .tab_types import LayerSettings
 from .violation_layer import ViolationLayer
+
+log = logging.getLogger(__name__)
 
 EGO_CAR_MESH = Path(__file__).resolve().parent / "assets" / "ego_car.glb"  # package data: ships in the wheel
 TRAJECTORY_Z_M = 0.06  # just above the ground: the grid and the map
@@ -387,10 +390,10 @@ class SceneLayers:
         self.grid.position = grid_position(self.T_ref_car)
 
     def show_frame(self, view: FrameView, s: LayerSettings, detections: list[Box3D] | None = None,
-                   sample: SensorSample | None = None, held_text: str = "") -> None:
+                   sample: SensorSample | None = None, held_text: str = "", camera: CameraStep | None = None) -> None:
         """Draw a keyframe; with `sample`, a LiDAR sweep after it: the sweep's points around the car where it
         was then, the keyframe-only layers (boxes, map, trajectories, runs) held where the keyframe had them,
-        and `held_text` over the car to say so."""
+        and `held_text` over the car to say so; `camera`, the camera frame shown then (in the frustum)."""
         f = view.frame
         if sample is None:
             self.place(scene_pose(view.T_scene_ego, s.reference_frame))
@@ -414,7 +417,7 @@ class SceneLayers:
         self.gt_boxes.visible = s.gt_boxes and len(segs) > 0
         self._box_spots = box_label_spots(self.shown_gt_boxes) if s.gt_boxes and s.box_labels else []
         self.show_detections(detections or [], s)
-        self._show_frustum(view, s.frustum and self.frustum_allowed)
+        self._show_frustum(view, s.frustum and self.frustum_allowed, camera)
         self.ego.visible = s.ego_car
         self._show_map(view, s)
         m = view.motion
@@ -505,10 +508,19 @@ class SceneLayers:
                 label.text, label.position = spot.text, spot.position
             label.visible = spot is not None
 
-    def _show_frustum(self, view: FrameView, visible: bool) -> None:
+    def _show_frustum(self, view: FrameView, visible: bool, camera: CameraStep | None = None) -> None:
+        """The front camera's frustum with its image: the keyframe's, or `camera`'s (a frame between keyframes)
+        where that camera was at its time."""
         f = view.frame
         h, w = view.image_rgb.shape[:2]
-        thumb = view.image_rgb[::4, ::4]
+        T_ref_cam = self.T_ref_car @ f.T_ego_cam
+        image = view.image_rgb
+        if camera is not None:
+            try:
+                image, T_ref_cam = camera.image((w, h)), self.T_ref_ego @ camera.T_key_ego @ f.T_ego_cam
+            except Exception:  # noqa: BLE001 - a damaged file: the image panel says so; the keyframe's image here
+                log.warning("camera frame %s unreadable", camera.path, exc_info=True)
+        thumb = image[::4, ::4]
         if self.frustum is None:
             fov = 2.0 * np.arctan2(h / 2.0, view.K_image[1, 1])
             self.frustum = self.scene.add_camera_frustum(
@@ -516,5 +528,5 @@ class SceneLayers:
                 jpeg_quality=70, color=(60, 60, 60), thickness=0.03)
         else:
             self.frustum.image = thumb
-        self.frustum.wxyz, self.frustum.position = node_pose(self.T_ref_car @ f.T_ego_cam)
+        self.frustum.wxyz, self.frustum.position = node_pose(T_ref_cam)
         self.frustum.visible = visible

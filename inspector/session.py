@@ -656,7 +656,7 @@ class Session:
             camera_dt_s = (camera.t_us - view.key_sweep_us) * 1e-6 if camera else None
             held = f"+{dt_s:.2f} s after keyframe {view.frame.index_in_scene}: its boxes, map and runs held" \
                 if step else ""
-            self.layers.show_frame(view, layers, boxes, sweep, held)
+            self.layers.show_frame(view, layers, boxes, sweep, held, camera)
             self.sensor_steps.show(view.frame.index_in_scene, step, n_between, dt_s, camera_dt_s,
                                    len(view.cameras_between))
             self._follow_reference_frame(layers.reference_frame, T_ref_before)

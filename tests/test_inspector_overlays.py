@@ -292,12 +292,14 @@ def test_the_sweeps_between_keyframes_step_and_play_with_the_keyframe_layers_hel
     page.get_by_text(f"Camera frame at {at}", exact=False).first.wait_for(timeout=30_000)
     frame_image = camera.image(s.view.image_rgb.shape[1::-1])
     assert closer_to(s.image_panel.image.image, frame_image, s.view.image_rgb)
+    assert closer_to(s.layers.frustum.image, frame_image[::4, ::4], s.view.image_rgb[::4, ::4])  # the 3D view's too
     page.get_by_role("button", name="◀ Sweep").click()
     wait_until(lambda: s.state.sensor == (token, 1), what="back to the first sweep")
     page.get_by_role("button", name="◀ Sweep").click()
     wait_until(lambda: s.state.sensor is None and not s.layers.held.visible, what="the keyframe's own sweep")
     wait_until(lambda: closer_to(s.image_panel.image.image, s.view.image_rgb, frame_image),
                what="the keyframe's own image again")
+    assert closer_to(s.layers.frustum.image, s.view.image_rgb[::4, ::4], frame_image[::4, ::4])
     page.get_by_role("button", name="◀ Sweep").click()  # before the keyframe: the previous one's last sweep
     wait_until(lambda: s.view.frame.index_in_scene == BUSY_KEYFRAME - 1 and s.layers.held.visible,
                what="the last sweep of the keyframe before")

@@ -38,14 +38,6 @@ class ImagePanel:
                 self.toggles[name] = box
         self.image = gui.add_image(np.zeros((720, 1280, 3), np.uint8), format="jpeg", jpeg_quality=85)
         self.caption = gui.add_html("")
-        self._camera_read: tuple[str, np.ndarray] | None = None  # the last camera frame between keyframes read
-
-    def _camera_image(self, view: FrameView, camera: CameraStep) -> np.ndarray:
-        """A camera frame between keyframes at the keyframe image's size, read once while it stays shown."""
-        if self._camera_read is None or self._camera_read[0] != camera.path:
-            h, w = view.image_rgb.shape[:2]
-            self._camera_read = (camera.path, camera.image((w, h)))
-        return self._camera_read[1]
 
     def render(self, view: FrameView, pred_xy=None, compared=(), samples_xy=(), detections=(),
                detections_xyxy=None, detection_labels=None, min_visibility_pct: int = 0,
@@ -68,7 +60,7 @@ class ImagePanel:
         T_cam_key, read_error = f.T_cam_ego, None
         if camera is not None:
             try:
-                image, T_cam_key = self._camera_image(view, camera).copy(), camera.T_cam_key
+                image, T_cam_key = camera.image(view.image_rgb.shape[1::-1]).copy(), camera.T_cam_key
             except Exception as exc:  # noqa: BLE001 - a damaged file: the keyframe's image, said under it
                 read_error, camera = f"the camera frame between keyframes could not be read: {exc}", None
         if camera is None:
