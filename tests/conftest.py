@@ -67,17 +67,66 @@ def lightemma_imported(lightemma_runs, tmp_path_factory) -> LightEMMAImported:
     return LightEMMAImported(dict(zip((f.name for f in run_folders(lightemma_runs)), imported)), out, records, n_bad)
 
 
-# Tiers, marked from the fixtures a test uses (`pytest -m "not browser and not models"` is the fast tier):
-# Chromium driving a page, the tiny random-weight models, the generated demo dataset. Tests that run or
-# train the detector carry `@pytest.mark.models` themselves (no fixture names them). OMP_NUM_THREADS=1
-# above already keeps torch to one thread wherever a test imports it.
-TIER_OF_FIXTURE = {"browser": "browser", "chromium": "browser", "tiny_vlm_root": "models", "demo_root": "demo"}
+# of every model: two scenes and one with an answer that does not parse (the shared runs have 19 such of 3908)
+LIGHTEMMA_SAMPLE_SCENES = ("scene-0077.json", "scene-0078.json", "scene-0083.json")
+
+
+@pytest.fixture(scope="session")
+def lightemma_sample(lightemma_runs, tmp_path_factory) -> LightEMMAImported:
+    """Three scene files of every model of the shared runs (about 80 frames each), copied into a folder of the
+    same layout and imported once per test run (a second or less): for tests of wiring on real answers that
+    need not read all 3 x 3908 frames (that import is `lightemma_imported`, in the slow tier)."""
+    import shutil
+
+    from openemma.evaluation.lightemma import import_lightemma, run_folders
+    from openemma.evaluation.results_file import RESULTS, read_records
+    runs = tmp_path_factory.mktemp("lightemma-sample-runs")
+    folders = run_folders(lightemma_runs)
+    for folder in folders:
+        (runs / folder.name / "output").mkdir(parents=True)
+        for name in LIGHTEMMA_SAMPLE_SCENES:
+            if not (folder / "output" / name).is_file():
+                pytest.skip(f"{folder / 'output' / name} not found: the sample needs the published runs")
+            shutil.copyfile(folder / "output" / name, runs / folder.name / "output" / name)
+    out = tmp_path_factory.mktemp("lightemma-sample-imported")
+    imported = import_lightemma(runs, out)
+    records, n_bad = read_records(out / RESULTS)
+    return LightEMMAImported(dict(zip((f.name for f in folders), imported)), out, records, n_bad)
+
+
+# Tiers, marked from the fixtures a test uses (`pytest -m "not browser and not models and not slow"` is the
+# fast tier): Chromium driving a page, the tiny random-weight models, the generated demo dataset, and `slow`:
+# what takes seconds whatever the test does: a real process boundary (a Ray cluster, a wheel in a fresh venv,
+# a process killed or raced, each example run as a user runs it: a fresh interpreter importing the devkit
+# costs 2-4 s), a demo build, or the full import of the shared LightEMMA runs (3 x 3908 frames, about 18 s). Tests that run or train the
+# detector carry `@pytest.mark.models` themselves (no fixture names them). OMP_NUM_THREADS=1 above already
+# keeps torch to one thread wherever a test imports it.
+TIER_OF_FIXTURE = {"browser": "browser", "chromium": "browser", "tiny_vlm_root": "models", "demo_root": "demo",
+                   "ray_cluster": "slow", "lightemma_imported": "slow", "run_example": "slow"}
+# slow tests that no fixture names, by node id (file::test), each for the process boundary it crosses
+SLOW_TESTS = {
+    # builds the sdist and the wheel, installs it into a fresh venv and starts the inspector from it
+    "tests/test_packaging.py::test_wheel_installed_in_a_fresh_venv_opens_the_demo_inspector_with_its_assets",
+    # an openemma-eval process killed with SIGKILL mid-run, then resumed
+    "tests/test_evaluate.py::test_killed_run_resumes_with_every_sample_exactly_once",
+    # openemma-eval twice in a private mount namespace (unshare) on a real full tmpfs
+    "tests/test_eval_safety.py::test_a_real_full_tmpfs_stops_in_one_line_and_the_resume_completes",
+    # a second openemma-eval refused while another process writes the folder
+    "tests/test_eval_safety.py::test_a_second_run_on_the_same_out_is_refused_naming_the_first_and_nothing_is_done_twice",
+    # two processes racing to repair the demo cache, one rebuilding a demo scene
+    "tests/test_synthetic.py::test_a_damaged_cache_is_rebuilt_once_with_the_same_bytes",
+    # a real build of one demo scene each (about 6 s), its stderr a pseudo-terminal or a file
+    "tests/test_demo_progress.py::test_a_terminal_sees_the_build_progress",
+    "tests/test_demo_progress.py::test_a_log_file_gets_the_two_lines_and_no_bar",
+}
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
         for fixture in set(getattr(item, "fixturenames", ())) & TIER_OF_FIXTURE.keys():
             item.add_marker(TIER_OF_FIXTURE[fixture])
+        if item.nodeid.split("[")[0] in SLOW_TESTS:
+            item.add_marker("slow")
 
 
 @pytest.fixture(scope="session")
@@ -93,3 +142,5 @@ def pytest_terminal_summary(terminalreporter, config):
     seed = getattr(config.option, "randomly_seed", None)
     if seed is not None and config.pluginmanager.hasplugin("randomly"):
         terminalreporter.write_line(f"test order: pytest-randomly seed {seed} (rerun with -p randomly --randomly-seed={seed})")
+
+

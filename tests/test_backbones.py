@@ -241,11 +241,9 @@ def test_a_batch_runs_concurrently_up_to_the_limit(chat_server, api_key):
     chat_server.delay_s = 0.3
     chat_server.reply = lambda body: user_text(body).upper()
     bb = _api(chat_server, max_concurrency=3)
-    t0 = time.perf_counter()
     gens = bb.generate([GenerationRequest(f"q{i}") for i in range(6)])
-    elapsed = time.perf_counter() - t0
     assert [g.text for g in gens] == [f"Q{i}" for i in range(6)]  # answers in request order
-    assert chat_server.max_in_flight == 3 and elapsed < 6 * 0.3 * 0.7
+    assert chat_server.max_in_flight == 3  # three at once, never more
 
 
 def test_429_and_5xx_are_retried_with_backoff(chat_server, api_key):

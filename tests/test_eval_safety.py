@@ -106,8 +106,14 @@ def test_an_oversized_answer_is_that_samples_error_and_the_evaluation_goes_on(ro
 
 def test_a_second_run_on_the_same_out_is_refused_naming_the_first_and_nothing_is_done_twice(root, tmp_path,
                                                                                             chat_server):
-    chat_server.delay_s = 0.1
     out = tmp_path / "twice"
+    answer, release = chat_server.reply, threading.Event()
+
+    def held_after_the_first_sample(body) -> str:  # the first run stays mid-run until the second was refused
+        if len(chat_server.requests) > 4:
+            release.wait(120)
+        return answer(body)
+    chat_server.reply = held_after_the_first_sample
     cmd = [sys.executable, "-m", "openemma.cli.eval", "--out", str(out), "--dataroot", str(root), "--no-progress",
            "--backbone", "openai-compatible", "--model", "test-model", "--base-url", chat_server.url,
            "--min-past", "0", "--min-future", "0", "--collision", "none", "--limit", "8"]
@@ -119,6 +125,7 @@ def test_a_second_run_on_the_same_out_is_refused_naming_the_first_and_nothing_is
         with pytest.raises(SystemExit) as refused:
             main(cmd[3:])
     finally:
+        release.set()
         assert first.wait(300) == 0, first.stderr.read().decode()
     message = str(refused.value.code)
     assert message.startswith(f"openemma-eval: {out} is being written by another run (pid {first.pid}: ")

@@ -2,9 +2,12 @@
 from __future__ import annotations
 
 import ast
+import json
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -77,12 +80,28 @@ def test_nothing_outside_the_inspector_imports_it():
         assert all(not n.startswith("inspector") for n, _ in _imports(path)), path
 
 
-def test_importing_the_data_api_loads_no_ui_library_and_no_generator():
-    code = ("import sys, openemma.data; "
-            "print(sorted({m.split('.')[0] if m.startswith('viser') else m for m in sys.modules "
-            "if m.startswith(('viser', 'openemma.demo', 'torch', 'transformers'))}))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
-    assert out.stdout.strip() == "[]"
+# One fresh interpreter for both import checks (each start and `import openemma.data` costs about a second):
+# what `import openemma.data` loaded, then what the tab model and the controllers added. The first import
+# cannot hide a load from the second: a module the data API loaded would fail the first check.
+IMPORTS = """
+import json, sys
+import openemma.data
+data = sorted(m for m in sys.modules if m.startswith(('viser', 'openemma.demo', 'torch', 'transformers')))
+import inspector.tab_model, inspector.tab_types, inspector.controllers.planning, inspector.controllers.scene_run
+import inspector.controllers.recording, inspector.controllers.play, inspector.controllers.detection
+print(json.dumps({"data": data, "tab": sorted(m for m in sys.modules if m.split('.')[0] == 'viser')}))
+"""
+
+
+@pytest.fixture(scope="module")
+def loaded() -> dict[str, list[str]]:
+    """The modules loaded by `import openemma.data` ("data") and by the tab model and controllers ("tab")."""
+    out = subprocess.run([sys.executable, "-c", IMPORTS], capture_output=True, text=True, check=True, cwd=REPO)
+    return json.loads(out.stdout.splitlines()[-1])
+
+
+def test_importing_the_data_api_loads_no_ui_library_and_no_generator(loaded):
+    assert loaded["data"] == []
 
 
 def _inspector_imports(path: Path) -> set[str]:
@@ -114,9 +133,5 @@ def test_panels_import_no_controller_or_session_and_controllers_no_panel():
     assert not problems, "\n".join(problems)
 
 
-def test_the_tab_model_and_the_controllers_load_no_viser():
-    code = ("import sys, inspector.tab_model, inspector.tab_types, inspector.controllers.planning, "
-            "inspector.controllers.scene_run, inspector.controllers.recording, inspector.controllers.play, "
-            "inspector.controllers.detection; print(sorted(m for m in sys.modules if m.split('.')[0] == 'viser'))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
-    assert out.stdout.strip() == "[]"
+def test_the_tab_model_and_the_controllers_load_no_viser(loaded):
+    assert loaded["tab"] == []

@@ -95,14 +95,14 @@ def test_the_ground_truth_path_of_every_demo_keyframe_is_on_road_in_its_frame_ma
 def test_frame_map_in_the_ego_frame_agrees_with_the_devkit_in_the_world(demo):
     ds, nusc_map, maps = demo
     tokens = _keyframes(ds)
-    for token in tokens[::20]:
+    for token in tokens[20::40]:  # each scene's middle keyframe: four headings and places
         frame = ds.frame(token)
         fm = maps.frame_map(frame, radius_m=40.0)
         assert fm.location == LOCATION and fm.lanes and fm.walkways and fm.road_dividers
         for ring in fm.lanes + fm.walkways:
             assert ring.shape[1] == 2 and np.allclose(ring[0], ring[-1])  # closed rings
             assert np.linalg.norm(ring, axis=1).max() <= 40.0 + 1e-6  # clipped to the radius
-        g = np.linspace(-28.0, 28.0, 17)
+        g = np.linspace(-28.0, 28.0, 13)  # every 4.7 m: a wrong yaw or offset moves lane edges across points
         xy_ego = np.array([(x, y) for x in g for y in g])
         lanes_ego = shapely.union_all([Polygon(r) for r in fm.lanes])
         for (xe, ye), (xw, yw) in zip(xy_ego, _world_xy(frame, xy_ego)):

@@ -92,3 +92,11 @@ def test_wheel_installed_in_a_fresh_venv_opens_the_demo_inspector_with_its_asset
         assert Path(found[key]).resolve().is_relative_to(venv.resolve()), (key, found[key])
     assert found["ego_glb_bytes"] > 0 and "demo weights" in found["detector_note"]
     assert found["quality_keys"], "the demo detector did not run"
+
+
+def test_every_test_the_slow_tier_names_exists():
+    """conftest marks slow tests by node id: a renamed test would silently join the fast tier."""
+    from tests.conftest import SLOW_TESTS
+    for node in SLOW_TESTS:
+        path, name = node.split("::")
+        assert f"\ndef {name}(" in (REPO / path).read_text(), node

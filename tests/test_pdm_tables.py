@@ -119,9 +119,10 @@ def test_compare_prints_the_baseline_with_its_pdms_given_the_dataset_and_dashes_
     assert "give --dataroot" not in shown
 
 
-def test_imported_lightemma_runs_show_dashes_for_the_pdm_terms(lightemma_imported):
-    """LightEMMA plans 3 s (NAVSIM scores 4 s) and no dataset is at hand on import: every PDM cell is "–"."""
-    records = lightemma_imported.records
+def test_imported_lightemma_runs_show_dashes_for_the_pdm_terms(lightemma_sample):
+    """LightEMMA plans 3 s (NAVSIM scores 4 s) and no dataset is at hand on import: every PDM cell is "–" (on three
+    scenes of each shared run: conftest)."""
+    records = lightemma_sample.records
     rows = summary_rows(records, baseline=baseline_records(records))
     stp3 = [r for r in rows if r["convention"] == "stp3"]
     assert all(r["n_pdms"] == 0 and r["pdms"] is None for r in stp3)

@@ -1,6 +1,5 @@
 """openemma-eval report: a static folder that opens from the file system, in Chromium, filters and opens a
-frame; what reaches it from results files stays text; the three shared LightEMMA runs make a report of stated
-size."""
+frame; what reaches it from results files stays text; real LightEMMA answers make a report of every model."""
 import json
 from dataclasses import replace
 
@@ -48,6 +47,7 @@ def demo_results(demo_root, tmp_path_factory):
     return out, records
 
 
+@pytest.mark.browser  # launches Chromium itself: no fixture names it
 def test_a_report_of_the_demo_opens_from_the_file_system(demo_root, demo_results, tmp_path, capsys):
     from playwright.sync_api import sync_playwright
 
@@ -87,10 +87,12 @@ def test_a_report_of_the_demo_opens_from_the_file_system(demo_root, demo_results
             chromium.close()
 
 
-def test_the_shared_lightemma_runs_make_a_report_of_stated_size(lightemma_imported, tmp_path):
-    stats = build_report([lightemma_imported.folder], tmp_path / "report", title="LightEMMA")
-    assert (stats.n_frames, stats.n_runs, stats.n_images) == (3908, 3, 0)
-    assert stats.n_bytes < 100e6
+def test_real_lightemma_answers_make_a_report_of_every_model_worst_frames_first(lightemma_sample, tmp_path):
+    """Three scenes of each shared run (conftest): the same wiring as all 3 x 3908 frames, whose report's size and
+    build time benchmarks/report_bench.py measures."""
+    stats = build_report([lightemma_sample.folder], tmp_path / "report", title="LightEMMA")
+    n_frames = {n for _, n, _ in lightemma_sample.counts.values()}
+    assert n_frames == {stats.n_frames} and (stats.n_runs, stats.n_images) == (3, 0)  # the models share frames
     data = _call_argument((tmp_path / "report" / "data" / "frames.js").read_text(), "reportData")
     assert [m["name"].split(" · ")[0] for m in data["models"]] == ["gpt-4o", "llama-3.2-11b", "qwen2.5-7b"]
     frames = data["frames"]
