@@ -347,3 +347,17 @@ def test_missing_key_and_cancel_during_backoff(chat_server, api_key, monkeypatch
     with pytest.raises(Cancelled):
         _api(chat_server, max_backoff_s=20).generate([GenerationRequest("plan")], cancel=cancel)
     assert time.perf_counter() - t0 < 3
+
+
+def test_a_cancelled_call_leaves_no_request_thread_that_would_hold_the_process_at_exit(api_key):
+    with socket.socket() as server:  # accepts connections and never answers
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        url = f"http://127.0.0.1:{server.getsockname()[1]}/v1"
+        bb = load_backbone("openai-compatible", model="m", base_url=url, api_key_env=KEY_ENV)
+        cancel = threading.Event()
+        threading.Timer(0.3, cancel.set).start()
+        with pytest.raises(Cancelled):
+            bb.generate([GenerationRequest("plan")] * 3, cancel=cancel)
+        waiting = [t for t in threading.enumerate() if t.name == f"request {url}" and t.is_alive()]
+        assert waiting and all(t.daemon for t in waiting)  # still on the silent server: daemon threads, not joined at exit

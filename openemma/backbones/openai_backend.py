@@ -31,7 +31,7 @@ import json
 import os
 import threading
 import time
-from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
+from concurrent.futures import FIRST_EXCEPTION, Future, wait
 from typing import Sequence
 
 import openai
@@ -87,6 +87,14 @@ class _BoundedBody(_HTTP.SyncByteStream):
 
     def close(self) -> None:
         self._stream.close()
+
+
+def _settle(future: Future, work, *args) -> None:
+    """Run `work(*args)` into `future` (its result or its exception)."""
+    try:
+        future.set_result(work(*args))
+    except BaseException as exc:  # noqa: BLE001 - handed to the caller, who raises it
+        future.set_exception(exc)
 
 
 def _mib(n_bytes: int) -> str:
@@ -296,9 +304,16 @@ class OpenAICompatibleBackbone(Backbone):
         # the client's own per-request timeout; its retries off, since _one retries
         with openai.OpenAI(api_key=key, base_url=self.url, timeout=self.timeout_s, max_retries=0,
                            http_client=self._http_client()) as client:
-            pool = ThreadPoolExecutor(max_workers=min(self.max_concurrency, len(requests)))
+            # One daemon thread a request (self._slots caps those in flight): a request left waiting on a server
+            # when the call ends (a cancel, another request's error) must not keep the process from exiting,
+            # as a ThreadPoolExecutor's workers would, joined at exit until the request's timeout. `ended` stops
+            # the requests not sent yet, and a backoff.
+            ended = threading.Event()
+            futures = [Future() for _ in requests]
+            for future, m, r in zip(futures, messages, requests):
+                threading.Thread(target=_settle, args=(future, self._one, client, key, m, r, ended), daemon=True,
+                                 name=f"request {self.url}").start()
             try:
-                futures = [pool.submit(self._one, client, key, m, r, cancel) for m, r in zip(messages, requests)]
                 while True:  # poll, so that a cancel ends the call while requests are still in flight
                     done, pending = wait(futures, timeout=0.1, return_when=FIRST_EXCEPTION)
                     for f in done:
@@ -308,7 +323,7 @@ class OpenAICompatibleBackbone(Backbone):
                         return [f.result() for f in futures]
                     check_cancel(cancel)
             finally:
-                pool.shutdown(wait=False, cancel_futures=True)
+                ended.set()
 
     def __repr__(self) -> str:
         return f"<OpenAICompatibleBackbone {self.name!r} model={self.model!r} at {self.url}, key from ${self.api_key_env}>"
