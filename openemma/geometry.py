@@ -1,20 +1,24 @@
 """Rigid transforms, pinhole projection and box corners in the nuScenes conventions.
 
-Thin over the devkit (`transform_matrix`, `Box.corners`, `view_points`): the same maths,
-vectorised over many points or boxes so that a frame is built in milliseconds.
+The devkit's maths (`transform_matrix`, `Box.corners`, `view_points`: tests compare them), vectorised over
+many points or boxes so that a frame is built in milliseconds, and without importing the devkit here: its
+package loads matplotlib and the NuScenes class (about 2 s), which every command and tool would pay at start.
 Transforms are named `T_<to>_<from>` and are 4x4 homogeneous matrices.
 """
 from __future__ import annotations
 
 import numpy as np
-from nuscenes.utils.geometry_utils import transform_matrix
 from pyquaternion import Quaternion
 from scipy.spatial.transform import Rotation
 
 
 def T_from_pose(translation, rotation_wxyz) -> np.ndarray:
-    """4x4 transform of a nuScenes pose record (translation, quaternion w x y z)."""
-    return transform_matrix(np.asarray(translation, dtype=float), Quaternion(rotation_wxyz))
+    """4x4 transform of a nuScenes pose record (translation, quaternion w x y z): the devkit's
+    `transform_matrix`, through the same pyquaternion rotation matrix."""
+    T = np.eye(4)
+    T[:3, :3] = Quaternion(rotation_wxyz).rotation_matrix
+    T[:3, 3] = np.asarray(translation, dtype=float)
+    return T
 
 
 def rotation_matrices(rotations_wxyz) -> np.ndarray:

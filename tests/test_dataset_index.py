@@ -6,17 +6,23 @@ import shutil
 import numpy as np
 import pytest
 from nuscenes.nuscenes import NuScenes
+from nuscenes.utils.geometry_utils import transform_matrix
 from pyquaternion import Quaternion
 
 from openemma.data import DatasetError, open_dataset
 from openemma.data import index as table_index
 from openemma.data.ego_motion import ego_motion_at
 from openemma.data.future_boxes import future_boxes
-from openemma.geometry import T_from_pose, invert, yaw_of
+from openemma.geometry import invert, yaw_of
 
 from .dataroots import write_motion_dataroot
 
 N_SWEEPS = 4
+
+
+def T_from_pose(translation, rotation) -> np.ndarray:
+    """The devkit's own 4x4 of a pose record (openemma.geometry computes the same without importing the devkit)."""
+    return transform_matrix(translation, Quaternion(rotation))
 
 
 def devkit_frame(nusc: NuScenes, token: str, n_sweeps: int) -> dict:

@@ -86,7 +86,8 @@ def test_nothing_outside_the_inspector_imports_it():
 IMPORTS = """
 import json, sys
 import openemma.data
-data = sorted(m for m in sys.modules if m.startswith(('viser', 'openemma.demo', 'torch', 'transformers')))
+data = sorted(m for m in sys.modules if m.startswith(('viser', 'openemma.demo', 'torch', 'transformers', 'nuscenes',
+                                                     'matplotlib')))
 import inspector.tab_model, inspector.tab_types, inspector.controllers.planning, inspector.controllers.scene_run
 import inspector.controllers.recording, inspector.controllers.play, inspector.controllers.detection
 print(json.dumps({"data": data, "tab": sorted(m for m in sys.modules if m.split('.')[0] == 'viser')}))
@@ -100,7 +101,8 @@ def loaded() -> dict[str, list[str]]:
     return json.loads(out.stdout.splitlines()[-1])
 
 
-def test_importing_the_data_api_loads_no_ui_library_and_no_generator(loaded):
+def test_importing_the_data_api_loads_no_ui_library_no_generator_and_not_the_devkit(loaded):
+    """The devkit (about 2 s to import: it loads matplotlib) loads on first use of `ds.nusc`, not at start."""
     assert loaded["data"] == []
 
 

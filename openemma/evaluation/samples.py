@@ -4,7 +4,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterable
 
-from nuscenes.utils.splits import create_splits_scenes
 
 from openemma.data import Dataset, DatasetError
 
@@ -20,6 +19,7 @@ def select_scenes(ds: Dataset, split: str | None = None, scenes: Iterable[str] |
         return scenes
     if split is None:
         return present
+    from nuscenes.utils.splits import create_splits_scenes  # the devkit's package is slow to import
     splits = create_splits_scenes()
     if split not in splits:
         raise DatasetError(f"unknown split {split!r}; the devkit's splits are {sorted(splits)}")

@@ -18,7 +18,6 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 import shapely
-from nuscenes.utils.color_map import get_colormap
 
 from openemma.data import Box3D
 from openemma.evaluation.grounding import MentionMark, grounding_of, mention_marks
@@ -56,6 +55,7 @@ BOX_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7
 @cache
 def category_rgb(category: str) -> RGB:
     """The devkit's colour for a nuScenes category (falls back on the parent class, then grey)."""
+    from nuscenes.utils.color_map import get_colormap  # the devkit's package is slow to import
     cmap = get_colormap()
     while category and category not in cmap:
         category = category.rpartition(".")[0]
