@@ -98,12 +98,25 @@ class InspectorArgs:
     """Print the inspector's info and debug lines (with their logger names) as well as its warnings and errors."""
 
 
+def without_environment_map(server: viser.ViserServer) -> None:
+    """Light the 3D scene with viser's default lights alone, without its image-based environment map.
+
+    The map (viser's built-in HDR image, unless a server sends none) arrives in a page seconds after its first
+    frame and makes three.js prefilter it (PMREM) and recompile the lit materials: in Chromium's software
+    WebGL (SwiftShader, what a machine without a GPU runs) about 10 s of a core per page, and an idle page's
+    once-a-second frame about 40 % dearer. A second tab opened meanwhile, and any click, waited behind it
+    (benchmarks/second_tab_bench.py). Lines, points, labels and the map keep their colours; only
+    the ego car's mesh looks different (its windows darker)."""
+    server.scene.configure_environment_map(None)
+
+
 class InspectorApp:
     """Shared by all browser sessions: dataset, frame cache, the loaded backbone and the runs."""
 
     def __init__(self, server: viser.ViserServer, dataset: Dataset, args: InspectorArgs,
                  access: AccessPolicy | None = None, inputs: StartInputs | None = None):
         self.server, self.dataset, self.args = server, dataset, args
+        without_environment_map(server)  # before any page connects: each page is sent it first
         inputs = inputs or read_start_inputs(args)
         self.port_note = ""  # said at start when the default port was taken
         self.access = access or AccessPolicy.for_bind(args.host)
