@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
-import json
 import os
 import sys
 import tempfile
@@ -37,6 +36,7 @@ from openemma.cli.eval import EvalArgs, run  # noqa: E402
 from tests.chat_server import ChatServer  # noqa: E402
 from tests.dataroots import write_motion_dataroot  # noqa: E402
 from tests.plan_frames import write_planning_dataroot  # noqa: E402
+from tests.results_lines import first_difference, untimed_records  # noqa: E402
 from tests.tiny_vlms import build_tiny_vlm  # noqa: E402
 
 
@@ -71,16 +71,6 @@ def planning_seconds(args: EvalArgs) -> tuple[float, int]:
     return totals[0].wall_seconds, totals[0].n_planned
 
 
-def untimed_records(out: Path) -> dict:
-    """A results file's lines by sample without their timings (the engines' records differ in nothing else)."""
-    def strip(value):
-        if isinstance(value, dict):
-            return {k: strip(v) for k, v in value.items() if k not in ("seconds", "created_unix")}
-        return [strip(v) for v in value] if isinstance(value, list) else value
-    lines = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
-    return {line["sample_token"]: strip(line) for line in lines}
-
-
 def ray_figures(work: Path, args) -> dict:
     """Ray with two workers against the local engine (tiny model), and Ray's cost per sample (kinematic)."""
     import ray
@@ -102,8 +92,9 @@ def ray_figures(work: Path, args) -> dict:
     finally:
         ray.shutdown()
     for name in ("tiny", "kin"):
-        if untimed_records(work / f"{name}-local") != untimed_records(work / f"{name}-ray"):
-            raise SystemExit(f"{name}: the Ray engine's records differ from the local engine's")
+        where = first_difference(untimed_records(work / f"{name}-local"), untimed_records(work / f"{name}-ray"))
+        if where is not None:
+            raise SystemExit(f"{name}: the Ray engine's records differ from the local engine's at {where}")
     print(f"tiny Qwen2-VL (4 layers, up to {args.tiny_tokens} new tokens), {n_tiny} samples in batches of 2, "
           f"one thread per worker (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs: other "
           f"processes' load takes the second worker's core):")

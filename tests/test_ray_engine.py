@@ -15,6 +15,7 @@ from openemma.evaluation.results_file import ERRORS, RESULTS
 
 from .browser import wait_until
 from .plan_frames import SPEEDS, write_planning_dataroot
+from .results_lines import first_difference, untimed
 from .tiny_vlms import build_tiny_vlm
 
 N_SAMPLES = len(SPEEDS) + 1  # keyframes of the planning scene, all planned with min_past = min_future = 0
@@ -39,19 +40,14 @@ def lines(path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
-def untimed(value):
-    """A results line without its timings (the only fields the engines may differ in)."""
-    if isinstance(value, dict):
-        return {k: untimed(v) for k, v in value.items() if k not in ("seconds", "created_unix")}
-    if isinstance(value, list):
-        return [untimed(v) for v in value]
-    return value
-
-
 def by_token(out) -> dict[str, dict]:
     records = lines(out / RESULTS)
     assert len({r["sample_token"] for r in records}) == len(records)  # none written twice
     return {r["sample_token"]: untimed(r) for r in records}
+
+
+def assert_agree(on_ray: dict, local: dict) -> None:
+    assert (where := first_difference(on_ray, local)) is None, where
 
 
 def test_kinematic_records_equal_the_local_engines(ray_cluster, root, tmp_path):
@@ -60,7 +56,7 @@ def test_kinematic_records_equal_the_local_engines(ray_cluster, root, tmp_path):
     assert run(EvalArgs(out=tmp_path / "ray", engine="ray", workers=2, **kw)) == 0
     local, on_ray = by_token(tmp_path / "local"), by_token(tmp_path / "ray")
     assert len(local) == N_SAMPLES
-    assert on_ray == local  # EC of each batch's first keyframe too (planned at the same time, on the other actor)
+    assert_agree(on_ray, local)  # EC of each batch's first keyframe too (planned at the same time, on the other actor)
     assert (tmp_path / "ray" / ERRORS).read_text() == ""
     assert run(EvalArgs(out=tmp_path / "ray", **kw)) == 0  # the local engine finds every sample done
     assert len(lines(tmp_path / "ray" / RESULTS)) == N_SAMPLES
@@ -76,7 +72,7 @@ def test_tiny_model_records_equal_the_local_engines(ray_cluster, root, tmp_path,
     assert run(EvalArgs(out=tmp_path / "ray", engine="ray", workers=2, gpus_per_worker=0, **kw)) == 0
     local, on_ray = by_token(tmp_path / "local"), by_token(tmp_path / "ray")
     assert len(local) == 4
-    assert on_ray == local
+    assert_agree(on_ray, local)
     assert all(r["stages"]["trajectory"]["completion_tokens"] > 0 for r in on_ray.values())
 
 
