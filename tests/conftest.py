@@ -144,3 +144,10 @@ def pytest_terminal_summary(terminalreporter, config):
         terminalreporter.write_line(f"test order: pytest-randomly seed {seed} (rerun with -p randomly --randomly-seed={seed})")
 
 
+
+
+def pytest_unconfigure(config):
+    """A run whose process outlives its last test by a minute prints every thread's stack (stderr): what holds
+    the exit (a worker that concurrent.futures joins at exit, blocked on a server, waits out its timeout)."""
+    import faulthandler
+    faulthandler.dump_traceback_later(60, exit=False)

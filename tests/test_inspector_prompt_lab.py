@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from inspector.panels.prompt_editor import sent_html, sent_text
+from inspector.panels.prompt_editor import edit_end, insert_placeholder, sent_html, sent_text
 from inspector.run_store import Run
 from inspector.variants import (
     Variant,
@@ -79,6 +79,17 @@ def test_run_labels_carry_the_variant_time_and_l2():
     assert run.label_as("stage 2 edited +2 lines") == "#7 stage 2 edited +2 lines · 09:05 · L2 2.15 m"
     from_file = Run(8, RunRecord("tok", "scene-0001", "gpt-4o", "openemma", "c3a4f0aa", status="none"), "x.jsonl")
     assert from_file.label == "#8 gpt-4o · openemma · c3a4f0 · none"
+
+
+def test_a_placeholder_goes_where_the_last_edit_ended_or_at_the_end():
+    assert edit_end("Plan the path.", "Plan the safe path.") == len("Plan the safe ")  # typed in the middle
+    assert edit_end("Plan the safe path.", "Plan the path.") == len("Plan the ")  # deleted there
+    assert edit_end("", "Plan.") == 5 and edit_end("aaa", "aaaa") == 4  # an ambiguous edit: at its end
+    assert insert_placeholder("Speed is now. Go.", len("Speed is"), "{speed}") == ("Speed is {speed} now. Go.",
+                                                                                 len("Speed is {speed}"))
+    assert insert_placeholder("Speed:", None, "{speed}") == ("Speed: {speed}", len("Speed: {speed}"))
+    assert insert_placeholder("", 7, "{speed}") == ("{speed}", 7)
+    assert insert_placeholder("at (x)", len("at ("), "{a}")[0] == "at ({a} x)"  # no space after a bracket
 
 
 def test_the_sent_text_marks_where_images_went_and_escapes_what_the_run_holds():
@@ -151,6 +162,12 @@ def test_the_lab_is_a_wide_editor_with_clickable_placeholders(page, app):
                what="the placeholder at the end of stage 2")
     assert s.prompt_panel.editors["trajectory"].value.endswith("{previous_intent}")  # the Prompts tab follows
     wait_until(lambda: editor.input_value().endswith(" {previous_intent}"), what="the placeholder in the lab's box")
+    editor.press("Control+Home")
+    editor.press_sequentially("Now ")  # typed at the start: the next placeholder goes there
+    wait_until(lambda: s.prompt_panel.prompts.prompts["trajectory"].startswith("Now "), what="the typing")
+    page.get_by_role("button", name="{previous_intent}", exact=True).click()
+    wait_until(lambda: s.prompt_panel.prompts.prompts["trajectory"].startswith("Now {previous_intent} "),
+               what="the placeholder where the user typed")
     editor.fill(editor.input_value() + "\nMention {speed_limit}.")
     editor.blur()
     page.get_by_text("unknown placeholder {speed_limit}").first.wait_for(timeout=30_000)

@@ -54,15 +54,16 @@ def page_and_session(app, browser):
 
 
 def recorded_notifications(session) -> list[tuple[str, str, bool]]:
+    """The messages the tab shows from now on (title, body, error), as they reach its Messages folder: every
+    panel and controller notifies through it."""
     seen = []
-    original = session.notify
+    original = session.messages.add
 
-    def notify(title, body, error=False):
+    def add(title, body, error):
         seen.append((title, body, error))
         original(title, body, error)
 
-    session.notify = notify
-    session.prompt_panel.notify = notify
+    session.messages.add = add
     return seen
 
 

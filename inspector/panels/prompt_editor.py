@@ -4,12 +4,14 @@ The Prompts tab's editors are a narrow column; engineering a prompt by hand need
 the placeholders at hand, the edit seen as a diff, and the exact texts the shown run sent. The lab
 is a floating window over the 3D view, opened from the Prompts tab. It edits the same prompts as
 the tab (through `PromptPanel`, so validation and the Run button's refusal stay in one place).
-viser has no caret API, so a placeholder button appends `{name}` to the end of the prompt shown.
+viser's text box sends its text, not its cursor, so a placeholder button puts `{name}` where the user's last
+edit ended (found from the text before and after it), or at the end before any.
 Everything shown from prompts and runs is text a user or a model wrote: it goes through `as_html`.
 """
 from __future__ import annotations
 
 import difflib
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -125,6 +127,26 @@ def sent_text(record: RunRecord, heading: str) -> str:
     return "\n\n".join(blocks) + "\n"
 
 
+def edit_end(before: str, after: str) -> int:
+    """Where in `after` the edit that made it of `before` ends: the cursor after typing, pasting or deleting
+    there (a text box's update carries its text, not its cursor)."""
+    prefix = len(os.path.commonprefix([before, after]))
+    suffix, room = 0, min(len(before), len(after)) - prefix
+    while suffix < room and before[-1 - suffix] == after[-1 - suffix]:
+        suffix += 1
+    return len(after) - suffix
+
+
+def insert_placeholder(text: str, at: int | None, placeholder: str) -> tuple[str, int]:
+    """`text` with `placeholder` put at `at` (None: the end), a space between it and a word it would touch;
+    and the position just after it."""
+    at = len(text) if at is None else max(0, min(at, len(text)))
+    before, after = text[:at], text[at:]
+    head = "" if not before or before[-1] in " \n([" else " "
+    tail = "" if not after or after[0] in " \n.,:;)]" else " "
+    return before + head + placeholder + tail + after, len(before + head + placeholder)
+
+
 @dataclass(frozen=True)
 class LabServices:
     """What the lab needs of its tab besides the Prompts tab's panel it edits (the view provides it)."""
@@ -143,6 +165,7 @@ class PromptLab:
         self.gui, self.prompt_panel, self.services = gui, prompt_panel, services
         self.book = VariantBook(variants_dir)
         self.shown: Run | None = None
+        self._last_text, self._caret = "", None  # the box's text as last seen, and where the user's last edit ended
         self._experiment: Experiment | None = None  # the current inputs' experiment, as last shown
         self._diff_bases: dict[str, PromptSet] = {}
         self.opener = gui.add_button("Open the prompt lab", icon=viser.Icon.FLASK,
@@ -150,8 +173,9 @@ class PromptLab:
         self.opener.on_click(lambda _: self.set_open(True))
         self.panel = gui.add_panel(visible=False)
         with self.panel.add_tab("Edit", icon=viser.Icon.PENCIL):
-            gui.add_markdown("<small>The same prompts as the Prompts tab. Placeholder buttons add the placeholder "
-                             "at the end of the text; drag the box's corner to make it taller.</small>")
+            gui.add_markdown("<small>The same prompts as the Prompts tab. A placeholder button puts the placeholder "
+                             "where you last typed in the box (the page does not send where the cursor is; before "
+                             "any typing, at the end); drag the box's corner to make it taller.</small>")
             self.key = gui.add_dropdown("Prompt", [TITLES["system"]], initial_value=TITLES["system"])
             self.insert = gui.add_button_group("Insert", ["{n_future}"])
             self.help = gui.add_html("")
@@ -180,7 +204,7 @@ class PromptLab:
             self._close_button()
         self.key.on_update(lambda _: self._show_key())
         self.insert.on_click(lambda e: self._insert(e.target.value))
-        self.text.on_update(lambda _: self._typed())
+        self.text.on_update(lambda e: self._typed(by_user=e.client is not None))
         self.against.on_update(lambda _: self._show_diff())
         rescan.on_click(lambda _: self._list_saved())
         self.download.on_click(lambda e: self._download(e.client))
@@ -248,12 +272,17 @@ class PromptLab:
                 "" if problem is None else f"<div style='padding:0 0.5em;font-size:0.85em;color:#c62828'>⚠ "
                                            f"{as_html(problem)}</div>")
 
-    def _typed(self) -> None:
+    def _typed(self, by_user: bool) -> None:
+        """The box changed: where the user's edit ended is where a placeholder goes next (a text set from here,
+        another prompt shown or a placeholder put in, sends it back to the end)."""
+        self._caret = edit_end(self._last_text, self.text.value) if by_user else None
+        self._last_text = self.text.value
         self.prompt_panel.editors[self._key()].value = self.text.value  # validated there; refresh follows
 
     def _insert(self, placeholder: str) -> None:
-        text = self.text.value
-        self.text.value = text + ("" if not text or text.endswith((" ", "\n")) else " ") + placeholder
+        text, caret = insert_placeholder(self.text.value, self._caret, placeholder)
+        self.text.value = text
+        self._caret = caret  # after it: the next one follows it
 
     # --- the diff -----------------------------------------------------------------------------------
     def _list_saved(self) -> None:
