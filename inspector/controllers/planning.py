@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 
 from openemma.backbones import Cancelled
@@ -40,7 +40,6 @@ class Planning:
     def __init__(self, model: TabModel, services: TabServices):
         self.model, self.services = model, services
         self.job: RunJob | None = None
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"run-{services.client_id}")
 
     def start(self, *, stage2_only: bool, prev_intent: str | None = None,
               stage1_texts: dict[str, str] | None = None) -> RunJob | None:
@@ -75,8 +74,10 @@ class Planning:
             return None
         self.job = job
         self.services.report_run("starting…", 0.0)
-        self._pool.submit(self._run, job, view, inputs.prompts, method, stage1,
-                          inputs.run_settings(carried=prev_intent is not None), prev_intent)
+        # a daemon thread: a run waiting on a server when the inspector stops must not hold its exit
+        threading.Thread(target=self._run, args=(job, view, inputs.prompts, method, stage1,
+                                                 inputs.run_settings(carried=prev_intent is not None), prev_intent),
+                         daemon=True, name=f"run-{self.services.client_id}").start()
         return job
 
     def cancel(self) -> None:
@@ -157,4 +158,3 @@ class Planning:
 
     def close(self) -> None:
         self.cancel()
-        self._pool.shutdown(wait=False)
