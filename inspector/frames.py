@@ -100,10 +100,10 @@ class SensorSample:
         raw = read_lidar_bin(self.path)
         return transform_points(self.T_ego_lidar.astype(np.float32), raw[:, :4])
 
-    def points_key_xyz(self) -> np.ndarray:
-        """(N, 3) float32 positions in the keyframe's ego frame (what a camera frame between keyframes projects)."""
-        raw = read_lidar_bin(self.path)
-        return transform_points((self.T_key_ego @ self.T_ego_lidar).astype(np.float32), raw[:, :3])
+    def points_key_xyz(self, points_ego: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 positions in the keyframe's ego frame of this sweep's `points_ego()` (what a camera
+        frame between keyframes projects), from the points already read."""
+        return transform_points(self.T_key_ego.astype(np.float32), np.asarray(points_ego)[:, :3])
 
 
 def sweeps_between(ds: Dataset, token: str, next_token: str) -> list[SensorSample]:

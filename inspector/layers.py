@@ -390,10 +390,12 @@ class SceneLayers:
         self.grid.position = grid_position(self.T_ref_car)
 
     def show_frame(self, view: FrameView, s: LayerSettings, detections: list[Box3D] | None = None,
-                   sample: SensorSample | None = None, held_text: str = "", camera: CameraStep | None = None) -> None:
+                   sample: SensorSample | None = None, held_text: str = "", camera: CameraStep | None = None,
+                   sample_points_ego: np.ndarray | None = None) -> None:
         """Draw a keyframe; with `sample`, a LiDAR sweep after it: the sweep's points around the car where it
-        was then, the keyframe-only layers (boxes, map, trajectories, runs) held where the keyframe had them,
-        and `held_text` over the car to say so; `camera`, the camera frame shown then (in the frustum)."""
+        was then (`sample_points_ego`, its `points_ego()` where the caller read them already), the keyframe-only
+        layers (boxes, map, trajectories, runs) held where the keyframe had them, and `held_text` over the car
+        to say so; `camera`, the camera frame shown then (in the frustum)."""
         f = view.frame
         if sample is None:
             self.place(scene_pose(view.T_scene_ego, s.reference_frame))
@@ -406,7 +408,7 @@ class SceneLayers:
         if sample is None:
             self.lidar.points, self.lidar.colors = view.points_xyz, view.point_colors(s.color_mode)
         else:
-            points = sample.points_ego()
+            points = sample.points_ego() if sample_points_ego is None else sample_points_ego
             self.lidar.points = np.ascontiguousarray(points[:, :3])
             self.lidar.colors = lidar_colors(points, s.color_mode)
         self.lidar.point_size = s.point_size_m

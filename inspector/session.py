@@ -656,7 +656,8 @@ class Session:
             camera_dt_s = (camera.t_us - view.key_sweep_us) * 1e-6 if camera else None
             held = f"+{dt_s:.2f} s after keyframe {view.frame.index_in_scene}: its boxes, map and runs held" \
                 if step else ""
-            self.layers.show_frame(view, layers, boxes, sweep, held, camera)
+            sweep_points = sweep.points_ego() if sweep else None  # read once: the 3D view and the image's dots
+            self.layers.show_frame(view, layers, boxes, sweep, held, camera, sweep_points)
             self.sensor_steps.show(view.frame.index_in_scene, step, n_between, dt_s, camera_dt_s,
                                    len(view.cameras_between))
             self._follow_reference_frame(layers.reference_frame, T_ref_before)
@@ -675,7 +676,8 @@ class Session:
                                     pdm_violations(rec.pdm) if rec else (), lidar_on_image=layers.lidar_on_image,
                                     held_note=image_note(view.frame.index_in_scene, dt_s, camera_dt_s) if step else "",
                                     box_marks=box_marks, camera=camera,
-                                    lidar_key_xyz=sweep.points_key_xyz() if camera and layers.lidar_on_image else None)
+                                    lidar_key_xyz=sweep.points_key_xyz(sweep_points) if camera and layers.lidar_on_image
+                                    else None)
             self.results.show(view, rec, compared, running, det.quality if det is not None else None,
                               self.app.detector.is_demo, changes)
             self.grounding.show(marks, [(c.letter, run_marks(c.record)) for c in compared if c.record is not None])
