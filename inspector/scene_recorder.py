@@ -29,7 +29,7 @@ from openemma.render.video import VideoWriter
 
 from .access import AccessPolicy, guarded_viser_server, new_token
 from .frames import build_view
-from .layers import SceneLayers
+from .layers import SceneLayers, carry_camera
 from .tab_types import LayerSettings
 from .viser_compat import client_build_html
 
@@ -125,11 +125,12 @@ def camera_path_video(client: viser.ClientHandle, show_keyframe: Callable[[int],
 
 def chase_camera(T_ref_car: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The chase camera (CHASE, given in the car's frame) in the reference frame where the car is at
-    `T_ref_car` (4x4): its position (m) and orientation (wxyz, OpenCV axes: +z forward, +y down), world up."""
-    T = np.asarray(T_ref_car, float)
-    eye, target = (T[:3, :3] @ np.array(p) + T[:3, 3] for p in (CHASE["position"], CHASE["look_at"]))
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, [0.0, 0.0, 1.0])
+    `T_ref_car` (4x4), carried with the car (layers.carry_camera): its position (m) and orientation (wxyz,
+    OpenCV axes: +z forward, +y down, upright about the car's up)."""
+    cam = carry_camera(CHASE, T_ref_car)
+    eye = np.asarray(cam["position"])
+    z = (np.asarray(cam["look_at"]) - eye) / np.linalg.norm(np.asarray(cam["look_at"]) - eye)
+    x = np.cross(z, cam["up"])
     x /= np.linalg.norm(x)
     return eye, wxyz_of(np.stack([x, np.cross(z, x), z], axis=1))
 

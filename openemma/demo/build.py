@@ -3,9 +3,10 @@
 Per scene: LIDAR_TOP sweeps at 20 Hz (every 10th a keyframe in `samples/`, the others in
 `sweeps/` with `is_key_frame` false, as in nuScenes), a CAM_FRONT image per keyframe exposed
 ~35 ms before its sweep (and, in the scenes of CAMERA_SWEEP_SCENES, the 12 Hz frames between two keyframe
-images in `sweeps/CAM_FRONT`, each belonging to the keyframe after it), an ego pose per sample_data at its own timestamp, and an annotation per
-keyframe for every agent within range (linked prev/next per instance, `num_lidar_pts` counted in
-the keyframe sweep, visibility from the fraction of the agent's LiDAR rays that are not occluded).
+images in `sweeps/CAM_FRONT`, each belonging to the keyframe after it), an ego pose per sample_data at its
+own timestamp, and an annotation per keyframe for every agent within range (linked prev/next per instance,
+`num_lidar_pts` counted in the keyframe sweep, visibility from the fraction of the agent's LiDAR rays that are
+not occluded).
 """
 from __future__ import annotations
 
