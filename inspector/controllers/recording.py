@@ -99,29 +99,26 @@ class Recording:
         return [out]
 
     def scene_video(self, request: RecordRequest, scene_name: str) -> list[Path]:
+        """The scene's keyframes with their runs (planned first where asked), or a rollout's steps with the plans
+        they executed (what openemma-record --rollout writes); a cancelled video leaves no file."""
         from openemma.closed_loop.replay import write_video
         from openemma.render.composition import Layout, compose
         from openemma.render.video import VideoWriter
-        app = self.services.app
-        w, h = request.size_wh
+        app, layout = self.services.app, Layout(*request.size_wh)
         out = request.path(scene_name, ".mp4")
         opened = self.model.rollout_named(scene_name)
-        if opened is not None:  # a rollout's steps with the plans they executed (what openemma-record --rollout writes)
-            try:
-                write_video(opened.rollout, out, request.fps, Layout(w, h),
-                            on_frame=lambda done, total: (self._check(), request.report(done, total, "frames")))
-            except Cancelled:
-                out.unlink(missing_ok=True)
-                raise
-            return [out]
-        records = self.scene_records(request, scene_name)
-        tokens = app.dataset.sample_tokens(scene_name)
         try:
-            with VideoWriter(out, request.fps, (w, h)) as video:
+            if opened is not None:
+                write_video(opened.rollout, out, request.fps, layout,
+                            on_frame=lambda done, total: (self._check(), request.report(done, total, "frames")))
+                return [out]
+            records = self.scene_records(request, scene_name)
+            tokens = app.dataset.sample_tokens(scene_name)
+            with VideoWriter(out, request.fps, request.size_wh) as video:
                 for i, token in enumerate(tokens):
                     self._check()
                     view = app.frames.get(token)
-                    video.write(compose(view.frame, view.motion, records.get(token), layout=Layout(w, h),
+                    video.write(compose(view.frame, view.motion, records.get(token), layout=layout,
                                         frame_map=view.map))
                     request.report(i + 1, len(tokens), "frames")
         except Cancelled:
